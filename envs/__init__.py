@@ -1,0 +1,36 @@
+"""The quadrotor swarm world: Crazyflie dynamics, SDF columns, collisions, scenarios.
+
+Pure JAX, Brax-shaped, and free of any knowledge of policies or training.
+"""
+
+from envs.config import SCENARIOS, ConfigError, EnvConfig, VehicleParams
+from envs.controller import ControllerGains, controller_act_fn, geometric_controller
+from envs.env import QuadSwarmEnv, episode_metrics, reset, step
+from envs.observation import OBS_LAYOUT, observe
+from envs.rollout import RolloutResult, make_worlds, rollout, summarise
+from envs.state import COLLISION_KINDS, State, WorldState
+from envs.world import make_world
+
+__all__ = [
+    "COLLISION_KINDS",
+    "OBS_LAYOUT",
+    "SCENARIOS",
+    "ConfigError",
+    "ControllerGains",
+    "EnvConfig",
+    "QuadSwarmEnv",
+    "RolloutResult",
+    "State",
+    "VehicleParams",
+    "WorldState",
+    "controller_act_fn",
+    "episode_metrics",
+    "geometric_controller",
+    "make_world",
+    "make_worlds",
+    "observe",
+    "reset",
+    "rollout",
+    "step",
+    "summarise",
+]

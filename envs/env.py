@@ -1,0 +1,173 @@
+"""The swarm environment: pure `reset` / `step` over `State`, Brax-shaped.
+
+    env = QuadSwarmEnv(EnvConfig())
+    state = jax.jit(env.reset)(seed)            # one world; vmap for a batch of seeds
+    state = jax.jit(env.step)(state, actions)   # actions (n_drones, 4) in [-1, 1]
+
+Actions are normalised rotor thrusts: cmd = 0.5 (a + 1) in [0, 1], hover at a ~ 0.0526.
+A NaN action component becomes 0 and +-inf becomes +-1 before the clip; the step is counted in
+`WorldState.nonfinite_actions` and `metrics["nonfinite_actions"]`, so a bad policy output can
+never poison a batch silently.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from envs.collisions import N_UNIFORMS, resolve
+from envs.config import ConfigError, EnvConfig
+from envs.dynamics import orthonormalise, physics_substep
+from envs.dynamics import norm as _norm
+from envs.observation import observe
+from envs.reward import reward as _reward
+from envs.state import COLLISION_KINDS, DRONE, OBSTACLE, State, WorldState
+from envs.world import make_world
+
+
+def _obs_key(config: EnvConfig, key: jax.Array) -> jax.Array | None:
+    return jax.random.fold_in(key, 1) if config.stochastic else None
+
+
+def reset(config: EnvConfig, seed, noise_seed=0) -> State:
+    """State of world `seed` at t = 0."""
+    world = make_world(seed, config, noise_seed)
+    obs = observe(config, world, _obs_key(config, world.key))
+    n = config.n_drones
+    zero = jnp.float32(0.0)
+    return State(
+        pipeline_state=world,
+        obs=obs,
+        reward=jnp.zeros((n,), jnp.float32),
+        done=zero,
+        metrics=_step_metrics(config, world.events, world.step, jnp.zeros((n,), bool)),
+        info={},
+    )
+
+
+def sanitise_actions(config: EnvConfig, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Check the shape (at trace time), replace non-finite values, clip to [-1, 1].
+    Returns (action, (N,) bool whether that drone's action had a non-finite component)."""
+    expected = (config.n_drones, 4)
+    if tuple(action.shape) != expected:
+        raise ConfigError(
+            f"action: expected shape {expected} (n_drones, 4 rotors), got {tuple(action.shape)}"
+        )
+    action = jnp.asarray(action, jnp.float32)
+    bad = ~jnp.all(jnp.isfinite(action), axis=-1)
+    action = jnp.nan_to_num(action, nan=0.0, posinf=1.0, neginf=-1.0)
+    return jnp.clip(action, -1.0, 1.0), bad
+
+
+def _step_metrics(config: EnvConfig, events, step, bad_now) -> dict[str, jax.Array]:
+    """Per-world scalar metrics of the last step (Brax sums these over an episode)."""
+    counted = (step > config.grace_steps).astype(jnp.int32)  # step already incremented
+    out = {
+        f"{kind}_collisions": counted * jnp.sum(events[:, i]).astype(jnp.int32)
+        for i, kind in enumerate(COLLISION_KINDS)
+    }
+    out["nonfinite_actions"] = jnp.sum(bad_now.astype(jnp.int32))
+    return out
+
+
+def step(config: EnvConfig, state: State, action: jax.Array) -> State:
+    """Advance every drone of one world by one 100 Hz policy step."""
+    w: WorldState = state.pipeline_state
+    action, bad = sanitise_actions(config, action)
+    cmd = 0.5 * (action + 1.0)
+    key, k_resp, k_ou, k_obs = jax.random.split(w.key, 4)
+
+    thrust_noise = w.thrust_noise
+    if config.stochastic:  # multiplicative OU noise on thrust, one draw per policy step
+        thrust_noise = (
+            thrust_noise
+            - config.thrust_noise_theta * thrust_noise
+            + config.thrust_noise_sigma * jax.random.normal(k_ou, thrust_noise.shape)
+        )
+
+    pos, vel, rot, omega, motor = w.pos, w.vel, w.rot, w.omega, w.motor
+    for _ in range(config.sim_substeps):  # static and small: unrolled
+        pos, vel, rot, omega, motor = physics_substep(
+            config, pos, vel, rot, omega, motor, cmd, thrust_noise
+        )
+    rot = orthonormalise(rot)
+
+    u = jax.random.uniform(k_resp, (config.n_drones, N_UNIFORMS))
+    pos, vel, rot, omega, contact, events, dist = resolve(
+        config, pos, vel, rot, omega, w.obstacles, w.contact, u
+    )
+    counted = w.step >= config.grace_steps
+    world = w.replace(
+        pos=pos,
+        vel=vel,
+        rot=rot,
+        omega=omega,
+        motor=motor,
+        thrust_noise=thrust_noise,
+        key=key,
+        step=w.step + 1,
+        contact=contact,
+        events=events,
+        collisions=w.collisions + (events & counted).astype(jnp.int32),
+        nonfinite_actions=w.nonfinite_actions + bad.astype(jnp.int32),
+    )
+    r = _reward(config, pos, w.goal, rot, omega, action, contact, events, dist, w.penalty_scale)
+    obs = observe(config, world, k_obs if config.stochastic else None)
+    done = (world.step >= config.episode_steps).astype(jnp.float32)
+    return state.replace(
+        pipeline_state=world,
+        obs=obs,
+        reward=r,
+        done=done,
+        metrics=_step_metrics(config, events, world.step, bad),
+    )
+
+
+def episode_metrics(config: EnvConfig, world: WorldState) -> dict[str, jax.Array]:
+    """Per-drone episode metrics (shape (..., N)) from a world at the end of its episode.
+
+    `collisions` counts drone-drone plus drone-obstacle events after the grace period: the
+    collisions the paper and Huang et al. count and the reward penalises. Floor and wall events
+    are reported beside it. `reached_goal`: within the scenario's goal radius at the end;
+    `success`: reached and no `collisions`.
+    """
+    dist = _norm(world.pos - world.goal)
+    out = {f"{k}_collisions": world.collisions[..., i] for i, k in enumerate(COLLISION_KINDS)}
+    collisions = world.collisions[..., DRONE] + world.collisions[..., OBSTACLE]
+    reached = dist <= world.goal_radius[..., None]
+    out.update(
+        collisions=collisions,
+        reached_goal=reached,
+        success=reached & (collisions == 0),
+        final_distance=dist,
+        nonfinite_actions=world.nonfinite_actions,
+    )
+    return out
+
+
+class QuadSwarmEnv:
+    """Object face of the pure functions, with Brax's method names. Holds only the config."""
+
+    def __init__(self, config: EnvConfig | None = None):
+        self.config = config or EnvConfig()
+
+    def reset(self, seed, noise_seed=0) -> State:
+        return reset(self.config, seed, noise_seed)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return step(self.config, state, action)
+
+    def episode_metrics(self, state: State) -> dict[str, jax.Array]:
+        return episode_metrics(self.config, state.pipeline_state)
+
+    @property
+    def observation_size(self) -> int:
+        return self.config.obs_size
+
+    @property
+    def action_size(self) -> int:
+        return 4
+
+    @property
+    def n_drones(self) -> int:
+        return self.config.n_drones

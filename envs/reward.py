@@ -1,0 +1,45 @@
+"""Per-drone reward of one policy step (reference, Huang et al. 2024).
+
+    r = -0.005 (|p - g| + 0.05 |a| + [on floor] - R[2,2] + 0.1 |w|)
+        - 5 s (new drone-drone collision) - 5 s (new drone-obstacle collision)
+        - 0.04 s sum_j (1 - d_ij / 0.184) over neighbours closer than 0.184 m
+    clipped to +-10, where s in [0, 1] is the collision-penalty ramp (`WorldState.penalty_scale`),
+    which the trainer raises linearly over the first 3e8 agent steps.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from envs.collisions import proximity_penalty
+from envs.config import EnvConfig
+from envs.dynamics import norm
+from envs.state import DRONE, FLOOR, OBSTACLE
+
+
+def reward(
+    config: EnvConfig,
+    pos: jax.Array,
+    goal: jax.Array,
+    rot: jax.Array,
+    omega: jax.Array,
+    action: jax.Array,
+    contact: jax.Array,
+    events: jax.Array,
+    dist: jax.Array,
+    penalty_scale: jax.Array,
+) -> jax.Array:
+    shaping = (
+        norm(pos - goal)
+        + 0.05 * norm(action)
+        + contact[:, FLOOR].astype(jnp.float32)
+        - rot[:, 2, 2]
+        + 0.1 * norm(omega)
+    )
+    collisions = events[:, DRONE].astype(jnp.float32) + events[:, OBSTACLE].astype(jnp.float32)
+    penalty = config.collision_penalty * collisions + config.proximity_penalty * proximity_penalty(
+        config, dist
+    )
+    r = -0.005 * shaping - penalty_scale * penalty
+    return jnp.clip(r, -config.reward_clip, config.reward_clip)

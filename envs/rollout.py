@@ -1,0 +1,97 @@
+"""Batched worlds and the generic scanned rollout.
+
+    worlds = make_worlds(config, seeds)                  # State with a leading batch axis B
+    result = rollout(config, act_fn, carry, worlds, steps, record=True)
+
+`act_fn(carry, obs) -> (carry, actions, extras)` sees the whole batch: obs (B, N, obs_size),
+actions (B, N, 4). `carry` is any pytree the caller threads through the scan (policy
+parameters, an editor's per-drone history buffer, RNG keys ...); `extras` is any pytree of
+per-step outputs (latents, edit flags ...), stacked over time only when `record=True`.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from envs import env as _env
+from envs.config import EnvConfig
+from envs.state import State
+
+ActFn = Callable[[Any, jax.Array], tuple[Any, jax.Array, Any]]
+
+
+class RolloutResult(NamedTuple):
+    state: State  # batched final state
+    carry: Any  # the act_fn carry after the last step
+    metrics: dict[str, jax.Array]  # per-drone episode metrics, (B, N)
+    trace: dict[str, Any] | None  # with record=True: pos/vel (T, B, N, 3), events (T, B, N, 4),
+    # reward (T, B, N), obs (T, B, N, obs_size) if record_obs, and extras stacked on axis 0
+
+
+def make_worlds(config: EnvConfig, seeds, noise_seed=0) -> State:
+    """A batch of worlds, one per seed: State with leading axis len(seeds)."""
+    seeds = jnp.asarray(seeds, jnp.uint32)
+    noise = jnp.broadcast_to(jnp.asarray(noise_seed, jnp.uint32), seeds.shape)
+    return jax.vmap(lambda s, k: _env.reset(config, s, k))(seeds, noise)
+
+
+def batched_step(config: EnvConfig, state: State, actions: jax.Array) -> State:
+    return jax.vmap(lambda s, a: _env.step(config, s, a))(state, actions)
+
+
+@functools.partial(
+    jax.jit, static_argnames=("config", "act_fn", "steps", "record", "record_obs")
+)
+def rollout(
+    config: EnvConfig,
+    act_fn: ActFn,
+    carry: Any,
+    worlds: State,
+    steps: int,
+    record: bool = False,
+    record_obs: bool = False,
+) -> RolloutResult:
+    """Run `steps` policy steps of every world in `worlds` under `act_fn` (one jitted scan).
+
+    `act_fn` is a static argument: pass the same function object to reuse the compilation.
+    """
+
+    def body(c, _):
+        carry, state = c
+        carry, actions, extras = act_fn(carry, state.obs)
+        nxt = batched_step(config, state, actions)
+        if not record:
+            return (carry, nxt), None
+        w = nxt.pipeline_state
+        out = {"pos": w.pos, "vel": w.vel, "events": w.events, "reward": nxt.reward,
+               "extras": extras}
+        if record_obs:
+            out["obs"] = state.obs
+        return (carry, nxt), out
+
+    (carry, final), trace = jax.lax.scan(body, (carry, worlds), None, length=steps)
+    metrics = _env.episode_metrics(config, final.pipeline_state)
+    return RolloutResult(final, carry, metrics, trace)
+
+
+def summarise(metrics: dict[str, jax.Array]) -> dict[str, float]:
+    """Scalar summary of per-drone episode metrics (B, N)."""
+    coll = jnp.asarray(metrics["collisions"])
+    return {
+        "worlds": int(coll.shape[0]),
+        "drones": int(coll.size),
+        "success_rate": float(jnp.mean(metrics["success"])),
+        "reached_goal_rate": float(jnp.mean(metrics["reached_goal"])),
+        "collision_rate": float(jnp.mean(coll > 0)),
+        "collisions_per_episode": float(jnp.mean(jnp.sum(coll, axis=-1))),
+        "total_collisions": int(jnp.sum(coll)),
+        "fraction_configs_with_collision": float(jnp.mean(jnp.sum(coll, -1) > 0)),
+        "floor_collisions": int(jnp.sum(metrics["floor_collisions"])),
+        "wall_collisions": int(jnp.sum(metrics["wall_collisions"])),
+        "mean_final_distance": float(jnp.mean(metrics["final_distance"])),
+        "nonfinite_actions": int(jnp.sum(metrics["nonfinite_actions"])),
+    }
