@@ -1,0 +1,181 @@
+"""The base policy: the deployable attention network of Huang et al. (2024), with named latents.
+
+    obs (40) ─┬─ self  obs[0:19]  ── Dense(10) tanh ─────────────────────────┐ e_self
+              ├─ neigh obs[19:31] ── Dense(10) tanh ─┐ single-head attention  │
+              └─ obst  obs[31:40] ── Dense(10) tanh ─┴ + residual, LayerNorm ─┤ e_neigh, e_obst
+                                                                              ▼
+          Z1 = [e_self (0:10), e_neigh (10:20), e_obst (20:30)] in R^30   <- site z1_all / z1_partial
+          Z2 = tanh(Dense(30)(Z1))                          in R^30      <- site z2_all
+          action mean = Dense(4)(Z2); a learned state-independent log-std for training.
+
+The split points `encode`, `mix`, `act` compose exactly to `__call__`; an editor replaces Z1
+(all of it, or only the neighbour-and-obstacle part 10:30) or Z2 between them. The critic is a
+separate network of the same shape with a scalar head.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+# Index layout of Z1 (and of the policy's observation slices).
+Z1_SELF = slice(0, 10)
+Z1_NEIGH = slice(10, 20)
+Z1_OBST = slice(20, 30)
+Z1_PARTIAL = slice(10, 30)  # the part `z1_partial` edits: neighbours and obstacles
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    self_dim: int = 19
+    neigh_dim: int = 12  # K = 2 neighbours x 6
+    obst_dim: int = 9
+    width: int = 10  # per encoder; Z1 = 3 * width
+    latent_dim: int = 30  # Z2
+    action_dim: int = 4
+    init_log_std: float = 0.0  # initial std 1.0, as the reference
+    # Action-mean bias at init: the hover command 2 / 1.9 - 1 (a start near hover, not a fall).
+    action_bias_init: float = 2.0 / 1.9 - 1.0
+    action_kernel_scale: float = 0.01  # small initial head: the policy starts near hover
+
+    @property
+    def obs_dim(self) -> int:
+        return self.self_dim + self.neigh_dim + self.obst_dim
+
+    @property
+    def z1_dim(self) -> int:
+        return 3 * self.width
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+class _Trunk(nn.Module):
+    """Encoders + attention + Z2 layer, shared in shape by actor and critic."""
+
+    cfg: PolicyConfig
+
+    def setup(self) -> None:
+        c = self.cfg
+        dense = lambda n, name: nn.Dense(n, kernel_init=nn.initializers.xavier_uniform(),
+                                         name=name)
+        self.self_enc = dense(c.width, "self_encoder")
+        self.neigh_enc = dense(c.width, "neighbour_encoder")
+        self.obst_enc = dense(c.width, "obstacle_encoder")
+        nobias = lambda name: nn.Dense(c.width, use_bias=False,
+                                       kernel_init=nn.initializers.xavier_uniform(), name=name)
+        self.wq, self.wk, self.wv, self.wo = (nobias(n) for n in ("query", "key", "value", "out"))
+        self.norm = nn.LayerNorm(epsilon=1e-6, name="attention_norm")
+        self.mix_layer = dense(c.latent_dim, "mix")
+
+    def encode(self, obs: jax.Array) -> jax.Array:
+        """(..., 40) -> Z1 (..., 30)."""
+        c = self.cfg
+        s = obs[..., : c.self_dim]
+        n = obs[..., c.self_dim : c.self_dim + c.neigh_dim]
+        o = obs[..., c.self_dim + c.neigh_dim : c.obs_dim]
+        e_self = jnp.tanh(self.self_enc(s))
+        tokens = jnp.stack([jnp.tanh(self.neigh_enc(n)), jnp.tanh(self.obst_enc(o))], axis=-2)
+        q, k, v = self.wq(tokens), self.wk(tokens), self.wv(tokens)
+        scores = jnp.einsum("...qd,...kd->...qk", q, k) / math.sqrt(c.width)
+        attended = self.wo(jnp.einsum("...qk,...kd->...qd", jax.nn.softmax(scores, -1), v))
+        tokens = self.norm(tokens + attended)
+        return jnp.concatenate([e_self, tokens[..., 0, :], tokens[..., 1, :]], axis=-1)
+
+    def mix(self, z1: jax.Array) -> jax.Array:
+        """Z1 (..., 30) -> Z2 (..., 30)."""
+        return jnp.tanh(self.mix_layer(z1))
+
+
+class Actor(nn.Module):
+    """Gaussian actor. `__call__` returns the action mean; `log_std` is a separate parameter."""
+
+    cfg: PolicyConfig = PolicyConfig()
+
+    def setup(self) -> None:
+        c = self.cfg
+        self.trunk = _Trunk(c)
+        self.head = nn.Dense(
+            c.action_dim,
+            kernel_init=nn.initializers.variance_scaling(c.action_kernel_scale**2, "fan_avg",
+                                                         "uniform"),
+            bias_init=nn.initializers.constant(c.action_bias_init),
+            name="action_head",
+        )
+        self.log_std = self.param(
+            "log_std", nn.initializers.constant(c.init_log_std), (c.action_dim,)
+        )
+
+    def encode(self, obs: jax.Array) -> jax.Array:
+        return self.trunk.encode(obs)
+
+    def mix(self, z1: jax.Array) -> jax.Array:
+        return self.trunk.mix(z1)
+
+    def act(self, z2: jax.Array) -> jax.Array:
+        """Z2 (..., 30) -> action mean (..., 4). The deployed action (clipped by the env)."""
+        return self.head(z2)
+
+    def forward(self, obs: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """obs -> (action mean, Z1, Z2)."""
+        z1 = self.encode(obs)
+        z2 = self.mix(z1)
+        return self.act(z2), z1, z2
+
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return self.act(self.mix(self.encode(obs)))
+
+    def std(self) -> jax.Array:
+        return jnp.exp(self.log_std)
+
+
+class Critic(nn.Module):
+    cfg: PolicyConfig = PolicyConfig()
+
+    def setup(self) -> None:
+        self.trunk = _Trunk(self.cfg)
+        self.head = nn.Dense(1, kernel_init=nn.initializers.xavier_uniform(), name="value_head")
+
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        """(..., 40) -> value (...)."""
+        return self.head(self.trunk.mix(self.trunk.encode(obs)))[..., 0]
+
+
+def init_policy(key: jax.Array, cfg: PolicyConfig = PolicyConfig()) -> dict:
+    """{'actor': ..., 'critic': ...} Flax parameter trees."""
+    ka, kc = jax.random.split(key)
+    dummy = jnp.zeros((1, cfg.obs_dim), jnp.float32)
+    return {
+        "actor": Actor(cfg).init(ka, dummy)["params"],
+        "critic": Critic(cfg).init(kc, dummy)["params"],
+    }
+
+
+def param_count(tree) -> int:
+    return int(sum(x.size for x in jax.tree_util.tree_leaves(tree)))
+
+
+# Functional split points over an actor parameter tree (what editors and exporters call).
+def encode(actor_params, obs, cfg: PolicyConfig = PolicyConfig()) -> jax.Array:
+    return Actor(cfg).apply({"params": actor_params}, obs, method=Actor.encode)
+
+
+def mix(actor_params, z1, cfg: PolicyConfig = PolicyConfig()) -> jax.Array:
+    return Actor(cfg).apply({"params": actor_params}, z1, method=Actor.mix)
+
+
+def act(actor_params, z2, cfg: PolicyConfig = PolicyConfig()) -> jax.Array:
+    return Actor(cfg).apply({"params": actor_params}, z2, method=Actor.act)
+
+
+def forward(actor_params, obs, cfg: PolicyConfig = PolicyConfig()):
+    """obs -> (action mean, Z1, Z2)."""
+    return Actor(cfg).apply({"params": actor_params}, obs, method=Actor.forward)
+
+
+def value(critic_params, obs, cfg: PolicyConfig = PolicyConfig()) -> jax.Array:
+    return Critic(cfg).apply({"params": critic_params}, obs)
