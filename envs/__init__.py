@@ -7,7 +7,7 @@ from envs.config import SCENARIOS, ConfigError, EnvConfig, VehicleParams
 from envs.controller import ControllerGains, controller_act_fn, geometric_controller
 from envs.env import QuadSwarmEnv, episode_metrics, reset, step
 from envs.observation import OBS_LAYOUT, observe
-from envs.rollout import RolloutResult, make_worlds, rollout, summarise
+from envs.runner import RolloutResult, make_worlds, rollout, summarise
 from envs.state import COLLISION_KINDS, State, WorldState
 from envs.world import make_world
 

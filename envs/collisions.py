@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.config import EnvConfig
-from envs.dynamics import norm
+from envs.ops import any_last, dot3, norm2, norm3, sum_axis, sum_last
 from envs.sdf import nearest_axis_sq
 from envs.state import FLOOR, OBSTACLE, WALL
 from envs.world import yaw_rotation
@@ -36,7 +36,8 @@ N_UNIFORMS = 16  # uniforms drawn per drone per step for the responses
 
 
 def _unit(v: jax.Array, eps: float = 1e-9) -> jax.Array:
-    return v / jnp.maximum(norm(v, keepdims=True), eps)
+    n = norm3(v, keepdims=True) if v.shape[-1] == 3 else norm2(v, keepdims=True)
+    return v / jnp.maximum(n, eps)
 
 
 def _kick(u3: jax.Array, u1: jax.Array, lo: float, hi: float) -> jax.Array:
@@ -48,7 +49,7 @@ def _kick(u3: jax.Array, u1: jax.Array, lo: float, hi: float) -> jax.Array:
 def pair_distances(pos: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(N, 3) -> rel (N, N, 3) with rel[i, j] = p_j - p_i, dist (N, N) with inf on the diagonal."""
     rel = pos[None, :, :] - pos[:, None, :]
-    dist = norm(rel)
+    dist = norm3(rel)
     n = pos.shape[0]
     return rel, jnp.where(jnp.eye(n, dtype=bool), jnp.inf, dist)
 
@@ -57,22 +58,20 @@ def detect(config: EnvConfig, pos: jax.Array, obstacles: jax.Array):
     """Contacts by kind (N, 4) bool, plus the geometry the responses reuse."""
     arm = config.vehicle.arm
     rel, dist = pair_distances(pos)
-    drone = jnp.any(dist <= 2.0 * arm, axis=-1)
-    d2, idx = nearest_axis_sq(pos[:, :2], obstacles)
+    drone = any_last(dist <= 2.0 * arm)
+    d2, axis = nearest_axis_sq(pos[:, :2], obstacles)
     obst = jnp.sqrt(d2) <= config.obstacle_radius + arm
     floor = pos[:, 2] <= arm
-    half = jnp.asarray(config.room_size[:2], jnp.float32) / 2.0
-    wall = (
-        jnp.any(jnp.abs(pos[:, :2]) > half, axis=-1) | (pos[:, 2] > config.room_size[2])
-    )
+    hx, hy = config.room_size[0] / 2.0, config.room_size[1] / 2.0
+    wall = (jnp.abs(pos[:, 0]) > hx) | (jnp.abs(pos[:, 1]) > hy) | (pos[:, 2] > config.room_size[2])
     contact = jnp.stack([drone, obst, floor, wall], axis=-1)
-    return contact, (rel, dist, idx)
+    return contact, (rel, dist, axis)
 
 
 def proximity_penalty(config: EnvConfig, dist: jax.Array) -> jax.Array:
     """(N,) sum over neighbours closer than 4 arm of (1 - d / (4 arm)), before scaling."""
     zone = 4.0 * config.vehicle.arm
-    return jnp.sum(jnp.where(dist < zone, 1.0 - dist / zone, 0.0), axis=-1)
+    return sum_last(jnp.where(dist < zone, 1.0 - dist / zone, 0.0))
 
 
 def resolve(config: EnvConfig, pos, vel, rot, omega, obstacles, prev_contact, u):
@@ -82,26 +81,24 @@ def resolve(config: EnvConfig, pos, vel, rot, omega, obstacles, prev_contact, u)
     contact/events (N, 4) bool and dist (N, N) the pair distances used for the reward.
     """
     arm = config.vehicle.arm
-    contact, (rel, dist, idx) = detect(config, pos, obstacles)
+    contact, (rel, dist, c) = detect(config, pos, obstacles)
     events = contact & ~prev_contact
 
     # --- drone-drone: elastic exchange of the normal velocity for touching, closing pairs.
     n_ij = rel / jnp.maximum(dist, 1e-9)[..., None]  # unit p_j - p_i (diagonal: 0)
     rel_v = vel[None, :, :] - vel[:, None, :]  # v_j - v_i
-    closing = jnp.sum(rel_v * n_ij, -1)  # < 0 when approaching
+    closing = dot3(rel_v, n_ij)  # < 0 when approaching
     hit = (dist <= 2.0 * arm) & (closing < 0.0)
-    dv = jnp.sum(jnp.where(hit[..., None], closing[..., None] * n_ij, 0.0), axis=1)
-    hit_i = jnp.any(hit, axis=-1)
+    dv = sum_axis(jnp.where(hit[..., None], closing[..., None] * n_ij, 0.0), axis=1)
+    hit_i = any_last(hit)
     v_dd = (vel + dv + 0.1 * (2.0 * u[:, 0:3] - 1.0)) * (0.2 + 0.6 * u[:, 3:4])
     w_dd = omega + _kick(u[:, 4:7], u[:, 7], 10.0 * jnp.pi, 20.0 * jnp.pi)
     vel = jnp.where(hit_i[:, None], v_dd, vel)
     omega = jnp.where(hit_i[:, None], w_dd, omega)
 
     # --- obstacle: reflect the horizontal velocity about the column normal.
-    c = obstacles[idx]  # (N, 2) nearest axis
-    out = pos[:, :2] - c
-    n_out = _unit(out)
-    vn = jnp.sum(vel[:, :2] * n_out, -1)
+    n_out = _unit(pos[:, :2] - c)  # c: (N, 2) nearest axis
+    vn = vel[:, 0] * n_out[:, 0] + vel[:, 1] * n_out[:, 1]
     hit_o = contact[:, OBSTACLE] & (vn < 0.0)
     v_xy = vel[:, :2] - 2.0 * vn[:, None] * n_out
     v_o = jnp.concatenate([v_xy, vel[:, 2:]], -1) * (0.2 + 0.6 * u[:, 8:9])
@@ -120,7 +117,7 @@ def resolve(config: EnvConfig, pos, vel, rot, omega, obstacles, prev_contact, u)
     inward = inward.at[:, 2].set(jnp.where(pos[:, 2] > hi[2], -1.0, 0.0))  # floor: below
     tilt = jnp.stack([u[:, 10] - 0.5, u[:, 11] - 0.5, -0.5 - 0.5 * u[:, 12]], -1)
     direction = _unit(inward + tilt)
-    speed = jnp.clip((0.2 + 0.6 * u[:, 13]) * norm(vel), 0.1, 6.0)
+    speed = jnp.clip((0.2 + 0.6 * u[:, 13]) * norm3(vel), 0.1, 6.0)
     hit_w = contact[:, WALL]
     vel = jnp.where(hit_w[:, None], direction * speed[:, None], vel)
     omega = jnp.where(hit_w[:, None], omega + _kick(u[:, 4:7], u[:, 14], 0.5 * jnp.pi, jnp.pi),
@@ -135,7 +132,7 @@ def resolve(config: EnvConfig, pos, vel, rot, omega, obstacles, prev_contact, u)
     vel = jnp.where(land[:, None], 0.0, vel)
     omega = jnp.where(land[:, None], 0.0, omega)
     v_h = vel[:, :2]
-    speed_h = norm(v_h)
+    speed_h = norm2(v_h)
     slow = jnp.maximum(speed_h - config.floor_friction * config.vehicle.gravity * config.policy_dt,
                        0.0)
     v_h = v_h * (slow / jnp.maximum(speed_h, 1e-9))[:, None]

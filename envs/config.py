@@ -141,7 +141,7 @@ class EnvConfig:
         if len(self.room_size) != 3 or min(self.room_size) <= 0:
             fail("room_size", f"must be three positive lengths, got {self.room_size!r}")
         if self.obstacle_area > min(self.room_size[0], self.room_size[1]):
-            fail("obstacle_area", f"{self.obstacle_area} m does not fit in the room {self.room_size}")
+            fail("obstacle_area", f"{self.obstacle_area} m does not fit in {self.room_size}")
         if self.grid_side < 1 or abs(self.grid_side * self.cell_size - self.obstacle_area) > 1e-6:
             fail("obstacle_area", "must be a positive multiple of cell_size")
         free = self.n_cells - self.n_obstacles

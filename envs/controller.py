@@ -17,8 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.config import EnvConfig
-from envs.dynamics import cross, matmul3, norm
+from envs.dynamics import mixer_matrix
 from envs.observation import OBS_LAYOUT
+from envs.ops import cross, dot3, matmul3, norm2, norm3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,18 +45,18 @@ def geometric_controller(
 
     acc = -gains.kp * e_p - gains.kd * vel
     lat = acc[..., :2]
-    lat_n = norm(lat, keepdims=True)
+    lat_n = norm2(lat, keepdims=True)
     lat = lat * jnp.minimum(1.0, gains.max_lateral_acc / jnp.maximum(lat_n, 1e-9))
     az = jnp.clip(acc[..., 2], -0.7 * g, gains.max_climb_acc) + g
     a_des = jnp.concatenate([lat, az[..., None]], -1)
 
     b3 = rot[..., :, 2]
-    thrust = v.mass * jnp.sum(a_des * b3, -1)
-    b3_des = a_des / norm(a_des, keepdims=True)
+    thrust = v.mass * dot3(a_des, b3)
+    b3_des = a_des / norm3(a_des, keepdims=True)
     # Heading: keep the current yaw (no yaw tracking; the rate loop damps yaw rate).
     b1_c = rot[..., :, 0]
     b2_des = cross(b3_des, b1_c)
-    b2_des = b2_des / jnp.maximum(norm(b2_des, keepdims=True), 1e-9)
+    b2_des = b2_des / jnp.maximum(norm3(b2_des, keepdims=True), 1e-9)
     b1_des = cross(b2_des, b3_des)
     r_des = jnp.stack([b1_des, b2_des, b3_des], -1)
 
@@ -68,11 +69,9 @@ def geometric_controller(
         omega, inertia * omega
     )
 
-    from envs.dynamics import mixer_matrix  # local: keeps the import list short above
-
-    mix_inv = jnp.asarray(np.linalg.inv(mixer_matrix(v)), jnp.float32)
-    wrench = jnp.concatenate([thrust[..., None], torque], -1)
-    f = jnp.sum(mix_inv * wrench[..., None, :], -1)
+    mix_inv = np.linalg.inv(mixer_matrix(v)).astype(np.float32)
+    wrench = [thrust, torque[..., 0], torque[..., 1], torque[..., 2]]
+    f = jnp.stack([sum(float(mix_inv[i, r]) * wrench[r] for r in range(4)) for i in range(4)], -1)
     cmd = jnp.clip(f / v.max_thrust, 0.0, 1.0)
     return 2.0 * cmd - 1.0
 

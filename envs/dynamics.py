@@ -1,7 +1,7 @@
 """Crazyflie rigid-body dynamics, one 200 Hz physics sub-step.
 
-Small matrix products are written as broadcast-multiply-sum rather than `@`: on XLA:CPU a batch
-of 3x3 `dot`s becomes many tiny library calls, while elementwise code fuses into one loop.
+Small-vector algebra goes through `envs.ops` (unrolled, fusible) rather than `@` or `jnp.sum`:
+see that module for why.
 """
 
 from __future__ import annotations
@@ -11,27 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.config import EnvConfig, VehicleParams
-
-
-def matmul3(a: jax.Array, b: jax.Array) -> jax.Array:
-    """(..., 3, 3) x (..., 3, 3) without a dot."""
-    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
-
-
-def matvec3(a: jax.Array, v: jax.Array) -> jax.Array:
-    """(..., 3, 3) x (..., 3) without a dot."""
-    return jnp.sum(a * v[..., None, :], axis=-1)
-
-
-def cross(a: jax.Array, b: jax.Array) -> jax.Array:
-    return jnp.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
+from envs.ops import cross, dot3, matmul3, norm3  # noqa: F401  (re-exported)
 
 
 def skew(v: jax.Array) -> jax.Array:
@@ -42,30 +22,26 @@ def skew(v: jax.Array) -> jax.Array:
     )
 
 
-def norm(v: jax.Array, axis: int = -1, keepdims: bool = False) -> jax.Array:
-    return jnp.sqrt(jnp.sum(v * v, axis=axis, keepdims=keepdims))
-
-
 def exp_so3(phi: jax.Array) -> jax.Array:
     """Rodrigues' formula: (..., 3) rotation vector -> (..., 3, 3) rotation matrix."""
-    theta2 = jnp.sum(phi * phi, axis=-1)
-    small = theta2 < 1e-12
-    theta = jnp.sqrt(jnp.where(small, 1.0, theta2))
-    # Taylor series below 1e-6 rad; safe denominators keep gradients and NaNs away.
-    a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(theta) / theta)
-    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(theta)) / jnp.where(small, 1.0, theta2))
-    k = skew(phi)
+    theta2 = dot3(phi, phi)
+    theta = jnp.sqrt(theta2)
+    # sin(t)/t and (1 - cos t)/t^2 = 0.5 sinc(t/2)^2, both free of cancellation near t = 0.
+    a = jnp.sinc(theta / jnp.pi)
+    b = 0.5 * jnp.sinc(theta / (2.0 * jnp.pi)) ** 2
     eye = jnp.eye(3, dtype=phi.dtype)
-    return eye + a[..., None, None] * k + b[..., None, None] * matmul3(k, k)
+    # skew(phi)^2 = phi phi^T - |phi|^2 I: no matrix product needed.
+    k2 = phi[..., :, None] * phi[..., None, :] - theta2[..., None, None] * eye
+    return eye + a[..., None, None] * skew(phi) + b[..., None, None] * k2
 
 
 def orthonormalise(rot: jax.Array) -> jax.Array:
     """Gram-Schmidt on the columns (body axes in the world frame), z axis kept first."""
     z = rot[..., :, 2]
-    z = z / norm(z, keepdims=True)
+    z = z / norm3(z, keepdims=True)
     x = rot[..., :, 0]
-    x = x - jnp.sum(x * z, -1, keepdims=True) * z
-    x = x / norm(x, keepdims=True)
+    x = x - dot3(x, z)[..., None] * z
+    x = x / norm3(x, keepdims=True)
     y = cross(z, x)
     return jnp.stack([x, y, z], axis=-1)
 
@@ -90,8 +66,10 @@ def physics_substep(config: EnvConfig, pos, vel, rot, omega, motor, cmd, thrust_
     alpha = 4.0 * dt / v.motor_tau
     motor = motor + alpha * (jnp.sqrt(cmd) - motor)
     f = rotor_thrusts(config, motor, thrust_noise)
-    wrench = jnp.sum(f[..., None, :] * jnp.asarray(mixer_matrix(v), jnp.float32), axis=-1)
-    thrust, torque = wrench[..., 0], wrench[..., 1:]
+    mix = mixer_matrix(v).astype(np.float32)
+    # Unrolled over the 4 rotors, constants folded in (see envs.ops).
+    wrench = [sum(float(mix[r, i]) * f[..., i] for i in range(4)) for r in range(4)]
+    thrust, torque = wrench[0], jnp.stack(wrench[1:], -1)
 
     inertia = jnp.asarray(v.inertia, jnp.float32)
     omega_dot = (torque - cross(omega, inertia * omega)) / inertia

@@ -18,8 +18,8 @@ import jax.numpy as jnp
 from envs.collisions import N_UNIFORMS, resolve
 from envs.config import ConfigError, EnvConfig
 from envs.dynamics import orthonormalise, physics_substep
-from envs.dynamics import norm as _norm
 from envs.observation import observe
+from envs.ops import all_last, norm3, sum_last
 from envs.reward import reward as _reward
 from envs.state import COLLISION_KINDS, DRONE, OBSTACLE, State, WorldState
 from envs.world import make_world
@@ -54,7 +54,7 @@ def sanitise_actions(config: EnvConfig, action: jax.Array) -> tuple[jax.Array, j
             f"action: expected shape {expected} (n_drones, 4 rotors), got {tuple(action.shape)}"
         )
     action = jnp.asarray(action, jnp.float32)
-    bad = ~jnp.all(jnp.isfinite(action), axis=-1)
+    bad = ~all_last(jnp.isfinite(action))
     action = jnp.nan_to_num(action, nan=0.0, posinf=1.0, neginf=-1.0)
     return jnp.clip(action, -1.0, 1.0), bad
 
@@ -63,10 +63,10 @@ def _step_metrics(config: EnvConfig, events, step, bad_now) -> dict[str, jax.Arr
     """Per-world scalar metrics of the last step (Brax sums these over an episode)."""
     counted = (step > config.grace_steps).astype(jnp.int32)  # step already incremented
     out = {
-        f"{kind}_collisions": counted * jnp.sum(events[:, i]).astype(jnp.int32)
+        f"{kind}_collisions": counted * sum_last(events[:, i].astype(jnp.int32))
         for i, kind in enumerate(COLLISION_KINDS)
     }
-    out["nonfinite_actions"] = jnp.sum(bad_now.astype(jnp.int32))
+    out["nonfinite_actions"] = sum_last(bad_now.astype(jnp.int32))
     return out
 
 
@@ -131,7 +131,7 @@ def episode_metrics(config: EnvConfig, world: WorldState) -> dict[str, jax.Array
     are reported beside it. `reached_goal`: within the scenario's goal radius at the end;
     `success`: reached and no `collisions`.
     """
-    dist = _norm(world.pos - world.goal)
+    dist = norm3(world.pos - world.goal)
     out = {f"{k}_collisions": world.collisions[..., i] for i, k in enumerate(COLLISION_KINDS)}
     collisions = world.collisions[..., DRONE] + world.collisions[..., OBSTACLE]
     reached = dist <= world.goal_radius[..., None]

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 
 from envs.collisions import pair_distances
 from envs.config import EnvConfig
+from envs.ops import dot3
 from envs.sdf import sdf_observation
 
 
@@ -48,33 +49,56 @@ def obs_layout(config: EnvConfig) -> dict[str, slice]:
 OBS_LAYOUT = obs_layout(EnvConfig())
 
 
+def _ranking(pos: jax.Array, vel: jax.Array):
+    """Pairwise rank scores (N, N) (inf on the diagonal), rel_p and rel_v (N, N, 3)."""
+    rel, dist = pair_distances(pos)
+    rel_v = vel[None, :, :] - vel[:, None, :]
+    finite = jnp.where(jnp.isinf(dist), 1.0, dist)
+    closing = dot3(rel, rel_v) / jnp.maximum(finite, 1e-9)
+    score = jnp.where(jnp.isinf(dist), jnp.inf, dist + closing)
+    return score, rel, rel_v
+
+
+def _top_k(score: jax.Array, values: jax.Array, k: int):
+    """Insertion of each column j into k sorted slots, unrolled (see envs.ops).
+
+    score (N, N), values (N, N, V) -> (slot scores (N, k), slot indices (N, k), slot values
+    (N, k, V)). Strict comparisons keep the lower index first on ties; empty slots hold inf/-1.
+    """
+    n = score.shape[-1]
+    s_slot = [jnp.full(score.shape[:-1], jnp.inf, score.dtype) for _ in range(k)]
+    i_slot = [jnp.full(score.shape[:-1], -1, jnp.int32) for _ in range(k)]
+    v_slot = [jnp.zeros(values.shape[:-2] + values.shape[-1:], values.dtype) for _ in range(k)]
+    for j in range(n):
+        cs, ci, cv = score[..., j], jnp.full(score.shape[:-1], j, jnp.int32), values[..., j, :]
+        for q in range(k):
+            better = cs < s_slot[q]
+            s_slot[q], cs = jnp.where(better, cs, s_slot[q]), jnp.where(better, s_slot[q], cs)
+            i_slot[q], ci = jnp.where(better, ci, i_slot[q]), jnp.where(better, i_slot[q], ci)
+            b = better[..., None]
+            v_slot[q], cv = jnp.where(b, cv, v_slot[q]), jnp.where(b, v_slot[q], cv)
+    if k == 0:
+        empty = score.shape[:-1] + (0,)
+        return jnp.zeros(empty), jnp.zeros(empty, jnp.int32), jnp.zeros(empty + values.shape[-1:])
+    return jnp.stack(s_slot, -1), jnp.stack(i_slot, -1), jnp.stack(v_slot, -2)
+
+
 def rank_neighbours(pos: jax.Array, vel: jax.Array, k: int) -> jax.Array:
     """(N, 3), (N, 3) -> (N, k) indices of the k best-ranked other drones. With fewer than k
     others the surplus slots hold -1."""
-    n = pos.shape[0]
-    rel, dist = pair_distances(pos)
-    rel_v = vel[None, :, :] - vel[:, None, :]
-    unit = rel / jnp.maximum(jnp.where(jnp.isinf(dist), 1.0, dist), 1e-9)[..., None]
-    score = jnp.where(jnp.isinf(dist), jnp.inf, dist + jnp.sum(unit * rel_v, -1))
-    picks = []
-    for _ in range(k):  # k is small and static: repeated argmin beats a sort here
-        j = jnp.argmin(score, axis=-1)
-        valid = jnp.isfinite(jnp.take_along_axis(score, j[:, None], -1)[:, 0])
-        picks.append(jnp.where(valid, j, -1))
-        score = jnp.where(jnp.arange(n)[None, :] == j[:, None], jnp.inf, score)
-    return jnp.stack(picks, -1) if picks else jnp.zeros((n, 0), jnp.int32)
+    score, rel, rel_v = _ranking(pos, vel)
+    _, idx, _ = _top_k(score, jnp.concatenate([rel, rel_v], -1), k)
+    return idx
 
 
 def neighbour_observation(config: EnvConfig, pos: jax.Array, vel: jax.Array) -> jax.Array:
     """(N, 6 K) clipped relative positions and velocities of the ranked neighbours."""
     k = config.n_neighbours
-    idx = rank_neighbours(pos, vel, k)
-    safe = jnp.maximum(idx, 0)
-    rel_p = pos[safe] - pos[:, None, :]
-    rel_v = vel[safe] - vel[:, None, :]
+    score, rel, rel_v = _ranking(pos, vel)
+    _, idx, vals = _top_k(score, jnp.concatenate([rel, rel_v], -1), k)
     missing = (idx < 0)[..., None]
-    rel_p = jnp.where(missing, config.neighbour_pos_clip, rel_p)
-    rel_v = jnp.where(missing, 0.0, rel_v)
+    rel_p = jnp.where(missing, config.neighbour_pos_clip, vals[..., :3])
+    rel_v = jnp.where(missing, 0.0, vals[..., 3:])
     rel_p = jnp.clip(rel_p, -config.neighbour_pos_clip, config.neighbour_pos_clip)
     rel_v = jnp.clip(rel_v, -config.neighbour_vel_clip, config.neighbour_vel_clip)
     return jnp.concatenate([rel_p, rel_v], -1).reshape(pos.shape[0], 6 * k)

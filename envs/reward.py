@@ -14,7 +14,7 @@ import jax.numpy as jnp
 
 from envs.collisions import proximity_penalty
 from envs.config import EnvConfig
-from envs.dynamics import norm
+from envs.ops import norm3, sum_last
 from envs.state import DRONE, FLOOR, OBSTACLE
 
 
@@ -31,11 +31,11 @@ def reward(
     penalty_scale: jax.Array,
 ) -> jax.Array:
     shaping = (
-        norm(pos - goal)
-        + 0.05 * norm(action)
+        norm3(pos - goal)
+        + 0.05 * jnp.sqrt(sum_last(action * action))
         + contact[:, FLOOR].astype(jnp.float32)
         - rot[:, 2, 2]
-        + 0.1 * norm(omega)
+        + 0.1 * norm3(omega)
     )
     collisions = events[:, DRONE].astype(jnp.float32) + events[:, OBSTACLE].astype(jnp.float32)
     penalty = config.collision_penalty * collisions + config.proximity_penalty * proximity_penalty(

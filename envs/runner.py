@@ -12,7 +12,8 @@ per-step outputs (latents, edit flags ...), stacked over time only when `record=
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp

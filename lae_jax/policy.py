@@ -4,7 +4,7 @@
               ├─ neigh obs[19:31] ── Dense(10) tanh ─┐ single-head attention  │
               └─ obst  obs[31:40] ── Dense(10) tanh ─┴ + residual, LayerNorm ─┤ e_neigh, e_obst
                                                                               ▼
-          Z1 = [e_self (0:10), e_neigh (10:20), e_obst (20:30)] in R^30   <- site z1_all / z1_partial
+      Z1 = [e_self (0:10), e_neigh (10:20), e_obst (20:30)] in R^30  <- z1_all / z1_partial
           Z2 = tanh(Dense(30)(Z1))                          in R^30      <- site z2_all
           action mean = Dense(4)(Z2); a learned state-independent log-std for training.
 

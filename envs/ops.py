@@ -1,0 +1,98 @@
+"""Small-axis array ops written for XLA:CPU speed.
+
+XLA:CPU lowers a reduction over a short minor axis (3 coordinates, 4 rotors, 8 drones, 12
+columns) to a poorly vectorised loop: on the 2-core reference machine a batched 3x3 product via
+`jnp.sum` ran 14x slower, and the SDF via `jnp.min` 38x slower, than the same arithmetic written
+as a static, unrolled chain of elementwise ops over slices, which fuses into one vectorised loop
+over the batch. Everything on the simulator's hot path reduces through these helpers.
+"""
+
+from __future__ import annotations
+
+import operator
+from functools import reduce
+
+import jax
+import jax.numpy as jnp
+
+
+def _slices(x: jax.Array, axis: int = -1) -> list[jax.Array]:
+    axis = axis % x.ndim
+    return [jax.lax.index_in_dim(x, i, axis, keepdims=False) for i in range(x.shape[axis])]
+
+
+def sum_last(x: jax.Array) -> jax.Array:
+    """Sum over the last axis, unrolled."""
+    return sum_axis(x, -1)
+
+
+def sum_axis(x: jax.Array, axis: int) -> jax.Array:
+    """Sum over `axis`, unrolled."""
+    if x.shape[axis] == 0:
+        return jnp.zeros(tuple(d for i, d in enumerate(x.shape) if i != axis % x.ndim), x.dtype)
+    return reduce(operator.add, _slices(x, axis))
+
+
+def min_last(x: jax.Array) -> jax.Array:
+    return reduce(jnp.minimum, _slices(x))
+
+
+def any_last(x: jax.Array) -> jax.Array:
+    if x.shape[-1] == 0:
+        return jnp.zeros(x.shape[:-1], bool)
+    return reduce(operator.or_, _slices(x))
+
+
+def all_last(x: jax.Array) -> jax.Array:
+    return reduce(operator.and_, _slices(x))
+
+
+def argmin_last(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(min, first index of the min) over the last axis, unrolled."""
+    best = x[..., 0]
+    idx = jnp.zeros(best.shape, jnp.int32)
+    for i in range(1, x.shape[-1]):
+        better = x[..., i] < best
+        best = jnp.where(better, x[..., i], best)
+        idx = jnp.where(better, i, idx)
+    return best, idx
+
+
+def dot3(a: jax.Array, b: jax.Array) -> jax.Array:
+    """(..., 3) . (..., 3) -> (...)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def norm3(v: jax.Array, keepdims: bool = False) -> jax.Array:
+    n = jnp.sqrt(dot3(v, v))
+    return n[..., None] if keepdims else n
+
+
+def norm2(v: jax.Array, keepdims: bool = False) -> jax.Array:
+    n = jnp.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
+    return n[..., None] if keepdims else n
+
+
+def matmul3(a: jax.Array, b: jax.Array) -> jax.Array:
+    """(..., 3, 3) x (..., 3, 3), as three broadcast products (no dot, no reduce)."""
+    return (
+        a[..., :, 0:1] * b[..., 0:1, :]
+        + a[..., :, 1:2] * b[..., 1:2, :]
+        + a[..., :, 2:3] * b[..., 2:3, :]
+    )
+
+
+def matvec3(a: jax.Array, v: jax.Array) -> jax.Array:
+    """(..., 3, 3) x (..., 3) -> (..., 3)."""
+    return a[..., :, 0] * v[..., 0:1] + a[..., :, 1] * v[..., 1:2] + a[..., :, 2] * v[..., 2:3]
+
+
+def cross(a: jax.Array, b: jax.Array) -> jax.Array:
+    return jnp.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
