@@ -1,0 +1,150 @@
+"""The editing step: Algorithm 1 of the paper, per drone, jittable (gating is `jnp.where`).
+
+Reading of the paper, fixed here and mirrored exactly by `c_runtime/`:
+
+* History length. Sec. IV-C writes the history as [Z_{t-n}, ..., Z_t] (n + 1 items) but calls n
+  "the buffer length", and Algorithm 1 edits once "buffer length is n". We follow Algorithm 1:
+  the buffer holds the last n flagged latents, Z_t included, [Z_{t-n+1}, ..., Z_t] (oldest
+  first), and the LCWM reads exactly those n items. With the default n = 3, the first two
+  consecutive unsafe steps pass Z_t through and the third is the first one edited.
+* Buffer contents. The buffer stores the latent the policy produced (what the classifier saw),
+  never the edited one: Algorithm 1 appends Z_t before the edit.
+* Sliding window. While the classifier keeps flagging, each new Z_t is appended and the oldest
+  dropped (count stays n), so every further unsafe step is edited from the last n latents.
+  The first safe step empties the buffer (count 0, contents zeroed).
+* Sites. `z1_all`: classifier and LCWM see all of Z1 (d = 30). `z2_all`: the same on Z2.
+  `z1_partial`: the classifier sees all of Z1 (30; it needs the self part to judge the
+  situation, and this keeps the paper's ~2k classifier), the buffer and the LCWM hold only the
+  neighbour-and-obstacle part Z1[10:30] (d = 20), and the self part Z1[0:10] is never touched.
+* Decision. Unsafe iff logit > log(t / (1 - t)) (the classifier's `logit_threshold`),
+  i.e. sigmoid(logit) > t.
+
+Parameters are {'classifier': classifier variables, 'lcwm': LCWM params}. The state is an
+`EditorState` with arrays shaped by the caller's batch (e.g. (B, N) worlds x drones).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from lae_jax import classifier as clf
+from lae_jax import lcwm
+from lae_jax import policy as pol
+
+SITES = ("z1_all", "z1_partial", "z2_all")
+
+
+@dataclasses.dataclass(frozen=True)
+class EditorConfig:
+    site: str = "z1_partial"
+    history_n: int = 3
+    threshold: float = 0.5
+    enabled: bool = True  # False: the base policy alone (nothing classified, nothing edited)
+
+    def __post_init__(self) -> None:
+        if self.site not in SITES:
+            raise ValueError(f"EditorConfig.site: must be one of {SITES}, got {self.site!r}")
+        if self.history_n < 1:
+            raise ValueError(f"EditorConfig.history_n: must be >= 1, got {self.history_n}")
+
+    @property
+    def edit_slice(self) -> slice:
+        """Which part of the site latent the buffer holds and the LCWM rewrites."""
+        return pol.Z1_PARTIAL if self.site == "z1_partial" else slice(0, 30)
+
+    @property
+    def edit_dim(self) -> int:
+        s = self.edit_slice
+        return s.stop - s.start
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+class EditorState(NamedTuple):
+    buffer: jax.Array  # (..., history_n, edit_dim) float32, oldest first, zeros when empty
+    count: jax.Array  # (...,) int32 in [0, history_n]: how many flagged latents it holds
+
+
+def init_state(batch_shape: tuple[int, ...], cfg: EditorConfig = EditorConfig()) -> EditorState:
+    """An empty buffer per drone: batch_shape is e.g. (B, N) or () for one drone."""
+    shape = tuple(batch_shape)
+    return EditorState(jnp.zeros(shape + (cfg.history_n, cfg.edit_dim), jnp.float32),
+                       jnp.zeros(shape, jnp.int32))
+
+
+def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = EditorConfig()
+         ) -> tuple[EditorState, jax.Array, jax.Array, jax.Array]:
+    """One step of Algorithm 1 on the site latent z (..., 30).
+
+    Returns (state, z_edited (..., 30), flagged (...) bool, edited (...) bool). `edited`
+    implies `flagged`; z_edited equals z wherever `edited` is False.
+    """
+    if not cfg.enabled:
+        none = jnp.zeros(z.shape[:-1], bool)
+        return state, z, none, none
+    sl = cfg.edit_slice
+    flagged = clf.is_unsafe(params["classifier"], z, cfg.threshold)
+    part = z[..., sl]
+    appended = jnp.concatenate([state.buffer[..., 1:, :], part[..., None, :]], axis=-2)
+    buffer = jnp.where(flagged[..., None, None], appended, 0.0)
+    count = jnp.where(flagged, jnp.minimum(state.count + 1, cfg.history_n), 0).astype(jnp.int32)
+    edited = flagged & (count >= cfg.history_n)
+    pred = lcwm.predict(params["lcwm"], buffer)  # computed for all, kept where edited
+    new_part = jnp.where(edited[..., None], pred, part)
+    z_edited = z.at[..., sl].set(new_part)
+    return EditorState(buffer, count), z_edited, flagged, edited
+
+
+# ---- the policy with the editor in the loop -------------------------------------------------
+def lae_forward(policy_params, editor_params: dict, state: EditorState, obs: jax.Array,
+                cfg: EditorConfig = EditorConfig()):
+    """obs (..., 40) -> (state, actions (..., 4), extras). Extras: z1 (the encoder's Z1, never
+    edited), z2 (the mix layer's output, from the possibly edited Z1; before a z2 edit),
+    z_edited (the site latent forwarded), flagged, edited."""
+    z1 = pol.encode(policy_params, obs)
+    if cfg.site == "z2_all":
+        z2 = pol.mix(policy_params, z1)
+        state, z_site, flagged, edited = step(editor_params, state, z2, cfg)
+        actions = pol.act(policy_params, z_site)
+    else:
+        state, z_site, flagged, edited = step(editor_params, state, z1, cfg)
+        z2 = pol.mix(policy_params, z_site)
+        actions = pol.act(policy_params, z2)
+    extras = {"z1": z1, "z2": z2, "z_edited": z_site, "flagged": flagged, "edited": edited}
+    return state, actions, extras
+
+
+def edited_policy_act_fn(policy_params, editor_params: dict | None, editor_cfg: EditorConfig):
+    """An `act_fn` for `envs.rollout` running LAE; its carry is the per-drone `EditorState`
+    (start it with `init_state((B, N), editor_cfg)`). Extras as `lae_forward`.
+
+    With `editor_cfg.enabled` False (or no editor params) it computes exactly the plain
+    policy's `forward`, so its actions are bitwise those of `policy_act_fn`.
+    """
+    if not editor_cfg.enabled or editor_params is None:
+        def plain(carry, obs):
+            actions, z1, z2 = pol.forward(policy_params, obs)
+            none = jnp.zeros(obs.shape[:-1], bool)
+            return carry, actions, {"z1": z1, "z2": z2, "z_edited": z1 if editor_cfg.site !=
+                                    "z2_all" else z2, "flagged": none, "edited": none}
+        return plain
+
+    def act_fn(carry: EditorState, obs):
+        return lae_forward(policy_params, editor_params, carry, obs, editor_cfg)
+
+    return act_fn
+
+
+def policy_act_fn(policy_params):
+    """The plain base policy as an `act_fn` (carry passes through; extras z1, z2)."""
+
+    def act_fn(carry, obs):
+        actions, z1, z2 = pol.forward(policy_params, obs)
+        return carry, actions, {"z1": z1, "z2": z2}
+
+    return act_fn
