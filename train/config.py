@@ -1,0 +1,164 @@
+"""Frozen, hashable configuration of a PPO training run (static under `jit`).
+
+A run is (TrainConfig, seed): same config and seed give a bitwise-identical run on one machine.
+The defaults are the hyper-parameters of the shipped policy (see README, "The base policy").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from envs.config import EnvConfig
+from lae_jax.policy import PolicyConfig
+from lae_jax.seeds import POLICY_TRAIN
+
+
+class TrainConfigError(ValueError):
+    """An invalid training configuration; the message names the field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """The collision replay curriculum of the reference (Huang et al. 2024)."""
+
+    enabled: bool = True
+    capacity: int = 64  # events kept (the reference: 20, with 144 envs; we run more worlds)
+    snapshot_every: int = 50  # policy steps between world snapshots (0.5 s)
+    lookback: int = 150  # restart from the snapshot at least 1.5 s before the collision
+    min_gap: int = 500  # at most one stored event per 5 s per episode
+    prob: float = 0.75  # a new episode starts from a stored event with this probability
+    max_replays: int = 10  # an event is dropped after this many replays
+    start_fraction: float = 0.1  # replay only after this fraction of training ("once they fly")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
+    replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
+    seed: int = 0
+    n_worlds: int = 256  # parallel worlds B; agents per step = B * n_drones
+    rollout_len: int = 64  # policy steps per world per PPO update
+    iters_per_chunk: int = 8  # PPO updates per jitted chunk (one host round trip)
+    total_agent_steps: int = 400_000_000
+    # PPO.
+    lr: float = 1e-3
+    lr_final_fraction: float = 0.1  # linear decay of the learning rate to this fraction
+    adam_eps: float = 1e-6
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.1
+    value_clip: float = 5.0
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    max_grad_norm: float = 5.0
+    epochs: int = 2
+    minibatches: int = 4
+    # Collision-penalty ramp: 0 -> 1 linearly over this fraction of training (reference 0.3).
+    penalty_ramp_fraction: float = 0.3
+    # Held-out validation during training (deterministic actions), from the top of POLICY_TRAIN,
+    # which training episodes never draw (see `train_seed_range`).
+    eval_worlds: int = 128
+    eval_every: int = 2  # chunks
+    checkpoint_every: int = 4  # chunks
+    keep_checkpoints: int = 2
+    validation_seeds: int = 1_000_000  # size of the reserved top of POLICY_TRAIN
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def agents(self) -> int:
+        return self.n_worlds * self.env.n_drones
+
+    @property
+    def steps_per_iter(self) -> int:
+        """Agent-steps per PPO update."""
+        return self.agents * self.rollout_len
+
+    @property
+    def steps_per_chunk(self) -> int:
+        return self.steps_per_iter * self.iters_per_chunk
+
+    @property
+    def n_chunks(self) -> int:
+        return max(1, -(-self.total_agent_steps // self.steps_per_chunk))
+
+    @property
+    def n_iters(self) -> int:
+        return self.n_chunks * self.iters_per_chunk
+
+    @property
+    def train_seed_range(self) -> tuple[int, int]:
+        lo, hi = POLICY_TRAIN
+        return lo, hi - self.validation_seeds
+
+    @property
+    def validation_seed_start(self) -> int:
+        return POLICY_TRAIN[1] - self.validation_seeds
+
+    def validate(self) -> None:
+        def fail(field: str, why: str) -> None:
+            raise TrainConfigError(f"TrainConfig.{field}: {why}")
+
+        if self.policy.obs_dim != self.env.obs_size:
+            fail("policy", f"obs_dim {self.policy.obs_dim} != env obs_size {self.env.obs_size}")
+        for f in ("n_worlds", "rollout_len", "iters_per_chunk", "epochs", "minibatches",
+                  "eval_every", "checkpoint_every", "keep_checkpoints"):
+            if int(getattr(self, f)) < 1:
+                fail(f, f"must be >= 1, got {getattr(self, f)!r}")
+        if (self.agents * self.rollout_len) % self.minibatches:
+            fail("minibatches", f"must divide the {self.agents * self.rollout_len} samples")
+        if not 0.0 <= self.replay.prob <= 1.0:
+            fail("replay.prob", "must lie in [0, 1]")
+        if self.replay.lookback % self.replay.snapshot_every:
+            fail("replay.lookback", "must be a multiple of replay.snapshot_every")
+        if self.replay.capacity < 1:
+            fail("replay.capacity", "must be >= 1")
+        if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            fail("gamma", "gamma in (0, 1], gae_lambda in [0, 1]")
+
+    # ---- (de)serialisation ----------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        d = dict(d)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise TrainConfigError(f"TrainConfig: unknown field(s) {sorted(unknown)}")
+        if "env" in d:
+            d["env"] = EnvConfig.from_dict(d["env"]) if isinstance(d["env"], dict) else d["env"]
+        if "policy" in d and isinstance(d["policy"], dict):
+            d["policy"] = PolicyConfig(**d["policy"])
+        if "replay" in d and isinstance(d["replay"], dict):
+            d["replay"] = ReplayConfig(**d["replay"])
+        return cls(**d)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> TrainConfig:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def with_overrides(cfg: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
+    """Apply dotted overrides such as {'lr': 3e-4, 'env.n_drones': 1, 'replay.enabled': False}."""
+    d = cfg.to_dict()
+    for key, val in overrides.items():
+        node = d
+        parts = key.split(".")
+        for p in parts[:-1]:
+            if p not in node or not isinstance(node[p], dict):
+                raise TrainConfigError(f"unknown config field '{key}'")
+            node = node[p]
+        if parts[-1] not in node:
+            raise TrainConfigError(f"unknown config field '{key}'")
+        node[parts[-1]] = val
+    return TrainConfig.from_dict(d)
