@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from envs import env as _env
 from envs.config import EnvConfig
@@ -35,9 +36,34 @@ class RolloutResult(NamedTuple):
 
 def make_worlds(config: EnvConfig, seeds, noise_seed=0) -> State:
     """A batch of worlds, one per seed: State with leading axis len(seeds)."""
-    seeds = jnp.asarray(seeds, jnp.uint32)
+    seeds = np.asarray(seeds)
+    if seeds.ndim != 1 or seeds.size == 0:
+        raise ValueError(f"seeds: expected a non-empty 1-D sequence, got shape {seeds.shape}")
+    if np.any(seeds < 0) or np.any(seeds >= 2**32):
+        raise ValueError("seeds: configuration seeds must lie in [0, 2**32)")
+    seeds = jnp.asarray(seeds.astype(np.uint32))
     noise = jnp.broadcast_to(jnp.asarray(noise_seed, jnp.uint32), seeds.shape)
+    return _make_worlds(config, seeds, noise)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _make_worlds(config: EnvConfig, seeds: jax.Array, noise: jax.Array) -> State:
     return jax.vmap(lambda s, k: _env.reset(config, s, k))(seeds, noise)
+
+
+def check_batch(config: EnvConfig, worlds: State) -> None:
+    """Raise a clear error when `worlds` is not a batch of worlds of `config`."""
+    expected = (config.n_drones, config.obs_size)
+    shape = tuple(worlds.obs.shape)
+    if len(shape) != 3 or shape[1:] != expected:
+        raise ValueError(
+            f"worlds: expected a batch of states with obs shaped (B, {expected[0]}, "
+            f"{expected[1]}) for this EnvConfig, got {shape}; build it with make_worlds"
+        )
+    pos = tuple(worlds.pipeline_state.pos.shape)
+    if pos != (shape[0], config.n_drones, 3):
+        raise ValueError(f"worlds.pipeline_state.pos: expected {(shape[0], config.n_drones, 3)}, "
+                         f"got {pos}")
 
 
 def batched_step(config: EnvConfig, state: State, actions: jax.Array) -> State:
@@ -60,6 +86,7 @@ def rollout(
 
     `act_fn` is a static argument: pass the same function object to reuse the compilation.
     """
+    check_batch(config, worlds)
 
     def body(c, _):
         carry, state = c

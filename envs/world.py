@@ -11,6 +11,8 @@ Grid: the central `obstacle_area` square is cut into `cell_size` cells, indexed 
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -64,9 +66,11 @@ def _largest_free_square_centre(free: jax.Array, config: EnvConfig) -> jax.Array
     return jnp.stack([cx, cy]).astype(jnp.float32)
 
 
+@functools.partial(jax.jit, static_argnames=("config",))
 def make_world(seed, config: EnvConfig, noise_seed=0) -> WorldState:
     """Build world `seed` of `config`. `noise_seed` only changes the dynamics' random stream
-    (collision responses, and motor/sensor noise in stochastic mode), never the layout."""
+    (collision responses, and motor/sensor noise in stochastic mode), never the layout.
+    Jitted (config static); it traces fine inside other jitted code too."""
     seed = jnp.asarray(seed, dtype=jnp.uint32)
     key = jax.random.PRNGKey(seed)
     k_obs, k_start, k_goal, k_z, k_yaw, k_jit, k_scen, k_dyn = jax.random.split(key, 8)

@@ -1,0 +1,60 @@
+"""Same seeds, same results, bitwise; batch composition does not change a world's results."""
+
+import jax
+import numpy as np
+
+from envs import EnvConfig, controller_act_fn, make_worlds, rollout
+
+CFG = EnvConfig()
+ACT = controller_act_fn(CFG)
+
+
+def _leaves_equal(a, b):
+    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    assert len(la) == len(lb)
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb, strict=True))
+
+
+def test_same_seeds_bitwise_identical_twice():
+    seeds = np.arange(100, 108)
+    a = rollout(CFG, ACT, None, make_worlds(CFG, seeds), 400, record=True)
+    b = rollout(CFG, ACT, None, make_worlds(CFG, seeds), 400, record=True)
+    assert int(np.asarray(a.trace["events"]).sum()) > 0  # the random responses were exercised
+    assert _leaves_equal(a.trace, b.trace)
+    assert _leaves_equal(a.state, b.state)
+    assert _leaves_equal(a.metrics, b.metrics)
+
+
+def test_world_alone_equals_world_in_batch_of_256():
+    seeds = np.arange(2000, 2256)
+    k = 17
+    batch = rollout(CFG, ACT, None, make_worlds(CFG, seeds), CFG.episode_steps)
+    alone = rollout(CFG, ACT, None, make_worlds(CFG, seeds[k:k + 1]), CFG.episode_steps)
+    for name, v in alone.metrics.items():
+        np.testing.assert_array_equal(np.asarray(v[0]), np.asarray(batch.metrics[name][k]),
+                                      err_msg=name)
+    # Stronger than the metrics: the whole final state matches bit for bit.
+    pick = jax.tree_util.tree_map(lambda x: x[k], batch.state.pipeline_state)
+    assert _leaves_equal(jax.tree_util.tree_map(lambda x: x[0], alone.state.pipeline_state), pick)
+    assert int(np.asarray(batch.metrics["collisions"]).sum()) > 0
+
+
+def test_stochastic_mode_differs_across_noise_seeds_only():
+    cfg = EnvConfig(stochastic=True)
+    act = controller_act_fn(cfg)
+    seeds = np.arange(300, 304)
+    a = rollout(cfg, act, None, make_worlds(cfg, seeds, noise_seed=0), 200, record=True)
+    a2 = rollout(cfg, act, None, make_worlds(cfg, seeds, noise_seed=0), 200, record=True)
+    b = rollout(cfg, act, None, make_worlds(cfg, seeds, noise_seed=1), 200, record=True)
+    assert _leaves_equal(a.trace, a2.trace)
+    pa, pb = np.asarray(a.trace["pos"]), np.asarray(b.trace["pos"])
+    assert not np.array_equal(pa, pb)
+    # Same worlds (layout, starts, goals): the difference is the noise, and it stays small.
+    np.testing.assert_array_equal(np.asarray(a.state.pipeline_state.goal),
+                                  np.asarray(b.state.pipeline_state.goal))
+    assert np.abs(pa[:20] - pb[:20]).max() < 0.05
+    # The deterministic mode has no noise: its observation is exact.
+    d = rollout(CFG, ACT, None, make_worlds(CFG, seeds), 1, record=True, record_obs=True)
+    w = make_worlds(CFG, seeds).pipeline_state
+    z_obs = np.asarray(d.trace["obs"][0, :, :, 18])
+    np.testing.assert_array_equal(z_obs, np.asarray(w.pos[..., 2]))
