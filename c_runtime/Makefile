@@ -1,0 +1,90 @@
+# LAE C runtime: host library and tests, Cortex-M4F build, qemu run.
+#
+#   make -C c_runtime test        host golden-vector test with ASan + UBSan, adapter test
+#   make -C c_runtime lib         build/liblae.so (what the pytest checks load with ctypes)
+#   make -C c_runtime bench       host microseconds per lae_step
+#   make -C c_runtime callgrind   instructions per lae_step (valgrind)
+#   make -C c_runtime arm         Cortex-M4F images + size report (arm-none-eabi-gcc)
+#   make -C c_runtime qemu        golden vectors on an emulated STM32F405 (netduinoplus2)
+#
+# GEN is the directory holding lae_config.h, lae_params.h, lae_golden.h from `lae export`.
+# Without one, seeded random stand-in models are exported into build/generated.
+
+CC ?= cc
+ARM_CC ?= arm-none-eabi-gcc
+ARM_SIZE ?= arm-none-eabi-size
+QEMU ?= qemu-system-arm
+PYTHON ?= $(if $(wildcard ../.venv/bin/python),$(abspath ../.venv/bin/python),python3)
+BUILD ?= build
+GEN ?= $(BUILD)/generated
+EXPORT_ARGS ?= --random-seed 0
+BENCH_STEPS ?= 20000
+
+WARN := -std=c99 -Wall -Wextra -Wpedantic -Wdouble-promotion -Wshadow -Wstrict-prototypes \
+        -Wmissing-prototypes -Werror
+INC := -Iinclude -I$(GEN)
+SRC := src/lae.c
+HDRS := include/lae.h $(GEN)/lae_config.h $(GEN)/lae_params.h
+SAN := -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
+ARM_FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -Os \
+             -ffunction-sections -fdata-sections -fno-math-errno
+ARM_LD := -nostartfiles -T arm/stm32f405.ld -Wl,--gc-sections --specs=nano.specs \
+          --specs=nosys.specs -lm
+
+.PHONY: all lib test bench callgrind arm qemu clean headers
+all: lib test
+
+headers: $(GEN)/lae_config.h
+$(GEN)/lae_config.h $(GEN)/lae_params.h $(GEN)/lae_golden.h:
+	cd .. && $(PYTHON) -m export.cli $(EXPORT_ARGS) --out c_runtime/$(GEN)
+
+$(BUILD)/liblae.so: $(SRC) $(HDRS)
+	@mkdir -p $(BUILD)
+	$(CC) $(WARN) -O2 -fPIC -shared $(INC) $(SRC) -lm -o $@
+lib: $(BUILD)/liblae.so
+
+$(BUILD)/test_golden: tests/test_golden.c tests/report.h $(SRC) $(HDRS) $(GEN)/lae_golden.h
+	@mkdir -p $(BUILD)
+	$(CC) $(WARN) -O1 -g $(SAN) $(INC) tests/test_golden.c $(SRC) -lm -o $@
+
+$(BUILD)/test_adapter: crazyflie/test_adapter.c crazyflie/lae_cf_adapter.c crazyflie/lae_cf_adapter.h
+	@mkdir -p $(BUILD)
+	$(CC) $(WARN) -O1 -g $(SAN) -Icrazyflie crazyflie/test_adapter.c crazyflie/lae_cf_adapter.c -lm -o $@
+
+test: $(BUILD)/test_golden $(BUILD)/test_adapter
+	./$(BUILD)/test_golden
+	./$(BUILD)/test_adapter
+
+$(BUILD)/bench_step: tests/bench_step.c $(SRC) $(HDRS) $(GEN)/lae_golden.h
+	@mkdir -p $(BUILD)
+	$(CC) $(WARN) -D_POSIX_C_SOURCE=199309L -O2 -g $(INC) tests/bench_step.c $(SRC) -lm -o $@
+bench: $(BUILD)/bench_step
+	./$(BUILD)/bench_step $(BENCH_STEPS)
+
+callgrind: $(BUILD)/bench_step
+	valgrind --tool=callgrind --callgrind-out-file=$(BUILD)/callgrind.out \
+	  --toggle-collect=lae_step ./$(BUILD)/bench_step 1000
+
+# ---- Cortex-M4F ----------------------------------------------------------------------------
+ARM_BUILD := $(BUILD)/arm
+$(ARM_BUILD)/lae_m4_min.elf: arm/main_min.c arm/startup_stm32f405.c arm/stm32f405.ld $(SRC) $(HDRS)
+	@mkdir -p $(ARM_BUILD)
+	$(ARM_CC) $(WARN) $(ARM_FLAGS) -fstack-usage $(INC) -c $(SRC) -o $(ARM_BUILD)/lae.o
+	$(ARM_CC) $(WARN) $(ARM_FLAGS) $(INC) arm/main_min.c arm/startup_stm32f405.c \
+	  $(ARM_BUILD)/lae.o $(ARM_LD) -Wl,-Map=$(ARM_BUILD)/lae_m4_min.map -o $@
+$(ARM_BUILD)/test_golden_m4.elf: tests/test_golden.c tests/report.h arm/startup_stm32f405.c \
+    arm/stm32f405.ld $(SRC) $(HDRS) $(GEN)/lae_golden.h
+	@mkdir -p $(ARM_BUILD)
+	$(ARM_CC) $(WARN) $(ARM_FLAGS) -DLAE_SEMIHOSTING $(INC) -Itests tests/test_golden.c \
+	  arm/startup_stm32f405.c $(SRC) $(ARM_LD) -o $@
+arm: $(ARM_BUILD)/lae_m4_min.elf $(ARM_BUILD)/test_golden_m4.elf
+	$(ARM_SIZE) $(ARM_BUILD)/lae.o $(ARM_BUILD)/lae_m4_min.elf $(ARM_BUILD)/test_golden_m4.elf
+	@cat $(ARM_BUILD)/lae.su
+
+qemu: $(ARM_BUILD)/test_golden_m4.elf
+	timeout 120 $(QEMU) -M netduinoplus2 -nographic -monitor none -serial none \
+	  -semihosting-config enable=on,target=native -icount shift=0 \
+	  -kernel $(ARM_BUILD)/test_golden_m4.elf
+
+clean:
+	rm -rf $(BUILD)

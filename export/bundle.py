@@ -1,0 +1,161 @@
+"""What the exporter exports: a policy actor, a classifier, a GRU LCWM and the editing settings,
+with the fingerprints of where they came from.
+
+    bundle = ModelBundle(actor, classifier_vars, lcwm_params, EditorConfig(...), sources)
+    bundle = load_bundle(policy_dir, classifier_dir, lcwm_dir)      # artifact directories
+    bundle = random_bundle(seed, EditorConfig(...))                  # until trained ones exist
+
+`random_bundle` gives seeded stand-ins with the right shapes. Initialisers leave biases at 0,
+batch statistics at (0, 1) and the action head near 0.01 scale, which would leave half the C
+code untested, so every leaf is perturbed, the action head is scaled to matter, and the
+classifier's logit bias is centred so that about half of typical latents are flagged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lae_jax import classifier as clf
+from lae_jax import lcwm
+from lae_jax import policy as pol
+from lae_jax.editor import EditorConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelBundle:
+    actor: Any  # policy actor params (Flax tree of Actor)
+    classifier: dict  # {'params', 'batch_stats'}
+    lcwm: dict  # GRU LCWM params, edit_dim in and out
+    editor: EditorConfig
+    sources: dict  # name -> fingerprint (or description) of each source artifact
+
+    @property
+    def editor_params(self) -> dict:
+        return {"classifier": self.classifier, "lcwm": self.lcwm}
+
+    def fingerprint(self) -> str:
+        """sha256 over the parameter fingerprints and the editing settings."""
+        from lae_jax.artifacts import params_fingerprint
+
+        h = hashlib.sha256()
+        for tree in (self.actor, self.classifier, self.lcwm):
+            h.update(params_fingerprint(tree).encode())
+        h.update(json.dumps(self.editor.to_dict(), sort_keys=True).encode())
+        return h.hexdigest()
+
+    def validate(self) -> None:
+        cfg = lcwm.config_of(self.lcwm)
+        if cfg.kind != "gru":
+            raise ValueError("the C runtime runs the GRU LCWM only; got a Transformer LCWM")
+        if cfg.d != self.editor.edit_dim:
+            raise ValueError(f"LCWM latent size {cfg.d} does not match site {self.editor.site}"
+                             f" (edits {self.editor.edit_dim} values)")
+        if clf.config_of(self.classifier).in_dim != 30:
+            raise ValueError("the classifier must read the 30-value site latent")
+
+
+def _perturb(tree, key, scale: float):
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    keys = jax.random.split(key, len(leaves))
+    return jax.tree_util.tree_unflatten(treedef, [
+        x + scale * jax.random.normal(k, x.shape, x.dtype)
+        for x, k in zip(leaves, keys, strict=True)])
+
+
+def random_bundle(seed: int = 0, editor: EditorConfig | None = None,
+                  calibration_obs: np.ndarray | None = None,
+                  action_gain: float = 30.0) -> ModelBundle:
+    """Seeded random models of the deployed shapes. `calibration_obs` (K, 40) sets the
+    classifier's logit bias to the median logit (default: 256 `random_observations`)."""
+    editor = editor or EditorConfig()
+    k_pol, k_clf, k_lcwm, k_p1, k_p2, k_p3, k_obs = jax.random.split(jax.random.PRNGKey(seed), 7)
+    actor = pol.init_policy(k_pol)["actor"]
+    actor = _perturb(actor, k_p1, 0.05)
+    head = actor["action_head"]
+    actor = {**actor, "action_head": {"kernel": head["kernel"] * action_gain,
+                                      "bias": head["bias"]}}
+    variables = clf.init_classifier(k_clf)
+    variables = {"params": _perturb(variables["params"], k_p2, 0.1),
+                 "batch_stats": {"norm": {
+                     "mean": 0.2 * jax.random.normal(k_p3, (64,)),
+                     "var": jax.random.uniform(jax.random.fold_in(k_p3, 1), (64,),
+                                               minval=0.3, maxval=2.0)}}}
+    lcwm_params = _perturb(lcwm.init_lcwm(k_lcwm, "gru", editor.edit_dim), k_p3, 0.05)
+    obs = jnp.asarray(random_observations(k_obs, 256) if calibration_obs is None
+                      else calibration_obs)
+    _, z1, z2 = pol.forward(actor, obs)
+    z = z2 if editor.site == "z2_all" else z1
+    med = float(np.median(np.asarray(clf.apply_eval(variables, z))))
+    p = variables["params"]
+    variables["params"] = {**p, "logit": {"kernel": p["logit"]["kernel"],
+                                          "bias": p["logit"]["bias"] - med}}
+    sources = {"policy": f"random seed {seed}", "classifier": f"random seed {seed}",
+               "lcwm": f"random seed {seed}"}
+    return ModelBundle(actor, variables, lcwm_params, editor, sources)
+
+
+# ---- stand-in inputs ---------------------------------------------------------------------
+# Per-index scale of a plausible observation (envs/observation.py layout): offsets to the goal
+# and neighbours in metres, velocities in m/s, rotation entries, body rates, SDF values.
+_OBS_SCALE = np.array([3.0] * 3 + [1.5] * 3 + [0.6] * 9 + [2.0] * 3 + [1.0]
+                      + ([2.0] * 3 + [1.0] * 3) * 2 + [1.0] * 9, np.float32)
+_OBS_SHIFT = np.array([0.0] * 18 + [2.0] + [0.0] * 12 + [1.0] * 9, np.float32)
+
+
+def random_observations(key: jax.Array, n: int) -> np.ndarray:
+    """(n, 40) independent observations of plausible scale."""
+    return np.asarray(jax.random.normal(key, (n, 40))) * _OBS_SCALE + _OBS_SHIFT
+
+
+def random_walk_observations(key: jax.Array, n: int, step: float = 0.08) -> np.ndarray:
+    """(n, 40) a smooth random walk through observation space: consecutive steps are close,
+    so the classifier's flags come in runs and the editor's buffer fills."""
+    k0, k1 = jax.random.split(key)
+    walk = np.cumsum(np.asarray(jax.random.normal(k1, (n, 40))) * step, axis=0)
+    return (np.asarray(jax.random.normal(k0, (1, 40))) + walk) * _OBS_SCALE + _OBS_SHIFT
+
+
+# ---- artifact directories ------------------------------------------------------------------
+def _load(run_dir) -> tuple[Any, dict]:
+    from lae_jax import artifacts
+
+    manifest = artifacts.read_manifest(run_dir)
+    params = artifacts.load_params(run_dir)
+    fp = manifest.get("params_fingerprint") or artifacts.params_fingerprint(params)
+    if manifest.get("params_fingerprint") and artifacts.params_fingerprint(params) != fp:
+        raise artifacts.ArtifactError(f"{run_dir}: parameters do not match the manifest's "
+                                      "fingerprint (stale or foreign checkpoint)")
+    return params, {"fingerprint": fp, "kind": manifest.get("kind"),
+                    "config": manifest.get("config", {}), "dir": str(Path(run_dir))}
+
+
+def load_bundle(policy_dir, classifier_dir, lcwm_dir=None, editor: EditorConfig | None = None
+                ) -> ModelBundle:
+    """Read the three artifacts (or a policy dir and one editor dir holding {'classifier',
+    'lcwm'}: pass `lcwm_dir=None`). Editing settings come from `editor`, else from the editor
+    or LCWM manifest's config (keys site, history_n, threshold), else the defaults."""
+    policy, p_info = _load(policy_dir)
+    actor = policy["actor"] if isinstance(policy, dict) and "actor" in policy else policy
+    c_tree, c_info = _load(classifier_dir)
+    if lcwm_dir is None:
+        variables, lcwm_params, l_info = c_tree["classifier"], c_tree["lcwm"], c_info
+    else:
+        variables = c_tree
+        lcwm_params, l_info = _load(lcwm_dir)
+    if editor is None:
+        conf = {**c_info["config"], **l_info["config"]}
+        fields = {f.name for f in dataclasses.fields(EditorConfig)}
+        editor = EditorConfig(**{k: v for k, v in conf.items() if k in fields})
+    sources = {"policy": p_info["fingerprint"], "classifier": c_info["fingerprint"],
+               "lcwm": l_info["fingerprint"]}
+    bundle = ModelBundle(actor, variables, lcwm_params, editor, sources)
+    bundle.validate()
+    return bundle
