@@ -4,8 +4,9 @@ Detection (reference thresholds, arm = collision radius = 0.046 m):
 - drone-drone: centre distance <= 2 arm (0.092 m);
 - drone-obstacle: horizontal distance to a column axis <= radius + arm (0.346 m);
 - floor: z <= arm; walls and ceiling: the centre leaves the room box.
-An *event* is a contact absent the step before. Responses use one block of uniforms drawn from
-the world's key each step, so they are deterministic given (seed, noise_seed).
+An *event* is a contact absent the step before. Responses use one block of uniforms hashed from
+the world's key each step (`envs.ops.hash_uniform`), so they are deterministic given
+(seed, noise_seed).
 
 Responses (choices where the reference is loose are marked "choice"):
 - drone-drone, for pairs in contact and closing: elastic exchange of the normal velocity, plus

@@ -19,7 +19,7 @@ from envs.collisions import N_UNIFORMS, resolve
 from envs.config import ConfigError, EnvConfig
 from envs.dynamics import orthonormalise, physics_substep
 from envs.observation import observe
-from envs.ops import all_last, norm3, sum_last
+from envs.ops import all_last, hash_uniform, norm3, sum_last
 from envs.reward import reward as _reward
 from envs.state import COLLISION_KINDS, DRONE, OBSTACLE, State, WorldState
 from envs.world import make_world
@@ -92,7 +92,7 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         )
     rot = orthonormalise(rot)
 
-    u = jax.random.uniform(k_resp, (config.n_drones, N_UNIFORMS))
+    u = hash_uniform(k_resp, (config.n_drones, N_UNIFORMS))  # raw (2,) uint32 keys throughout
     pos, vel, rot, omega, contact, events, dist = resolve(
         config, pos, vel, rot, omega, w.obstacles, w.contact, u
     )

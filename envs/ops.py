@@ -96,3 +96,26 @@ def cross(a: jax.Array, b: jax.Array) -> jax.Array:
         ],
         axis=-1,
     )
+
+
+def _fmix32(x: jax.Array) -> jax.Array:
+    """MurmurHash3's 32-bit finaliser: a bijective avalanche mix of uint32 words."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x85EBCA6B)
+    x = x ^ (x >> 13)
+    x = x * jnp.uint32(0xC2B2AE35)
+    return x ^ (x >> 16)
+
+
+def hash_uniform(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    """Uniforms in [0, 1) from a (2,) uint32 key by a counter hash: deterministic, and about
+    10x cheaper on XLA:CPU than `jax.random.uniform` (threefry) for the few hundred thousand
+    numbers the collision responses of a large batch draw each step. Statistical quality is
+    ample for bounce noise; the motor and sensor noise keep using `jax.random`."""
+    n = 1
+    for d in shape:
+        n *= d
+    counter = jnp.arange(n, dtype=jnp.uint32).reshape(shape)
+    x = _fmix32(counter * jnp.uint32(0x9E3779B9) ^ key[0])
+    x = _fmix32(x ^ key[1])
+    return (x >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
