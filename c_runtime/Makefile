@@ -52,18 +52,18 @@ $(BUILD)/test_adapter: crazyflie/test_adapter.c crazyflie/lae_cf_adapter.c crazy
 	$(CC) $(WARN) -O1 -g $(SAN) -Icrazyflie crazyflie/test_adapter.c crazyflie/lae_cf_adapter.c -lm -o $@
 
 test: $(BUILD)/test_golden $(BUILD)/test_adapter
-	./$(BUILD)/test_golden
-	./$(BUILD)/test_adapter
+	$(abspath $(BUILD))/test_golden
+	$(abspath $(BUILD))/test_adapter
 
 $(BUILD)/bench_step: tests/bench_step.c $(SRC) $(HDRS) $(GEN)/lae_golden.h
 	@mkdir -p $(BUILD)
 	$(CC) $(WARN) -D_POSIX_C_SOURCE=199309L -O2 -g $(INC) tests/bench_step.c $(SRC) -lm -o $@
 bench: $(BUILD)/bench_step
-	./$(BUILD)/bench_step $(BENCH_STEPS)
+	$(abspath $(BUILD))/bench_step $(BENCH_STEPS)
 
 callgrind: $(BUILD)/bench_step
 	valgrind --tool=callgrind --callgrind-out-file=$(BUILD)/callgrind.out \
-	  --toggle-collect=lae_step ./$(BUILD)/bench_step 1000
+	  --toggle-collect=lae_step $(abspath $(BUILD))/bench_step 1000
 
 # ---- Cortex-M4F ----------------------------------------------------------------------------
 ARM_BUILD := $(BUILD)/arm
