@@ -1,0 +1,15 @@
+"""The `lae` command's simulator entry point (the README's main job, small)."""
+
+import json
+
+from lae_jax.cli import main
+
+
+def test_lae_simulate_prints_json_and_writes_figure(tmp_path, capsys):
+    rc = main(["simulate", "--configs", "2", "--steps", "60", "--out", str(tmp_path), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["worlds"] == 2 and out["drones"] == 16
+    assert 0.0 <= out["success_rate"] <= 1.0
+    fig = tmp_path / "simulate_rollout.png"
+    assert fig.exists() and fig.stat().st_size > 10_000
