@@ -1,0 +1,84 @@
+"""The editor artifact: classifier + LCWM + editing settings, bound to one policy.
+
+    save_editor(run_dir, params, editor_cfg, clf_cfg, lcwm_cfg, policy_fingerprint, ...)
+    params, editor_cfg, manifest = load_editor(run_dir, policy_fingerprint=fp)
+
+A run directory holds `manifest.json` (kind "lae_editor") and the Orbax `params`
+{'classifier': {'params', 'batch_stats'}, 'lcwm': ...}. The manifest's config records the
+editor settings, both networks' configs, the dataset parameters (horizon H, history n,
+lookahead m) and the fingerprint of the policy whose latents it was fitted on: an editor is
+meaningless on another policy's latents, so loading checks that fingerprint.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import jax
+
+from lae_jax import artifacts
+from lae_jax.artifacts import ArtifactError
+from lae_jax.classifier import ClassifierConfig, init_classifier
+from lae_jax.editor import EditorConfig
+from lae_jax.lcwm import LCWMConfig, init_lcwm
+
+KIND = "lae_editor"
+
+
+def shipped_editor_dir() -> Path:
+    """The default editor every command uses: lae_jax/assets/editor."""
+    return Path(str(resources.files("lae_jax") / "assets" / "editor"))
+
+
+def save_editor(run_dir, params: dict, editor_cfg: EditorConfig, clf_cfg: ClassifierConfig,
+                lcwm_cfg: LCWMConfig, policy_fingerprint: str, dataset: dict,
+                metrics: dict | None = None) -> dict:
+    """Write the artifact. `dataset`: at least horizon_h, history_n, lookahead_m."""
+    for k in ("horizon_h", "history_n", "lookahead_m"):
+        if k not in dataset:
+            raise ValueError(f"save_editor: dataset needs '{k}'")
+    if lcwm_cfg.d != editor_cfg.edit_dim:
+        raise ValueError(f"save_editor: LCWM d={lcwm_cfg.d} but site {editor_cfg.site} edits "
+                         f"{editor_cfg.edit_dim} values")
+    artifacts.save_params(run_dir, params)
+    config = {
+        "editor": editor_cfg.to_dict(),
+        "classifier": clf_cfg.to_dict(),
+        "lcwm": lcwm_cfg.to_dict(),
+        "dataset": dict(dataset),
+        "policy_fingerprint": policy_fingerprint,
+    }
+    return artifacts.write_manifest(run_dir, KIND, config, metrics or {})
+
+
+def load_editor(run_dir=None, policy_fingerprint: str | None = None,
+                **editor_overrides) -> tuple[dict, EditorConfig, dict]:
+    """(params, EditorConfig, manifest). With `policy_fingerprint`, an editor fitted on another
+    policy raises `ArtifactError`. `editor_overrides` (e.g. threshold=0.7, enabled=False)
+    replace fields of the saved EditorConfig."""
+    run_dir = Path(run_dir) if run_dir is not None else shipped_editor_dir()
+    if not (run_dir / artifacts.MANIFEST).is_file():
+        raise ArtifactError(f"{run_dir}: no editor artifact here (missing manifest.json); "
+                            "fit one with `lae pipeline` or pass --editor DIR")
+    manifest = artifacts.read_manifest(run_dir)
+    if manifest.get("kind") != KIND:
+        raise ArtifactError(f"{run_dir}: artifact kind is {manifest.get('kind')!r}, "
+                            f"expected {KIND!r}")
+    cfg = manifest["config"]
+    if policy_fingerprint is not None and cfg.get("policy_fingerprint") != policy_fingerprint:
+        raise ArtifactError(
+            f"{run_dir}: this editor was fitted on the latents of policy "
+            f"{cfg.get('policy_fingerprint')!r}, not of the policy in use ({policy_fingerprint!r})"
+        )
+    editor_cfg = EditorConfig(**{**cfg["editor"], **editor_overrides})
+    clf_cfg = ClassifierConfig(**cfg["classifier"])
+    lcwm_cfg = LCWMConfig(**cfg["lcwm"])
+    key = jax.random.PRNGKey(0)
+    like = {
+        "classifier": init_classifier(key, clf_cfg),
+        "lcwm": init_lcwm(key, lcwm_cfg.kind, lcwm_cfg.d, cfg["dataset"]["history_n"],
+                          **{k: v for k, v in lcwm_cfg.to_dict().items() if k not in ("kind", "d")}),
+    }
+    params = artifacts.load_params(run_dir, like=like)
+    return params, editor_cfg, manifest
