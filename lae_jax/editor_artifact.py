@@ -75,10 +75,10 @@ def load_editor(run_dir=None, policy_fingerprint: str | None = None,
     clf_cfg = ClassifierConfig(**cfg["classifier"])
     lcwm_cfg = LCWMConfig(**cfg["lcwm"])
     key = jax.random.PRNGKey(0)
+    sizes = {k: v for k, v in lcwm_cfg.to_dict().items() if k not in ("kind", "d")}
     like = {
         "classifier": init_classifier(key, clf_cfg),
-        "lcwm": init_lcwm(key, lcwm_cfg.kind, lcwm_cfg.d, cfg["dataset"]["history_n"],
-                          **{k: v for k, v in lcwm_cfg.to_dict().items() if k not in ("kind", "d")}),
+        "lcwm": init_lcwm(key, lcwm_cfg.kind, lcwm_cfg.d, cfg["dataset"]["history_n"], **sizes),
     }
     params = artifacts.load_params(run_dir, like=like)
     return params, editor_cfg, manifest
