@@ -43,7 +43,10 @@ class TrainConfig:
     n_worlds: int = 256  # parallel worlds B; agents per step = B * n_drones
     rollout_len: int = 64  # policy steps per world per PPO update
     iters_per_chunk: int = 8  # PPO updates per jitted chunk (one host round trip)
-    total_agent_steps: int = 400_000_000
+    total_agent_steps: int = 240_000_000
+    # Initial std of the Gaussian actor, exp(init_log_std) = 0.37 (the reference: 1.0). Set on the
+    # actor's `log_std` after `init_policy`, so the network config stays the default one.
+    init_log_std: float = -1.0
     # PPO.
     lr: float = 1e-3
     lr_final_fraction: float = 0.1  # linear decay of the learning rate to this fraction
@@ -56,15 +59,15 @@ class TrainConfig:
     ent_coef: float = 0.0
     max_grad_norm: float = 5.0
     epochs: int = 2
-    minibatches: int = 4
+    minibatches: int = 16
     # Collision-penalty ramp: 0 -> 1 linearly over this fraction of training (reference 0.3).
     penalty_ramp_fraction: float = 0.3
     # Held-out validation during training (deterministic actions), from the top of POLICY_TRAIN,
     # which training episodes never draw (see `train_seed_range`).
     eval_worlds: int = 128
-    eval_every: int = 2  # chunks
-    checkpoint_every: int = 4  # chunks
-    keep_checkpoints: int = 2
+    eval_every: int = 6  # chunks
+    checkpoint_every: int = 5  # chunks
+    keep_checkpoints: int = 3
     validation_seeds: int = 1_000_000  # size of the reserved top of POLICY_TRAIN
 
     def __post_init__(self) -> None:

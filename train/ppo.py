@@ -127,7 +127,10 @@ def init_train_state(cfg: TrainConfig, params: dict | None = None) -> TrainState
 
     key = jax.random.PRNGKey(cfg.seed)
     key, k_pol, k_env, k_off = jax.random.split(key, 4)
-    params = init_policy(k_pol, cfg.policy) if params is None else params
+    if params is None:
+        params = init_policy(k_pol, cfg.policy)
+        log_std = jnp.full_like(params["actor"]["log_std"], cfg.init_log_std)
+        params = {"actor": {**params["actor"], "log_std": log_std}, "critic": params["critic"]}
     every = cfg.replay.snapshot_every
     worlds = fresh_worlds(cfg, k_env)
     offset = every * jax.random.randint(k_off, (cfg.n_worlds,), 0,
@@ -308,7 +311,7 @@ def update(cfg: TrainConfig, params, opt_state, batch, key):
             params, opt_state = carry
             grads, aux = grad_fn(params, mb, cfg)
             upd, opt_state = opt.update(grads, opt_state, params)
-            aux["grad_norm"] = optax.global_norm(grads)
+            aux["grad_norm"] = optax.tree.norm(grads)
             return (optax.apply_updates(params, upd), opt_state), aux
 
         return jax.lax.scan(step, carry, shuffled)

@@ -1,0 +1,100 @@
+"""End-to-end PPO checks on tiny settings: determinism, bitwise resume, checkpoint config
+mismatch, and a short run on an easy world (one drone, no obstacles) that improves the return."""
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from envs import EnvConfig
+from lae_jax.artifacts import ArtifactError, params_fingerprint, read_manifest
+from lae_jax.policy import PolicyConfig
+from train import ppo
+from train.checkpoint import checkpoint_dirs
+from train.config import ReplayConfig, TrainConfig
+from train.loop import train
+
+# Two drones in a dense forest, a short episode, few worlds: compiles and runs in seconds. The
+# replay curriculum is on from the start, so its insert/sample paths run in the jitted loop too.
+TINY = TrainConfig(
+    env=EnvConfig(n_drones=2, obstacle_density=0.8, episode_steps=200, grace_steps=20),
+    replay=ReplayConfig(capacity=8, snapshot_every=20, lookback=40, min_gap=40,
+                        start_fraction=0.0),
+    n_worlds=4, rollout_len=20, iters_per_chunk=2, total_agent_steps=4 * 2 * 20 * 2 * 4,
+    epochs=1, minibatches=2, eval_worlds=4, eval_every=2, checkpoint_every=1,
+    keep_checkpoints=10,
+)
+
+
+def test_same_seed_same_run_bitwise():
+    f = ppo.chunk_fn(TINY)
+    a, _ = f(ppo.init_train_state(TINY))
+    b, _ = f(ppo.init_train_state(TINY))
+    assert params_fingerprint(jax.device_get(a)) == params_fingerprint(jax.device_get(b))
+    c, _ = f(ppo.init_train_state(dataclasses.replace(TINY, seed=1)))
+    assert params_fingerprint(jax.device_get(c.params)) != params_fingerprint(
+        jax.device_get(a.params))
+
+
+def test_resume_is_bitwise_identical(tmp_path):
+    full = tmp_path / "full"
+    killed = tmp_path / "killed"
+    train(TINY, full, progress=False)
+    train(TINY, killed, progress=False, stop_after=2)  # "killed" after 2 of 4 chunks
+    assert not (killed / "manifest.json").exists()
+    assert [p.name for p in checkpoint_dirs(killed)][-1] == "chunk_000002"
+    with pytest.raises(ArtifactError, match="already holds a run"):
+        train(TINY, killed, progress=False)
+    train(TINY, killed, resume=True, progress=False)
+    ma, mb = read_manifest(full), read_manifest(killed)
+    assert ma["params_fingerprint"] == mb["params_fingerprint"]
+    rows = lambda d: [{k: v for k, v in json.loads(x).items() if k not in
+                       ("chunk_s", "steps_per_s", "wall_s")}
+                      for x in (d / "metrics.jsonl").read_text().splitlines()]
+    assert rows(full) == rows(killed)
+    # The final training states agree too, leaf by leaf (worlds, replay buffer, keys ...).
+    from train import checkpoint as ck
+    like = ppo.init_train_state(TINY)
+    sa, _ = ck.restore(checkpoint_dirs(full)[-1], like, TINY.to_dict())
+    sb, _ = ck.restore(checkpoint_dirs(killed)[-1], like, TINY.to_dict())
+    assert params_fingerprint(sa) == params_fingerprint(sb)
+
+
+def test_resume_with_other_network_config_fails_clearly(tmp_path):
+    train(TINY, tmp_path, progress=False, stop_after=1)
+    other = dataclasses.replace(TINY, policy=PolicyConfig(width=12))
+    with pytest.raises(ArtifactError, match="policy.width"):
+        train(other, tmp_path, resume=True, progress=False)
+
+
+def test_replay_buffer_fills_and_replays_in_the_loop():
+    ts = ppo.init_train_state(TINY)
+    replayed = 0.0
+    for _ in range(10):  # 400 steps of 4 worlds: columns 0.15 m away get hit, episodes end
+        ts, stats = ppo.chunk_fn(TINY)(ts)
+        replayed += float(np.sum(stats["replayed_starts"]))
+    assert int(ts.buffer.inserted) >= 1
+    assert replayed >= 1
+    assert np.all(np.asarray(ts.buffer.replays) <= TINY.replay.max_replays)
+    assert int(ts.buffer.size()) <= TINY.replay.capacity
+
+
+EASY = TrainConfig(
+    env=EnvConfig(n_drones=1, obstacle_density=0.0, episode_steps=300, grace_steps=50),
+    replay=ReplayConfig(enabled=False),
+    n_worlds=32, rollout_len=50, iters_per_chunk=5, total_agent_steps=32 * 50 * 5 * 8,
+    lr=3e-3, epochs=4, minibatches=4, eval_worlds=16, eval_every=100, checkpoint_every=100,
+)
+
+
+def test_short_training_improves_return_on_easy_world():
+    """One drone, empty room: 64k agent-steps of PPO raise the mean per-step reward."""
+    ts = ppo.init_train_state(EASY)
+    f = ppo.chunk_fn(EASY)
+    rewards = []
+    for _ in range(EASY.n_chunks):
+        ts, stats = f(ts)
+        rewards.append(float(np.mean(stats["mean_reward"])))
+    assert np.mean(rewards[-2:]) > rewards[0] + 0.1 * abs(rewards[0]), rewards

@@ -1,0 +1,87 @@
+"""Orbax checkpoints of a whole training state, for a bitwise-exact `--resume`.
+
+    run_dir/checkpoints/chunk_000012/state/      Orbax: every leaf of the TrainState
+    run_dir/checkpoints/chunk_000012/host.json   chunk index, wall time so far, ... (written last:
+                                                 a checkpoint without it is incomplete, ignored)
+    run_dir/checkpoints/chunk_000012/manifest.json
+
+The TrainState (parameters, optimiser state, worlds, snapshots, replay buffer, PRNG key,
+counters) is saved leaf by leaf in tree order and restored into the structure of a freshly
+initialised state of the same config, so a resumed run continues with exactly the arrays the
+killed run had.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from lae_jax.artifacts import ArtifactError, check_manifest, read_manifest, write_manifest
+
+CKPT_DIR = "checkpoints"
+KIND = "ppo-checkpoint"
+
+
+def _ckpt():
+    import orbax.checkpoint as ocp
+
+    return ocp.StandardCheckpointer()
+
+
+def checkpoint_dirs(run_dir) -> list[Path]:
+    """Complete checkpoints of `run_dir`, oldest first."""
+    root = Path(run_dir) / CKPT_DIR
+    if not root.is_dir():
+        return []
+    return sorted(p for p in root.glob("chunk_*") if (p / "host.json").is_file())
+
+
+def save(run_dir, chunk: int, ts: Any, host: dict, config: dict, metrics: dict,
+         keep: int = 2) -> Path:
+    """Checkpoint `ts` after `chunk` chunks; keep the newest `keep` checkpoints."""
+    path = (Path(run_dir) / CKPT_DIR / f"chunk_{chunk:06d}").resolve()
+    if path.exists():
+        shutil.rmtree(path)
+    leaves = jax.tree_util.tree_leaves(jax.device_get(ts))
+    ckpt = _ckpt()
+    ckpt.save(path / "state", {f"{i:05d}": np.asarray(x) for i, x in enumerate(leaves)})
+    ckpt.wait_until_finished()
+    ckpt.close()
+    write_manifest(path, KIND, config, metrics, {"chunk": chunk})
+    (path / "host.json").write_text(json.dumps(dict(host, chunk=chunk), indent=2) + "\n")
+    for old in checkpoint_dirs(run_dir)[:-keep]:
+        shutil.rmtree(old)
+    return path
+
+
+def restore(path, like: Any, expected_config: dict) -> tuple[Any, dict]:
+    """Restore checkpoint `path` into the structure of `like` (a TrainState of the same config).
+    Raises ArtifactError naming the mismatching config field or leaf."""
+    path = Path(path).resolve()
+    check_manifest(read_manifest(path), KIND, expected_config)
+    leaves, treedef = jax.tree_util.tree_flatten(like)
+    target = {f"{i:05d}": jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype)
+              for i, x in enumerate(leaves)}
+    ckpt = _ckpt()
+    try:
+        meta = ckpt.metadata(path / "state")
+        meta = getattr(meta, "item_metadata", meta)
+        meta = getattr(meta, "tree", meta)
+        if set(meta) != set(target):
+            raise ArtifactError(f"{path}: checkpoint holds {len(meta)} arrays, this config's "
+                                f"training state has {len(target)}")
+        for k, t in target.items():
+            if tuple(meta[k].shape) != tuple(t.shape):
+                raise ArtifactError(f"{path}: array {k} has shape {tuple(meta[k].shape)}, this "
+                                    f"config's training state expects {tuple(t.shape)}")
+        restored = ckpt.restore(path / "state", target)
+    finally:
+        ckpt.close()
+    ts = jax.tree_util.tree_unflatten(treedef, [restored[f"{i:05d}"] for i in range(len(leaves))])
+    host = json.loads((path / "host.json").read_text())
+    return ts, host

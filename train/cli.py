@@ -1,0 +1,195 @@
+"""`lae train-policy` and `lae eval-policy`; `lae_jax/cli.py` calls `add_policy_commands`.
+
+    lae train-policy --out runs/policy [--config cfg.json] [--set lr=3e-4 --set env.n_drones=1]
+    lae train-policy --out runs/policy --resume           # continue a killed run, bitwise
+    lae eval-policy [--policy RUN_DIR] [--configs N] [--seed-start S] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from lae_jax.seeds import POLICY_EVAL, range_of
+
+SHIPPED_POLICY = Path(__file__).resolve().parent.parent / "lae_jax" / "assets" / "policy"
+
+
+def shipped_policy_dir() -> Path:
+    """The default policy every command uses: lae_jax/assets/policy."""
+    from importlib import resources
+
+    try:
+        return Path(str(resources.files("lae_jax") / "assets" / "policy"))
+    except (ModuleNotFoundError, TypeError):
+        return SHIPPED_POLICY
+
+
+def load_policy(run_dir=None):
+    """(actor params, PolicyConfig, manifest) of a policy run directory (default: shipped).
+    The parameters are checked against the network config recorded in the manifest."""
+    from lae_jax.artifacts import ArtifactError, check_manifest, load_params, read_manifest
+    from lae_jax.policy import PolicyConfig, init_policy
+
+    run_dir = Path(run_dir) if run_dir is not None else shipped_policy_dir()
+    manifest = read_manifest(run_dir)
+    pcfg_dict = manifest["config"].get("policy")
+    if pcfg_dict is None:
+        raise ArtifactError(f"{run_dir}: manifest config has no 'policy' (network) section")
+    pcfg = PolicyConfig(**pcfg_dict)
+    check_manifest(manifest, "policy", {"policy": pcfg.to_dict()})
+    import jax
+
+    like = init_policy(jax.random.PRNGKey(0), pcfg)
+    params = load_params(run_dir, like=like)
+    return params["actor"], pcfg, manifest
+
+
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def add_policy_commands(sub) -> None:
+    """Add the `train-policy` and `eval-policy` subcommands to an argparse subparsers object."""
+    p = sub.add_parser("train-policy", help="train the base policy with independent PPO (CPU)")
+    p.add_argument("--out", type=Path, required=True, help="run directory to write")
+    p.add_argument("--config", type=Path, help="TrainConfig JSON (fields not given: defaults)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a config field, dotted, e.g. --set env.n_drones=1 "
+                        "--set replay.enabled=false (repeatable)")
+    p.add_argument("--seed", type=int, help="run seed (config field 'seed')")
+    p.add_argument("--total-steps", type=float, help="agent-steps to train (total_agent_steps)")
+    p.add_argument("--worlds", type=int, help="parallel worlds (n_worlds)")
+    p.add_argument("--no-replay", action="store_true", help="disable the collision replay")
+    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_train_policy)
+
+    e = sub.add_parser("eval-policy", help="evaluate a policy deterministically on N configs")
+    e.add_argument("--policy", type=Path, default=None,
+                   help="policy run directory (default: the shipped policy)")
+    e.add_argument("--configs", type=int, default=1000, help="number of configurations")
+    e.add_argument("--seed-start", type=int, default=POLICY_EVAL[0],
+                   help=f"first configuration seed (default {POLICY_EVAL[0]}, POLICY_EVAL)")
+    e.add_argument("--drones", type=int, default=None, help="override the policy's n_drones")
+    e.add_argument("--density", type=float, default=None, help="override obstacle density")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.add_argument("--figure", type=Path, default=Path("out/eval_policy_trajectories.png"),
+                   help="trajectory figure of a few configurations ('' for none)")
+    e.add_argument("--figure-configs", type=int, default=3)
+    e.set_defaults(func=run_eval_policy)
+
+
+def build_config(args):
+    from train.config import TrainConfig, with_overrides
+
+    cfg = TrainConfig.from_file(args.config) if args.config else TrainConfig()
+    over = {}
+    for item in args.set:
+        if "=" not in item:
+            raise SystemExit(f"--set {item}: expected FIELD=VALUE")
+        k, v = item.split("=", 1)
+        over[k.strip()] = _parse_value(v.strip())
+    if args.seed is not None:
+        over["seed"] = args.seed
+    if args.total_steps is not None:
+        over["total_agent_steps"] = int(args.total_steps)
+    if args.worlds is not None:
+        over["n_worlds"] = args.worlds
+    if args.no_replay:
+        over["replay.enabled"] = False
+    return with_overrides(cfg, over)
+
+
+def run_train_policy(args) -> int:
+    from train.config import TrainConfig
+    from train.loop import train
+
+    cfg = build_config(args)
+    if args.resume and (args.out / "config.json").is_file() and not (args.config or args.set):
+        cfg = TrainConfig.from_file(args.out / "config.json")  # resume what was started
+    print(f"lae train-policy: {cfg.n_chunks} chunks x {cfg.steps_per_chunk:,} agent-steps "
+          f"({cfg.n_worlds} worlds x {cfg.env.n_drones} drones) -> {args.out}")
+    summary = train(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+    keys = ("agent_steps", "wall_s", "median_steps_per_s", "val_success_rate",
+            "val_collision_rate", "time_to_val_success_0.8_s")
+    print(json.dumps({k: summary.get(k) for k in keys}))
+    return 0
+
+
+def _trajectory_figure(actor, pcfg, env_cfg, seeds, path: Path) -> None:
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from envs import make_worlds, rollout
+    from envs.plots import draw_top_down, world_trace
+    from train.eval_policy import deterministic_act_fn
+
+    worlds = make_worlds(env_cfg, np.asarray(seeds, np.uint32))
+    res = rollout(env_cfg, deterministic_act_fn(pcfg), actor, worlds, env_cfg.episode_steps,
+                  record=True)
+    fig = Figure(figsize=(5.2 * len(seeds), 5.2), layout="constrained")
+    for b, seed in enumerate(seeds):
+        ax = fig.add_subplot(1, len(seeds), b + 1)
+        tr = world_trace(res, b, worlds)
+        draw_top_down(ax, env_cfg, tr)
+        n = int(tr.events[env_cfg.grace_steps:, :, :2].sum())
+        ok = int(np.asarray(res.metrics["success"][b]).sum())
+        ax.set_title(f"configuration {seed}: {ok}/{env_cfg.n_drones} succeed, {n} collisions",
+                     fontsize=9)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def run_eval_policy(args) -> int:
+    import dataclasses
+
+    from envs import EnvConfig
+    from train.eval_policy import JSON_KEYS, evaluate_policy
+
+    if args.configs < 1:
+        raise SystemExit("lae eval-policy: --configs must be >= 1")
+    actor, pcfg, manifest = load_policy(args.policy)
+    env_cfg = EnvConfig.from_dict(manifest["config"]["env"])
+    env_cfg = dataclasses.replace(env_cfg, stochastic=False)  # deterministic evaluation
+    if args.drones is not None:
+        env_cfg = dataclasses.replace(env_cfg, n_drones=args.drones)
+    if args.density is not None:
+        env_cfg = dataclasses.replace(env_cfg, obstacle_density=args.density)
+    seeds = [args.seed_start + i for i in range(args.configs)]
+    ranges = {range_of(seeds[0]), range_of(seeds[-1])}
+    t0 = time.perf_counter()
+    m = evaluate_policy(actor, env_cfg, seeds, pcfg)
+    m["seconds"] = round(time.perf_counter() - t0, 2)
+    m["seed_start"], m["seed_range"] = args.seed_start, "/".join(sorted(map(str, ranges)))
+    m["policy"] = str(args.policy or "shipped")
+    fig = str(args.figure) if str(args.figure) not in ("", ".") else ""
+    if fig:
+        _trajectory_figure(actor, pcfg, env_cfg, seeds[: args.figure_configs], Path(fig))
+        m["figure"] = fig
+    if args.json:
+        print(json.dumps({k: m[k] for k in JSON_KEYS} | {k: m[k] for k in m if k not in
+                                                         JSON_KEYS}))
+    else:
+        print(f"lae eval-policy: {m['worlds']} configurations x {env_cfg.n_drones} drones, "
+              f"density {env_cfg.obstacle_density}, seeds {seeds[0]}..{seeds[-1]}, "
+              f"deterministic ({m['seconds']} s)")
+        for k, v in m.items():
+            print(f"  {k:34s} {v}")
+    return 0
+
+
+def main(argv=None) -> int:  # standalone use: python -m train.cli ...
+    parser = argparse.ArgumentParser(prog="lae")
+    add_policy_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

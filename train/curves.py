@@ -1,0 +1,47 @@
+"""Learning-curve figure of a run from its metrics.jsonl."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def plot_learning_curve(jsonl, png, title: str | None = None) -> Path:
+    """Validation/training success, collision rate and return against agent-steps and minutes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(x) for x in Path(jsonl).read_text().splitlines() if x.strip()]
+    steps = [r["agent_steps"] / 1e6 for r in rows]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    val = [(r["agent_steps"] / 1e6, r) for r in rows if "val_success_rate" in r]
+    tr = [(r["agent_steps"] / 1e6, r) for r in rows if "train_success" in r]
+    ax = axes[0]
+    ax.plot([s for s, _ in val], [r["val_success_rate"] for _, r in val], "o-", ms=3,
+            label="validation (deterministic)")
+    ax.plot([s for s, _ in tr], [r["train_success"] for _, r in tr], alpha=0.6,
+            label="training episodes (stochastic)")
+    ax.axhline(0.88, ls="--", c="gray", lw=0.8)
+    ax.set(xlabel="agent-steps (M)", ylabel="success rate", ylim=(0, 1))
+    ax.legend(fontsize=8)
+    ax = axes[1]
+    ax.plot([s for s, _ in val], [r["val_collision_rate"] for _, r in val], "o-", ms=3,
+            label="validation, per drone")
+    ax.plot([s for s, _ in tr], [r["train_collision_rate"] for _, r in tr], alpha=0.6,
+            label="training, per drone")
+    ax.set(xlabel="agent-steps (M)", ylabel="collision rate")
+    ax.legend(fontsize=8)
+    ax = axes[2]
+    ax.plot([s for s, _ in tr], [r["train_return"] for _, r in tr])
+    ax.set(xlabel="agent-steps (M)", ylabel="episode return per drone")
+    minutes = rows[-1]["wall_s"] / 60 if rows else 0.0
+    sps = rows[-1]["agent_steps"] / max(rows[-1]["wall_s"], 1e-9) if rows else 0.0
+    fig.suptitle(title or f"PPO: {steps[-1] if steps else 0:.0f}M agent-steps in "
+                 f"{minutes:.1f} min ({sps / 1e3:.0f}k agent-steps/s overall)", fontsize=10)
+    fig.tight_layout()
+    png = Path(png)
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png

@@ -1,0 +1,140 @@
+"""The host loop of a PPO run: chunks, progress bar, metrics file, validation, checkpoints.
+
+    summary = train(cfg, run_dir)                # fresh run (run_dir must hold no checkpoint)
+    summary = train(cfg, run_dir, resume=True)   # continue from the last checkpoint
+
+Run directory: config.json, metrics.jsonl (one JSON line per chunk), checkpoints/, and at the
+end params/ (actor + critic), manifest.json (kind "policy") and learning_curve.png.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from lae_jax.artifacts import ArtifactError, save_params, write_manifest
+from train import checkpoint as ck
+from train import ppo
+from train.config import TrainConfig
+from train.eval_policy import evaluate_policy
+
+KIND = "policy"
+
+
+def _chunk_row(stats: dict, cfg: TrainConfig) -> dict:
+    """Per-chunk scalars from the stacked per-iteration stats (iters_per_chunk,)."""
+    s = {k: np.asarray(v) for k, v in stats.items()}
+    eps = float(s["episodes"].sum())
+    drones = eps * cfg.env.n_drones
+    row = {k: float(s[k].mean()) for k in ("policy_loss", "value_loss", "approx_kl",
+                                           "clip_fraction", "grad_norm", "std", "mean_reward",
+                                           "penalty_scale")}
+    row["replay_size"] = float(s["replay_size"][-1])
+    row["replayed_starts"] = float(s["replayed_starts"].sum())
+    row["episodes"] = eps
+    if drones > 0:
+        row.update(train_success=float(s["success"].sum()) / drones,
+                   train_collision_rate=float(s["collided"].sum()) / drones,
+                   train_collisions_per_episode=float(s["collisions"].sum()) / eps,
+                   train_final_distance=float(s["final_distance"].sum()) / drones,
+                   train_return=float(s["return"].sum()) / drones)
+    return row
+
+
+def validate(cfg: TrainConfig, actor_params) -> dict:
+    """Deterministic validation on the reserved top of POLICY_TRAIN (never a training world)."""
+    seeds = cfg.validation_seed_start + np.arange(cfg.eval_worlds)
+    m = evaluate_policy(actor_params, cfg.env, seeds, cfg.policy, batch=cfg.eval_worlds)
+    return {f"val_{k}": m[k] for k in ("success_rate", "collision_rate",
+                                       "fraction_configs_with_collision", "mean_final_distance")}
+
+
+def _read_rows(path: Path, upto_chunk: int) -> list[dict]:
+    if not path.is_file():
+        return []
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return [r for r in rows if r["chunk"] <= upto_chunk]
+
+
+def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True,
+          stop_after: int | None = None) -> dict:
+    """Train (or resume) a run in `run_dir`. `stop_after`: return after that many chunks in
+    total without finalising, as a killed run would (used by tests). Returns the last row."""
+    run_dir = Path(run_dir)
+    cfg_path, log_path = run_dir / "config.json", run_dir / "metrics.jsonl"
+    cfg_dict = cfg.to_dict()
+    ts = ppo.init_train_state(cfg)
+    start, host, rows = 0, {"elapsed_s": 0.0, "time_to_val_success_0.8_s": None}, []
+    if resume:
+        ckpts = ck.checkpoint_dirs(run_dir)
+        if not ckpts:
+            raise ArtifactError(f"{run_dir}: nothing to resume (no complete checkpoint)")
+        ts, host = ck.restore(ckpts[-1], ts, cfg_dict)
+        start = host["chunk"]
+        rows = _read_rows(log_path, start - 1)
+    elif ck.checkpoint_dirs(run_dir) or (run_dir / "manifest.json").exists():
+        raise ArtifactError(f"{run_dir} already holds a run: pass --resume or use a new dir")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg_path.write_text(cfg.to_json() + "\n")
+    log_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+    fn = ppo.chunk_fn(cfg)
+    n_chunks = cfg.n_chunks if stop_after is None else min(cfg.n_chunks, stop_after)
+    bar = tqdm(total=cfg.n_chunks * cfg.steps_per_chunk, initial=start * cfg.steps_per_chunk,
+               unit="step", unit_scale=True, disable=not progress, dynamic_ncols=True)
+    row: dict = rows[-1] if rows else {}
+    elapsed = float(host["elapsed_s"])
+    for chunk in range(start, n_chunks):
+        t0 = time.perf_counter()
+        ts, stats = fn(ts)
+        stats = jax.device_get(stats)
+        dt = time.perf_counter() - t0
+        row = {"chunk": chunk, "agent_steps": (chunk + 1) * cfg.steps_per_chunk,
+               "chunk_s": dt, "steps_per_s": cfg.steps_per_chunk / dt}
+        row.update(_chunk_row(stats, cfg))
+        last = chunk == cfg.n_chunks - 1
+        if (chunk + 1) % cfg.eval_every == 0 or last:
+            row.update(validate(cfg, ts.params["actor"]))
+        elapsed += time.perf_counter() - t0
+        row["wall_s"] = elapsed
+        if (host["time_to_val_success_0.8_s"] is None
+                and row.get("val_success_rate", 0.0) >= 0.8):
+            host["time_to_val_success_0.8_s"] = elapsed
+            host["agent_steps_to_val_success_0.8"] = row["agent_steps"]
+        with log_path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        bar.update(cfg.steps_per_chunk)
+        bar.set_postfix({k: f"{row[k]:.3g}" for k in ("train_success", "val_success_rate",
+                         "train_collision_rate", "train_return", "steps_per_s") if k in row})
+        if (chunk + 1) % cfg.checkpoint_every == 0 or last:
+            host["elapsed_s"] = elapsed
+            ck.save(run_dir, chunk + 1, ts, host, cfg_dict, row, keep=cfg.keep_checkpoints)
+    bar.close()
+    if stop_after is not None and n_chunks < cfg.n_chunks:
+        return row
+    return finalise(cfg, run_dir, ts.params, row, host)
+
+
+def finalise(cfg: TrainConfig, run_dir: Path, params, row: dict, host: dict) -> dict:
+    save_params(run_dir, jax.device_get(params))
+    metrics = dict(row)
+    metrics["time_to_val_success_0.8_s"] = host.get("time_to_val_success_0.8_s")
+    metrics["agent_steps_to_val_success_0.8"] = host.get("agent_steps_to_val_success_0.8")
+    rows = _read_rows(run_dir / "metrics.jsonl", row.get("chunk", 0))
+    if rows:
+        sps = [r["steps_per_s"] for r in rows[1:]] or [rows[0]["steps_per_s"]]
+        metrics["median_steps_per_s"] = float(np.median(sps))  # the first chunk compiles
+    write_manifest(run_dir, KIND, cfg.to_dict(), metrics,
+                   {"agent_steps": row.get("agent_steps"), "training_wall_s": row.get("wall_s")})
+    try:
+        from train.curves import plot_learning_curve
+
+        plot_learning_curve(run_dir / "metrics.jsonl", run_dir / "learning_curve.png")
+    except Exception as e:  # a figure must never lose a finished run
+        print(f"learning curve not drawn: {e}")
+    return metrics
