@@ -98,3 +98,18 @@ def test_short_training_improves_return_on_easy_world():
         ts, stats = f(ts)
         rewards.append(float(np.mean(stats["mean_reward"])))
     assert np.mean(rewards[-2:]) > rewards[0] + 0.1 * abs(rewards[0]), rewards
+
+
+def test_eval_policy_cli_json_on_a_trained_run(tmp_path, capsys):
+    from train.cli import main
+    from train.eval_policy import JSON_KEYS
+
+    train(TINY, tmp_path / "run", progress=False)
+    assert (tmp_path / "run" / "learning_curve.png").is_file()
+    main(["eval-policy", "--policy", str(tmp_path / "run"), "--configs", "3",
+          "--seed-start", "500000000", "--json", "--figure", str(tmp_path / "traj.png"),
+          "--figure-configs", "2"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for k in JSON_KEYS:
+        assert k in out
+    assert out["worlds"] == 3 and (tmp_path / "traj.png").is_file()

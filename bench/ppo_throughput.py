@@ -1,0 +1,48 @@
+"""Agent-steps per second of the PPO chunk: rollout alone, and rollout + update.
+
+    .venv/bin/python bench/ppo_throughput.py [--worlds 256] [--rollout 64] [--reps 3]
+
+Prints one JSON line. Timings exclude compilation (the first call) and vary with the load on
+the machine: run it alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import time
+
+import jax
+
+from train import ppo
+from train.config import TrainConfig
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--worlds", type=int, default=256)
+    p.add_argument("--rollout", type=int, default=64)
+    p.add_argument("--reps", type=int, default=3)
+    a = p.parse_args()
+    cfg = TrainConfig(n_worlds=a.worlds, rollout_len=a.rollout, iters_per_chunk=1)
+    ts = ppo.init_train_state(cfg)
+    collect = jax.jit(functools.partial(ppo.collect, cfg))
+    it = jax.jit(functools.partial(ppo.iteration, cfg))
+    jax.block_until_ready(collect(ts))
+    jax.block_until_ready(it(ts))
+    best = {}
+    for name, fn in (("rollout", collect), ("rollout+update", it)):
+        times = []
+        for _ in range(a.reps):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(ts))
+            times.append(time.perf_counter() - t0)
+        best[name] = cfg.steps_per_iter / min(times)
+    print(json.dumps({"worlds": a.worlds, "drones": cfg.env.n_drones, "rollout_len": a.rollout,
+                      "epochs": cfg.epochs, "minibatches": cfg.minibatches,
+                      "agent_steps_per_s": {k: round(v) for k, v in best.items()}}))
+
+
+if __name__ == "__main__":
+    main()
