@@ -1,0 +1,13 @@
+/* Neighbour table fed by peer-to-peer radio broadcasts (lae_cf_peers.c). */
+#ifndef LAE_CF_PEERS_H
+#define LAE_CF_PEERS_H
+
+#include "lae_cf_adapter.h"
+
+#define LAE_CF_MAX_PEERS 8
+#define LAE_CF_PEER_TIMEOUT_MS 200 /* a peer not heard for this long is left out */
+
+/* Copy the fresh peers into out (at most max); returns how many. */
+int laeCfPeersSnapshot(lae_cf_neighbour_t *out, int max);
+
+#endif
