@@ -70,13 +70,89 @@ def _run_simulate(args) -> int:
     return 0
 
 
+def _add_pipeline(sub) -> None:
+    from train.pipeline import PipelineConfig
+
+    d = PipelineConfig()
+    p = sub.add_parser(
+        "pipeline",
+        help="policy run directory -> report directory: collect latents, fit the classifier "
+        "and LCWM, select colliding configurations, evaluate base vs LAE, figures",
+    )
+    p.add_argument("--policy", type=Path, default=None, help="policy run dir (default: shipped)")
+    p.add_argument("--out", type=Path, required=True, help="report directory to write")
+    p.add_argument("--collect-configs", type=int, default=d.collect_configs)
+    p.add_argument("--eval-configs", type=int, default=d.eval_configs)
+    p.add_argument("--site", choices=("z1_all", "z1_partial", "z2_all"), default=d.site)
+    p.add_argument("--lcwm", choices=("gru", "transformer"), default=d.lcwm_kind)
+    p.add_argument("--horizon", type=int, default=d.horizon_h, help="H, steps (default 250)")
+    p.add_argument("--history", type=int, default=d.history_n, help="n (default 3)")
+    p.add_argument("--lookahead", type=int, default=d.lookahead_m, help="m (default 10)")
+    p.add_argument("--threshold", type=float, default=d.threshold)
+    p.add_argument("--episode-steps", type=int, default=d.episode_steps)
+    p.add_argument("--batch", type=int, default=d.batch, help="worlds per jitted chunk")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.set_defaults(func=_run_pipeline)
+
+
+def _run_pipeline(args) -> int:
+    from train.pipeline import PipelineConfig, run_pipeline
+
+    cfg = PipelineConfig(
+        collect_configs=args.collect_configs, eval_configs=args.eval_configs, site=args.site,
+        lcwm_kind=args.lcwm, horizon_h=args.horizon, history_n=args.history,
+        lookahead_m=args.lookahead, threshold=args.threshold,
+        episode_steps=args.episode_steps, batch=args.batch,
+    )
+    result = run_pipeline(args.policy, args.out, cfg)
+    if args.json:
+        print(json.dumps({k: v for k, v in result.items() if k != "per_config"}))
+    else:
+        print((args.out / "report.md").read_text())
+        print(f"report: {args.out}/report.json, figures: {args.out}/*.png")
+    return 0
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="base policy vs LAE on the shipped evaluation configurations, with the shipped "
+        "policy and editor: the results table and the figures",
+    )
+    p.add_argument("--configs", type=int, default=None,
+                   help="evaluate only the first N shipped configurations (default: all)")
+    p.add_argument("--out", type=Path, default=Path("out"), help="figure directory")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_run_demo)
+
+
+def _run_demo(args) -> int:
+    from train.demo import run_demo
+
+    return run_demo(args.configs, args.out, as_json=args.json)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lae",
         description="Latent Activation Editing for multi-quadrotor policies (JAX).",
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_demo(sub)
     _add_simulate(sub)
+    from train.cli import add_policy_commands
+
+    add_policy_commands(sub)
+    try:  # the evaluation commands land separately
+        from train.eval_cli import add_lae_eval_commands
+    except ImportError:
+        pass
+    else:
+        add_lae_eval_commands(sub)
+    _add_pipeline(sub)
+    from export.cli import add_export_command
+
+    add_export_command(sub)
     return parser
 
 

@@ -1,0 +1,55 @@
+"""A small end-to-end `lae pipeline` (few configurations, short episodes) on a random policy."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from lae_jax import artifacts
+from lae_jax.policy import PolicyConfig, init_policy
+
+
+@pytest.fixture(scope="module")
+def random_policy_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("policy")
+    artifacts.save_params(d, init_policy(jax.random.PRNGKey(3)))
+    artifacts.write_manifest(d, "policy", {"policy": PolicyConfig().to_dict()}, {})
+    return d
+
+
+def test_small_pipeline_end_to_end(random_policy_dir, tmp_path):
+    from lae_jax.editor_artifact import load_editor
+    from train.pipeline import PipelineConfig, run_pipeline
+
+    cfg = PipelineConfig(collect_configs=24, eval_configs=6, episode_steps=300, horizon_h=60,
+                         lookahead_m=10, safe_fraction=0.05, batch=8)
+    out = tmp_path / "report"
+    result = run_pipeline(random_policy_dir, out, cfg, progress=False)
+    saved = json.loads((out / "report.json").read_text())
+    assert saved["configs"] == 6 == result["configs"]
+    for block in ("base", "edited"):
+        for k in ("total_collisions", "zero_collision_trajectories", "success_rate"):
+            assert k in saved[block]
+    # Selection keeps only colliding configurations: no zero-collision base trajectory.
+    assert saved["base"]["zero_collision_trajectories"] == 0
+    assert saved["base"]["total_collisions"] >= 6
+    assert saved["stats"]["base_matches_selection"] is True
+    per = saved["per_config"]
+    assert np.sum(per["base_collisions"]) == saved["base"]["total_collisions"]
+    for name in ("fig3_base_vs_lae.png", "report.md", "editor/manifest.json",
+                 "eval_configs.json", "dataset/manifest.json"):
+        assert (out / name).exists(), name
+    # The editor is bound to this policy and loads back.
+    params, ecfg, manifest = load_editor(out / "editor",
+                                         policy_fingerprint=saved["policy_fingerprint"])
+    assert ecfg.site == "z1_partial" and manifest["config"]["dataset"]["horizon_h"] == 60
+    md = (out / "report.md").read_text()
+    assert f"{saved['base']['total_collisions']:,}" in md
+
+
+def test_pipeline_rejects_horizon_shorter_than_lookahead():
+    from train.pipeline import PipelineConfig
+
+    with pytest.raises(ValueError, match="horizon_h"):
+        PipelineConfig(horizon_h=5, lookahead_m=10)

@@ -1,0 +1,198 @@
+"""`lae pipeline`: from a policy run directory to a report directory in one command.
+
+Stages (each with its own progress bar, the whole under one stage bar):
+  1. collect  latents of the frozen policy on LATENT_COLLECT seeds -> out/dataset/
+  2. fit      the behaviour classifier and the LCWM                -> out/editor/
+  3. select   the first N colliding configurations of LAE_EVAL     -> out/eval_configs.json
+  4. evaluate base vs LAE on them                                  -> out/report.json
+  5. figures  Fig. 3 (bars) and Fig. 5 (one configuration twice)   -> out/*.png, out/report.md
+
+Every number in `report.md` is read from `report.json`, which this command writes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from envs import EnvConfig
+from lae_jax.classifier import ClassifierConfig
+from lae_jax.editor import EditorConfig
+from lae_jax.editor_artifact import save_editor
+from lae_jax.lcwm import config_of as lcwm_config_of
+from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
+from train.collect import CollectConfig, collect, load_dataset
+from train.fit import FitConfig, fit_classifier, fit_lcwm
+
+
+@dataclasses.dataclass(frozen=True)
+class PipelineConfig:
+    collect_configs: int = 4000
+    eval_configs: int = 2600
+    site: str = "z1_partial"
+    lcwm_kind: str = "gru"
+    horizon_h: int = 250
+    history_n: int = 3
+    lookahead_m: int = 10
+    threshold: float = 0.5
+    safe_fraction: float = 0.02
+    collect_seed_start: int = LATENT_COLLECT[0]
+    eval_seed_start: int = LAE_EVAL[0]
+    episode_steps: int = 1500
+    classifier_fit: FitConfig = FitConfig(lr=1e-3, batch_size=1024, max_epochs=30, patience=4)
+    lcwm_fit: FitConfig = FitConfig(lr=2e-3, batch_size=512, max_epochs=40, patience=5)
+    batch: int = 512  # worlds per jitted chunk
+
+    def __post_init__(self) -> None:
+        CollectConfig(horizon_h=self.horizon_h, history_n=self.history_n,
+                      lookahead_m=self.lookahead_m)  # validates H, n, m (H >= m)
+        EditorConfig(site=self.site, history_n=self.history_n, threshold=self.threshold)
+        if self.collect_configs < 2 or self.eval_configs < 1:
+            raise ValueError("PipelineConfig: need >= 2 collection and >= 1 evaluation configs")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def fit_editor(data: dict, cfg: PipelineConfig, policy_fingerprint: str, out_dir,
+               progress: bool = True) -> tuple[dict, EditorConfig, dict]:
+    """Fit classifier + LCWM on a loaded dataset and save the editor artifact."""
+    clf_vars, clf_rep = fit_classifier(data, cfg.site, cfg.classifier_fit,
+                                       threshold=cfg.threshold, progress=progress)
+    lcwm_params, lcwm_rep = fit_lcwm(data, cfg.site, cfg.lcwm_kind, cfg.lcwm_fit,
+                                     history_n=cfg.history_n, progress=progress)
+    editor_cfg = EditorConfig(site=cfg.site, history_n=cfg.history_n, threshold=cfg.threshold)
+    params = {"classifier": clf_vars, "lcwm": lcwm_params}
+    metrics = {"classifier": _drop_history(clf_rep), "lcwm": _drop_history(lcwm_rep)}
+    save_editor(out_dir, params, editor_cfg, ClassifierConfig(in_dim=30),
+                lcwm_config_of(lcwm_params), policy_fingerprint,
+                {"horizon_h": cfg.horizon_h, "history_n": cfg.history_n,
+                 "lookahead_m": cfg.lookahead_m, "safe_fraction": cfg.safe_fraction,
+                 "configs": data["manifest"]["metrics"]["configs"]},
+                metrics)
+    (Path(out_dir) / "fit_history.json").write_text(json.dumps(
+        {"classifier": clf_rep["history"], "lcwm": lcwm_rep["history"]}, indent=1))
+    return params, editor_cfg, metrics
+
+
+def _drop_history(rep: dict) -> dict:
+    return {k: v for k, v in rep.items() if k != "history"}
+
+
+def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
+                 progress: bool = True) -> dict:
+    """Run the five stages; returns the JSON report (also written to out_dir/report.json)."""
+    from train import evaluate as ev
+    from train.cli import load_policy
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    actor, _pcfg, _manifest = load_policy(policy_dir)
+    fingerprint = ev.policy_fingerprint(actor)
+    env_cfg = EnvConfig(episode_steps=cfg.episode_steps)
+    times: dict[str, float] = {}
+    stages = tqdm(total=5, desc="lae pipeline", unit="stage", disable=not progress)
+
+    def stage(name: str) -> None:
+        times[name] = time.perf_counter()
+        stages.set_postfix_str(name)
+
+    stage("collect")
+    seeds = np.arange(cfg.collect_seed_start, cfg.collect_seed_start + cfg.collect_configs)
+    collect(actor, env_cfg, out / "dataset", seeds,
+            CollectConfig(horizon_h=cfg.horizon_h, history_n=cfg.history_n,
+                          lookahead_m=cfg.lookahead_m, safe_fraction=cfg.safe_fraction,
+                          worlds_per_chunk=min(128, cfg.collect_configs)),
+            policy_fingerprint=fingerprint, progress=progress)
+    stages.update()
+
+    stage("fit")
+    data = load_dataset(out / "dataset")
+    editor_params, editor_cfg, fit_metrics = fit_editor(data, cfg, fingerprint, out / "editor",
+                                                         progress)
+    del data
+    stages.update()
+
+    stage("select")
+    selection = ev.select(actor, env_cfg, cfg.eval_seed_start, cfg.eval_configs,
+                          batch=cfg.batch, progress=progress)
+    write_eval_configs(out / "eval_configs.json", selection, fingerprint, env_cfg)
+    stages.update()
+
+    stage("evaluate")
+    report = ev.evaluate_lae(actor, editor_params, editor_cfg, env_cfg, list(selection.seeds),
+                             batch=cfg.batch, expected_base_collisions=selection.base_collisions,
+                             progress=progress)
+    stages.update()
+
+    stage("figures")
+    result = ev.report_json(report, arrays=True)
+    result["pipeline"] = cfg.to_dict()
+    result["fit"] = fit_metrics
+    result["policy_fingerprint"] = fingerprint
+    write_figures(out, report, env_cfg, actor, editor_params, editor_cfg)
+    stages.update()
+    stages.close()
+    t_end = time.perf_counter()
+    names = list(times)
+    result["stage_seconds"] = {
+        n: round((times[names[i + 1]] if i + 1 < len(names) else t_end) - times[n], 1)
+        for i, n in enumerate(names)}
+    (out / "report.json").write_text(json.dumps(result, indent=1, default=_json_default) + "\n")
+    (out / "report.md").write_text(results_markdown(result))
+    return result
+
+
+def write_eval_configs(path, selection, fingerprint: str, env_cfg: EnvConfig) -> None:
+    """The evaluation-configuration file `lae evaluate` reads (see train.eval_cli)."""
+    from train import eval_cli
+
+    eval_cli.write_configs(path, selection, fingerprint, env_cfg)
+
+
+def write_figures(out: Path, report: dict, env_cfg, actor, editor_params, editor_cfg) -> None:
+    from train import figures
+
+    figures.fig3_bars(report).savefig(out / "fig3_base_vs_lae.png", dpi=130)
+    fig5 = figures.fig5_pair(report, env_cfg, actor, editor_params, editor_cfg)
+    if fig5 is not None:
+        fig5.savefig(out / "fig5_trajectories.png", dpi=130)
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+def results_markdown(r: dict) -> str:
+    """The results table (paper Fig. 3 / Table I row) from a pipeline or evaluate report."""
+    b, e, s = r["base"], r["edited"], r["stats"]
+    red = s.get("collision_reduction_pct")
+    rel = (e["success_rate"] / b["success_rate"] - 1) * 100 if b["success_rate"] else float("nan")
+    n = r["configs"]
+    lines = [
+        f"| metric ({n} configurations) | base policy | with LAE | change |",
+        "| --- | ---: | ---: | ---: |",
+        f"| total collisions | {b['total_collisions']:,} | {e['total_collisions']:,} | "
+        f"{-red:+.1f}% |" if red is not None else "",
+        f"| zero-collision trajectories | {b['zero_collision_trajectories']:,} | "
+        f"{e['zero_collision_trajectories']:,} ({100 * e['zero_collision_trajectories'] / n:.1f}%)"
+        " | |",
+        f"| average success rate | {b['success_rate']:.3f} | {e['success_rate']:.3f} | "
+        f"{rel:+.1f}% |",
+        f"| edit rate (drone-steps edited) | | {100 * e['edit_rate']:.2f}% | |",
+        "",
+        f"Paired t-test on per-configuration collisions: mean reduction "
+        f"{s['mean_reduction']:.2f} (95% CI [{s['ci95'][0]:.2f}, {s['ci95'][1]:.2f}]), "
+        f"p {s['p_text']}, Cohen's d = "
+        f"{'undefined' if s['cohens_d'] is None else format(s['cohens_d'], '.2f')}.",
+    ]
+    return "\n".join(x for x in lines if x is not None) + "\n"
