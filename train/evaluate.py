@@ -1,0 +1,403 @@
+"""Selection of the evaluation configurations and the base-vs-LAE evaluation (paper Sec. V-A/B).
+
+    seeds = select_configs(actor, env_cfg, seed_start=LAE_EVAL[0], count=2600)
+    report = evaluate_lae(actor, editor_params, editor_cfg, env_cfg, seeds)
+    print(json.dumps(report_json(report)))
+
+A configuration is a seed of `lae_jax.seeds.LAE_EVAL` together with an `EnvConfig`; selection
+and evaluation draw from that range only. Selection scans seeds upwards from `seed_start` and
+keeps, in seed order, the first `count` in which the deterministic base policy collides at
+least once. Evaluation replays exactly those worlds (same seeds, same initial states) with the
+base policy and with LAE in the loop (Algorithm 1, `lae_jax.editor.lae_forward`) and reports
+the metrics of `lae_jax.stats` (defined there: per-configuration collisions = sum over its
+drones of `collisions`, zero-collision trajectories, average success rate over all drones) and
+the paired t-test on per-configuration collision counts.
+
+Both run in chunks of `batch` worlds, each chunk one jitted `lax.scan` over the episode,
+sharded over every device JAX sees (`train.sharding`). The last chunk is padded with copies
+of its last seed so there is exactly one compilation per mode; padded worlds are dropped.
+Edit rate = edited drone-steps / all drone-steps (flagged rate likewise); per-drone fractions
+are kept in `report['per_drone']`.
+
+Determinism: a world's result depends only on its seed, the noise seed and the parameters,
+not on the chunk it ran in or on the device count (tests/test_sharding.py). A configuration
+in which no drone was ever edited is replayed bitwise as the base run; `evaluate_lae` checks
+this on every such configuration and reports it (`stats.never_edited_identical`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from envs import EnvConfig
+from envs import env as _env
+from envs.runner import rollout
+from lae_jax import editor as ed
+from lae_jax import lcwm, stats
+from lae_jax import policy as pol
+from lae_jax.artifacts import params_fingerprint
+from lae_jax.seeds import LAE_EVAL
+from train import sharding as sh
+
+DEFAULT_BATCH = 512
+DEFAULT_COUNT = 2600
+# Per-drone outputs of one chunk (B, N) that the report keeps.
+_PER_DRONE = ("collisions", "success", "reached_goal", "final_distance", "nonfinite_actions",
+              "flagged_steps", "edited_steps")
+
+
+def policy_fingerprint(actor_params) -> str:
+    """The identity of a policy for the artifacts bound to it (evaluation configurations, the
+    editor): `lae_jax.artifacts.params_fingerprint` of the actor parameters alone."""
+    return params_fingerprint(jax.device_get(actor_params))
+
+
+def check_eval_seeds(seeds) -> np.ndarray:
+    """Seeds as an int64 (B,) array; raise unless every one lies in LAE_EVAL, once each."""
+    s = np.asarray(seeds)
+    if s.ndim != 1 or s.size == 0 or not np.issubdtype(s.dtype, np.integer):
+        raise ValueError(f"seeds: expected a non-empty 1-D sequence of integers, got "
+                         f"{s.dtype} {s.shape}")
+    s = s.astype(np.int64)
+    lo, hi = LAE_EVAL
+    bad = s[(s < lo) | (s >= hi)]
+    if bad.size:
+        raise ValueError(f"seeds: {bad.size} lie outside the evaluation range LAE_EVAL "
+                         f"[{lo}, {hi}) (first: {int(bad[0])}); evaluation configurations "
+                         "must not overlap training or collection seeds")
+    if np.unique(s).size != s.size:
+        raise ValueError("seeds: a configuration appears more than once")
+    return s
+
+
+# ---- one chunk of worlds: one program per mode --------------------------------------------
+def _base_act(actor, obs):
+    actions, _, _ = pol.forward(actor, obs)
+    return actor, actions, None
+
+
+@functools.lru_cache(maxsize=16)
+def _edit_act(editor_cfg: ed.EditorConfig):
+    """act_fn whose carry is (actor, editor params, EditorState, flagged (B, N), edited (B, N))
+    with the per-drone step counts accumulated in the scan."""
+
+    def act(carry, obs):
+        actor, eparams, state, n_flag, n_edit = carry
+        state, actions, x = ed.lae_forward(actor, eparams, state, obs, editor_cfg)
+        carry = (actor, eparams, state, n_flag + x["flagged"], n_edit + x["edited"])
+        return carry, actions, None
+
+    return act
+
+
+@functools.lru_cache(maxsize=16)
+def _chunk_program(env_cfg: EnvConfig, editor_cfg: ed.EditorConfig | None, steps: int,
+                   mesh):
+    """(actor, editor params, noise seed (), seeds (B,) uint32) -> dict of per-world outputs:
+    the per-drone metrics (B, N), flagged_steps / edited_steps (B, N) int32, and the final
+    pos / vel (B, N, 3). `editor_cfg` None: the base policy."""
+
+    def local(actor, eparams, noise, seeds):
+        worlds = jax.vmap(lambda s: _env.reset(env_cfg, s, noise))(seeds)
+        zeros = jnp.zeros((seeds.shape[0], env_cfg.n_drones), jnp.int32)
+        if editor_cfg is None:
+            res = rollout(env_cfg, _base_act, actor, worlds, steps)
+            flagged = edited = zeros
+        else:
+            state = ed.init_state(zeros.shape, editor_cfg)
+            res = rollout(env_cfg, _edit_act(editor_cfg), (actor, eparams, state, zeros, zeros),
+                          worlds, steps)
+            flagged, edited = res.carry[3], res.carry[4]
+        w = res.state.pipeline_state
+        out = {k: res.metrics[k] for k in _PER_DRONE[:5]}
+        out.update(flagged_steps=flagged, edited_steps=edited, final_pos=w.pos, final_vel=w.vel)
+        return out
+
+    return sh.per_world(local, mesh, n_replicated=3)
+
+
+def run_worlds(actor_params, editor_params, editor_cfg: ed.EditorConfig | None,
+               env_cfg: EnvConfig, seeds, *, noise_seed: int = 0, steps: int | None = None,
+               batch: int = DEFAULT_BATCH, mesh=None, progress: bool = True,
+               desc: str = "worlds") -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """Run every world of `seeds` (B,) for `steps` (default: the episode) with the base policy
+    (`editor_cfg` None) or with LAE. Returns (outputs, timing): outputs as `_chunk_program`
+    with leading axis B on the host, timing {'compile_s', 'run_s', 'chunks', 'chunk_size',
+    'devices'} (run_s excludes compilation)."""
+    seeds = np.asarray(seeds, np.int64)
+    if seeds.ndim != 1 or seeds.size == 0:
+        raise ValueError(f"seeds: expected a non-empty 1-D sequence, got shape {seeds.shape}")
+    if batch < 1:
+        raise ValueError(f"batch: must be >= 1, got {batch}")
+    steps = env_cfg.episode_steps if steps is None else int(steps)
+    if steps < 1:
+        raise ValueError(f"steps: must be >= 1, got {steps}")
+    mesh = sh.world_mesh() if mesh is None else mesh
+    n = seeds.size
+    chunk = sh.padded_size(min(batch, n), mesh)
+    prog = _chunk_program(env_cfg, editor_cfg, steps, mesh)
+    actor = sh.put_replicated(jax.device_get(actor_params), mesh)
+    eparams = ({} if editor_cfg is None else sh.put_replicated(jax.device_get(editor_params), mesh))
+    noise = sh.put_replicated(np.asarray(noise_seed, np.uint32), mesh)
+    first = sh.put_batch(sh.pad_to(seeds[:chunk].astype(np.uint32), chunk), mesh)
+    t0 = time.perf_counter()
+    compiled = prog.lower(actor, eparams, noise, first).compile()
+    compile_s = time.perf_counter() - t0
+    parts = []
+    t0 = time.perf_counter()
+    with tqdm(total=n, desc=desc, unit="world", disable=not progress, leave=False,
+              file=sys.stderr) as bar:
+        for i in range(0, n, chunk):
+            s = sh.put_batch(sh.pad_to(seeds[i:i + chunk].astype(np.uint32), chunk), mesh)
+            out = sh.to_host(compiled(actor, eparams, noise, s))
+            parts.append({k: v[: min(chunk, n - i)] for k, v in out.items()})
+            bar.update(min(chunk, n - i))
+    run_s = time.perf_counter() - t0
+    outputs = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    timing = {"compile_s": compile_s, "run_s": run_s, "chunks": len(parts), "chunk_size": chunk,
+              "devices": sh.n_shards(mesh)}
+    return outputs, timing
+
+
+# ---- selection -----------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Selection:
+    """The first `count` colliding configurations from `seed_start`, in seed order.
+    `scanned` = [seed_start, last selected + 1): every other seed in it had 0 collisions."""
+
+    seeds: tuple[int, ...]
+    base_collisions: tuple[int, ...]  # per configuration, as found while selecting
+    scanned: tuple[int, int]
+
+    @property
+    def count(self) -> int:
+        return len(self.seeds)
+
+
+def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
+           count: int = DEFAULT_COUNT, *, batch: int = DEFAULT_BATCH, mesh=None,
+           max_scan: int | None = None, progress: bool = True) -> Selection:
+    """Scan seeds seed_start, seed_start + 1, ... of LAE_EVAL with the deterministic base
+    policy; keep the first `count` whose configuration has >= 1 collision. Raises if the range
+    (or `max_scan` seeds, default 200 x count) runs out first."""
+    if count < 1:
+        raise ValueError(f"count: must be >= 1, got {count}")
+    lo, hi = LAE_EVAL
+    if not lo <= seed_start < hi:
+        raise ValueError(f"seed_start {seed_start} lies outside the evaluation range LAE_EVAL "
+                         f"[{lo}, {hi})")
+    env_cfg = dataclasses.replace(env_cfg, stochastic=False)
+    max_scan = 200 * count if max_scan is None else int(max_scan)
+    stop = min(hi, seed_start + max_scan)
+    mesh = sh.world_mesh() if mesh is None else mesh
+    chunk = sh.padded_size(batch, mesh)
+    prog = _chunk_program(env_cfg, None, env_cfg.episode_steps, mesh)
+    actor = sh.put_replicated(jax.device_get(actor_params), mesh)
+    noise = sh.put_replicated(np.asarray(0, np.uint32), mesh)
+    found, colls, nxt = [], [], seed_start
+    with tqdm(total=count, desc="select", unit="config", disable=not progress,
+              file=sys.stderr) as bar:
+        while len(found) < count:
+            if nxt >= stop:
+                raise RuntimeError(
+                    f"select: scanned {nxt - seed_start} seeds from {seed_start} and found only "
+                    f"{len(found)} of {count} configurations in which the base policy collides"
+                    + ("" if stop == hi else "; raise max_scan (--max-scan)"))
+            s = np.arange(nxt, min(nxt + chunk, stop), dtype=np.int64)
+            out = sh.to_host(prog(actor, {}, noise, sh.put_batch(
+                sh.pad_to(s.astype(np.uint32), chunk), mesh)))
+            per_config = stats.config_collisions(out["collisions"][: s.size])
+            for seed, c in zip(s, per_config, strict=True):
+                if c > 0 and len(found) < count:
+                    found.append(int(seed))
+                    colls.append(int(c))
+            nxt = int(s[-1]) + 1
+            bar.update(len(found) - bar.n)
+            bar.set_postfix(scanned=nxt - seed_start)
+    return Selection(tuple(found), tuple(colls), (seed_start, found[-1] + 1))
+
+
+def select_configs(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
+                   count: int = DEFAULT_COUNT, **kw) -> list[int]:
+    """The seeds of `select` (list of `count` ints)."""
+    return list(select(actor_params, env_cfg, seed_start, count, **kw).seeds)
+
+
+# ---- evaluation ----------------------------------------------------------------------------
+def check_editor(editor_params: dict, editor_cfg: ed.EditorConfig) -> None:
+    """Raise a clear error when the editor parameters cannot run at `editor_cfg.site`."""
+    if not isinstance(editor_params, dict) or {"classifier", "lcwm"} - set(editor_params):
+        raise ValueError("editor_params: expected {'classifier': ..., 'lcwm': ...}")
+    d = lcwm.config_of(editor_params["lcwm"]).d
+    if d != editor_cfg.edit_dim:
+        raise ValueError(f"editor: the LCWM predicts {d} values but site {editor_cfg.site!r} "
+                         f"edits {editor_cfg.edit_dim}")
+    k = editor_params["classifier"]["params"]["hidden"]["kernel"]
+    if k.shape[0] != 30:
+        raise ValueError(f"editor: the classifier reads {k.shape[0]} values, the site latent "
+                         "has 30")
+
+
+def _bitwise_equal_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(B, ...) x (B, ...) -> (B,) bool: row b identical bit for bit (NaN == NaN)."""
+    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+    va = a.view(np.uint8).reshape(a.shape[0], -1)
+    vb = b.view(np.uint8).reshape(b.shape[0], -1)
+    return np.all(va == vb, axis=1)
+
+
+def _block(out: dict[str, np.ndarray]) -> dict:
+    m = stats.paper_metrics(out["collisions"], out["success"])
+    del m["configs"]
+    m["reached_goal_rate"] = float(np.mean(out["reached_goal"]))
+    m["mean_final_distance"] = float(np.mean(out["final_distance"]))
+    m["nonfinite_actions"] = int(np.sum(out["nonfinite_actions"]))
+    return m
+
+
+def _edit_block(out: dict[str, np.ndarray], steps: int) -> dict:
+    per_drone = out["edited_steps"] / steps
+    return {"edit_rate": float(np.mean(out["edited_steps"]) / steps),
+            "flagged_rate": float(np.mean(out["flagged_steps"]) / steps),
+            "drones_edited_fraction": float(np.mean(out["edited_steps"] > 0)),
+            "configs_edited_fraction": float(np.mean(out["edited_steps"].sum(1) > 0)),
+            "per_drone_edit_fraction_max": float(per_drone.max())}
+
+
+def _compare(base: dict, edited: dict, expected_base_collisions=None) -> dict:
+    """Paired test plus the consistency checks of one base/edited pair of runs."""
+    b = stats.config_collisions(base["collisions"])
+    e = stats.config_collisions(edited["collisions"])
+    out = stats.paired_collision_test(b, e)
+    total = int(b.sum())
+    out["collision_reduction_pct"] = (100.0 * (total - int(e.sum())) / total) if total else None
+    never_flagged = edited["flagged_steps"].sum(1) == 0
+    never_edited = edited["edited_steps"].sum(1) == 0
+    same = (_bitwise_equal_rows(base["final_pos"], edited["final_pos"])
+            & _bitwise_equal_rows(base["final_vel"], edited["final_vel"])
+            & np.all(base["collisions"] == edited["collisions"], axis=1))
+    out["never_flagged_configs"] = int(never_flagged.sum())
+    out["never_edited_configs"] = int(never_edited.sum())
+    out["never_edited_identical"] = bool(np.all(same[never_edited]))
+    if not out["never_edited_identical"]:
+        print(f"lae evaluate: WARNING: {int(np.sum(never_edited & ~same))} configurations that "
+              "LAE never edited differ from the base run (a nondeterminism bug)", file=sys.stderr)
+    if expected_base_collisions is not None:
+        exp = np.asarray(expected_base_collisions, np.int64)
+        out["base_matches_selection"] = bool(exp.shape == b.shape and np.all(exp == b))
+    return out
+
+
+def evaluate_lae(actor_params, editor_params: dict, editor_cfg: ed.EditorConfig,
+                 env_cfg: EnvConfig, seeds, *, steps: int | None = None,
+                 batch: int = DEFAULT_BATCH, mesh=None, stochastic_runs: int = 0,
+                 noise_seed_start: int = 0, expected_base_collisions=None,
+                 progress: bool = True) -> dict:
+    """Replay configurations `seeds` (B,) of LAE_EVAL with and without LAE, deterministic.
+
+    Returns {'configs': B, 'steps', 'n_drones', 'devices',
+      'base': {'total_collisions', 'zero_collision_trajectories', 'success_rate',
+               'reached_goal_rate', 'mean_final_distance', 'drones', 'nonfinite_actions'},
+      'edited': the same plus 'edit_rate', 'flagged_rate', 'drones_edited_fraction',
+               'configs_edited_fraction', 'per_drone_edit_fraction_max',
+      'stats': `stats.paired_collision_test` of per-config collisions base - edited, plus
+               'collision_reduction_pct', 'never_flagged_configs', 'never_edited_configs',
+               'never_edited_identical' and, given `expected_base_collisions` (B,),
+               'base_matches_selection',
+      'timing': {'seconds_base', 'seconds_edited', 'compile_s', 'edit_overhead_ratio'},
+      'per_config': {'seeds', 'base_collisions', 'edited_collisions', 'flagged_steps',
+                     'edited_steps'} numpy (B,),
+      'per_drone': {'base_collisions', 'edited_collisions', 'base_success', 'edited_success',
+                    'edit_fraction', 'flagged_fraction'} numpy (B, N),
+      'stochastic' (with stochastic_runs K >= 1): for noise seeds noise_seed_start + k, the
+               mean and t 95% CI over the K runs of each metric of 'base' and 'edited', of
+               the mean reduction and of the edit rate, and 'runs' (the K per-run blocks)}.
+    """
+    seeds = check_eval_seeds(seeds)
+    check_editor(editor_params, editor_cfg)
+    det = dataclasses.replace(env_cfg, stochastic=False)
+    steps = det.episode_steps if steps is None else int(steps)
+    mesh = sh.world_mesh() if mesh is None else mesh
+    kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress}
+    base, tb = run_worlds(actor_params, None, None, det, seeds, desc="base", **kw)
+    edited, te = run_worlds(actor_params, editor_params, editor_cfg, det, seeds,
+                            desc="LAE", **kw)
+    report = {"configs": int(seeds.size), "steps": steps, "n_drones": det.n_drones,
+              "devices": tb["devices"], "base": _block(base),
+              "edited": {**_block(edited), **_edit_block(edited, steps)},
+              "stats": _compare(base, edited, expected_base_collisions)}
+    report["timing"] = {"seconds_base": tb["run_s"], "seconds_edited": te["run_s"],
+                        "compile_s": tb["compile_s"] + te["compile_s"],
+                        "edit_overhead_ratio": te["run_s"] / tb["run_s"],
+                        "chunk_size": tb["chunk_size"]}
+    report["per_config"] = {
+        "seeds": seeds, "base_collisions": stats.config_collisions(base["collisions"]),
+        "edited_collisions": stats.config_collisions(edited["collisions"]),
+        "flagged_steps": edited["flagged_steps"].sum(1), "edited_steps": edited["edited_steps"]
+        .sum(1)}
+    report["per_drone"] = {
+        "base_collisions": base["collisions"], "edited_collisions": edited["collisions"],
+        "base_success": base["success"], "edited_success": edited["success"],
+        "edit_fraction": edited["edited_steps"] / steps,
+        "flagged_fraction": edited["flagged_steps"] / steps}
+    if stochastic_runs:
+        report["stochastic"] = evaluate_stochastic(
+            actor_params, editor_params, editor_cfg, env_cfg, seeds, runs=stochastic_runs,
+            noise_seed_start=noise_seed_start, **kw)
+    return report
+
+
+METRICS = ("total_collisions", "zero_collision_trajectories", "success_rate")
+
+
+def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: ed.EditorConfig,
+                        env_cfg: EnvConfig, seeds, *, runs: int, noise_seed_start: int = 0,
+                        steps: int | None = None, batch: int = DEFAULT_BATCH, mesh=None,
+                        progress: bool = True) -> dict:
+    """The paper's Fig. 4: the same configurations with motor and sensor noise on, for noise
+    seeds noise_seed_start .. + runs - 1 (only the noise changes, not the worlds). Returns
+    {'runs': K, 'noise_seeds', 'base': {metric: `stats.mean_ci`}, 'edited': {...},
+    'mean_reduction': mean_ci, 'edit_rate': mean_ci, 'per_run': [K blocks]}."""
+    if runs < 1:
+        raise ValueError(f"stochastic runs: must be >= 1, got {runs}")
+    seeds = check_eval_seeds(seeds)
+    check_editor(editor_params, editor_cfg)
+    noisy = dataclasses.replace(env_cfg, stochastic=True)
+    steps = noisy.episode_steps if steps is None else int(steps)
+    kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress}
+    per_run = []
+    for k in range(runs):
+        ns = noise_seed_start + k
+        base, _ = run_worlds(actor_params, None, None, noisy, seeds, noise_seed=ns,
+                             desc=f"base, noise {ns}", **kw)
+        edited, _ = run_worlds(actor_params, editor_params, editor_cfg, noisy, seeds,
+                               noise_seed=ns, desc=f"LAE, noise {ns}", **kw)
+        test = stats.paired_collision_test(stats.config_collisions(base["collisions"]),
+                                           stats.config_collisions(edited["collisions"]))
+        per_run.append({"noise_seed": ns, "base": _block(base),
+                        "edited": {**_block(edited), **_edit_block(edited, steps)},
+                        "mean_reduction": test["mean_reduction"], "p_text": test["p_text"]})
+    pick = lambda mode, m: [r[mode][m] for r in per_run]
+    return {"runs": runs, "noise_seeds": [r["noise_seed"] for r in per_run],
+            "base": {m: stats.mean_ci(pick("base", m)) for m in METRICS},
+            "edited": {m: stats.mean_ci(pick("edited", m)) for m in METRICS},
+            "mean_reduction": stats.mean_ci([r["mean_reduction"] for r in per_run]),
+            "edit_rate": stats.mean_ci(pick("edited", "edit_rate")),
+            "per_run": per_run}
+
+
+def report_json(report: dict, arrays: bool = False) -> dict:
+    """The JSON-ready part of `evaluate_lae`'s report; with `arrays`, 'per_config' as lists
+    (the per-drone arrays are left out: B x N numbers)."""
+    out = {k: v for k, v in report.items() if k not in ("per_config", "per_drone")}
+    if arrays:
+        out["per_config"] = {k: np.asarray(v).tolist() for k, v in report["per_config"].items()}
+    return out
