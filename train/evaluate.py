@@ -35,6 +35,8 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
 from envs import EnvConfig
@@ -124,6 +126,29 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: ed.EditorConfig | None, steps
     return sh.per_world(local, mesh, n_replicated=3)
 
 
+def _signature(tree) -> tuple:
+    """Hashable structure, shapes and dtypes of a parameter pytree."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple((tuple(x.shape), str(x.dtype)) for x in leaves)
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled(env_cfg, editor_cfg, steps: int, mesh, chunk: int, actor_sig, editor_sig):
+    """The chunk program compiled ahead of time for `chunk` worlds (so compilation is timed
+    apart and happens once per configuration of the run, stochastic repeats included)."""
+    rep = NamedSharding(mesh, P())
+
+    def abstract(sig):
+        treedef, leaves = sig
+        return jax.tree_util.tree_unflatten(
+            treedef, [jax.ShapeDtypeStruct(s, d, sharding=rep) for s, d in leaves])
+
+    seeds = jax.ShapeDtypeStruct((chunk,), np.uint32, sharding=sh.batch_sharding(mesh))
+    noise = jax.ShapeDtypeStruct((), np.uint32, sharding=rep)
+    prog = _chunk_program(env_cfg, editor_cfg, steps, mesh)
+    return prog.lower(abstract(actor_sig), abstract(editor_sig), noise, seeds).compile()
+
+
 def run_worlds(actor_params, editor_params, editor_cfg: ed.EditorConfig | None,
                env_cfg: EnvConfig, seeds, *, noise_seed: int = 0, steps: int | None = None,
                batch: int = DEFAULT_BATCH, mesh=None, progress: bool = True,
@@ -143,14 +168,14 @@ def run_worlds(actor_params, editor_params, editor_cfg: ed.EditorConfig | None,
     mesh = sh.world_mesh() if mesh is None else mesh
     n = seeds.size
     chunk = sh.padded_size(min(batch, n), mesh)
-    prog = _chunk_program(env_cfg, editor_cfg, steps, mesh)
     actor = sh.put_replicated(jax.device_get(actor_params), mesh)
-    eparams = ({} if editor_cfg is None else sh.put_replicated(jax.device_get(editor_params), mesh))
+    eparams = ({} if editor_cfg is None
+               else sh.put_replicated(jax.device_get(editor_params), mesh))
     noise = sh.put_replicated(np.asarray(noise_seed, np.uint32), mesh)
-    first = sh.put_batch(sh.pad_to(seeds[:chunk].astype(np.uint32), chunk), mesh)
     t0 = time.perf_counter()
-    compiled = prog.lower(actor, eparams, noise, first).compile()
-    compile_s = time.perf_counter() - t0
+    compiled = _compiled(env_cfg, editor_cfg, steps, mesh, chunk, _signature(actor),
+                         _signature(eparams))
+    compile_s = time.perf_counter() - t0  # ~0 when this program was compiled before
     parts = []
     t0 = time.perf_counter()
     with tqdm(total=n, desc=desc, unit="world", disable=not progress, leave=False,
@@ -199,8 +224,9 @@ def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
     stop = min(hi, seed_start + max_scan)
     mesh = sh.world_mesh() if mesh is None else mesh
     chunk = sh.padded_size(batch, mesh)
-    prog = _chunk_program(env_cfg, None, env_cfg.episode_steps, mesh)
     actor = sh.put_replicated(jax.device_get(actor_params), mesh)
+    prog = _compiled(env_cfg, None, env_cfg.episode_steps, mesh, chunk, _signature(actor),
+                     _signature({}))
     noise = sh.put_replicated(np.asarray(0, np.uint32), mesh)
     found, colls, nxt = [], [], seed_start
     with tqdm(total=count, desc="select", unit="config", disable=not progress,

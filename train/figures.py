@@ -1,0 +1,135 @@
+"""The paper's evaluation figures from an `evaluate_lae` report (matplotlib `Figure`, no pyplot).
+
+    fig3_bars(report).savefig("fig3.png")     # Fig. 3: base vs LAE on the three metrics
+    fig4_bars(report).savefig("fig4.png")     # Fig. 4: the same over K noise seeds, 95% CIs
+    fig5_pair(report, env_cfg, actor, editor_params, editor_cfg).savefig("fig5.png")
+                                              # Fig. 5: one configuration without / with LAE
+"""
+
+from __future__ import annotations
+
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+from matplotlib.figure import Figure
+
+from envs import EnvConfig, make_worlds, rollout
+from envs.plots import plot_pair, world_trace
+from lae_jax import editor as ed
+from train import evaluate as ev
+
+_PANELS = (("total_collisions", "total collisions", "{:,.0f}"),
+           ("zero_collision_trajectories", "zero-collision trajectories", "{:,.0f}"),
+           ("success_rate", "average success rate", "{:.2f}"))
+_COLOURS = ("tab:gray", "tab:blue")
+
+
+def _bars(values, errors, title: str) -> Figure:
+    """values/errors: {metric: (base, edited)}; errors are (lo, hi) offsets or None."""
+    fig = Figure(figsize=(10, 3.6), layout="constrained")
+    for i, (key, label, fmt) in enumerate(_PANELS):
+        ax = fig.add_subplot(1, 3, i + 1)
+        v = values[key]
+        err = errors.get(key) if errors else None
+        yerr = None if err is None else np.asarray(err, float).T  # (2, 2): lower, upper
+        bars = ax.bar([0, 1], v, color=_COLOURS, yerr=yerr, capsize=6 if yerr is not None else 0)
+        for b, x in zip(bars, v, strict=True):
+            ax.annotate(fmt.format(x), (b.get_x() + b.get_width() / 2, b.get_height()),
+                        ha="center", va="bottom", fontsize=9, xytext=(0, 2),
+                        textcoords="offset points")
+        ax.set_xticks([0, 1], ["base policy", "with LAE"])
+        ax.set_title(label, fontsize=10)
+        top = max(v) if yerr is None else max(np.add(v, yerr[1]))
+        ax.set_ylim(0, top * 1.18 if top > 0 else 1.0)
+        ax.spines[["top", "right"]].set_visible(False)
+    fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def fig3_bars(report: dict) -> Figure:
+    """Bars of total collisions, zero-collision trajectories and average success rate,
+    base vs LAE, deterministic setting (the paper's Fig. 3)."""
+    values = {k: (report["base"][k], report["edited"][k]) for k, _, _ in _PANELS}
+    return _bars(values, None, f"{report['configs']:,} configurations, deterministic")
+
+
+def fig4_bars(report: dict) -> Figure:
+    """The same with motor and sensor noise: means over K noise seeds with 95% CIs as error
+    bars (the paper's Fig. 4). Needs `evaluate_lae(..., stochastic_runs=K)`."""
+    st = report.get("stochastic")
+    if not st:
+        raise ValueError("fig4_bars: the report has no stochastic runs (stochastic_runs=K)")
+    values, errors = {}, {}
+    for k, _, _ in _PANELS:
+        b, e = st["base"][k], st["edited"][k]
+        values[k] = (b["mean"], e["mean"])
+        if b["ci95"] is not None:
+            errors[k] = [(b["mean"] - b["ci95"][0], b["ci95"][1] - b["mean"]),
+                         (e["mean"] - e["ci95"][0], e["ci95"][1] - e["mean"])]
+    return _bars(values, errors, f"{report['configs']:,} configurations, stochastic, "
+                                 f"{st['runs']} noise seeds (95% CI)")
+
+
+def showcase_config(report: dict) -> int | None:
+    """Index of the configuration Fig. 5 shows: the largest collision reduction, ties broken
+    by the most drones succeeding with LAE, then the fewest edits; None if LAE reduced
+    collisions nowhere."""
+    pc, pd = report["per_config"], report["per_drone"]
+    gain = pc["base_collisions"] - pc["edited_collisions"]
+    if gain.max() <= 0:
+        return None
+    ok = pd["edited_success"].sum(1)
+    order = np.lexsort((pc["edited_steps"], -ok, -gain))  # last key is primary
+    return int(order[0])
+
+
+def replay_traces(env_cfg: EnvConfig, actor, editor_params, editor_cfg, seed: int,
+                  steps: int | None = None):
+    """Recorded rollouts of one configuration, base and LAE: (base trace, LAE trace, base
+    per-drone metrics, LAE per-drone metrics, LAE edited steps (T, N) bool)."""
+    steps = env_cfg.episode_steps if steps is None else steps
+    worlds = make_worlds(env_cfg, [seed])
+    base = rollout(env_cfg, ev._base_act, actor, worlds, steps, record=True)
+    zeros = jnp.zeros((1, env_cfg.n_drones), jnp.int32)
+    carry = (actor, editor_params, ed.init_state((1, env_cfg.n_drones), editor_cfg), zeros,
+             zeros)
+    act = _recording_edit_act(editor_cfg)
+    lae = rollout(env_cfg, act, carry, worlds, steps, record=True)
+    return (world_trace(base, 0, worlds), world_trace(lae, 0, worlds), base.metrics,
+            lae.metrics, np.asarray(lae.trace["extras"][:, 0]))
+
+
+def _recording_edit_act(editor_cfg):
+    inner = ev._edit_act(editor_cfg)
+
+    def act(carry, obs):
+        carry2, actions, _ = inner(carry, obs)
+        return carry2, actions, carry2[4] > carry[4]  # this step's edits, (B, N)
+
+    return act
+
+
+def fig5_pair(report: dict, env_cfg: EnvConfig, actor, editor_params, editor_cfg,
+              index: int | None = None) -> Figure | None:
+    """The same configuration without and with LAE, top-down, coloured by speed (the paper's
+    Fig. 5). `index` into the report's configurations; default `showcase_config` (None when
+    LAE reduced collisions nowhere: nothing to show)."""
+    index = showcase_config(report) if index is None else index
+    if index is None:
+        return None
+    pc = report["per_config"]
+    seed = int(pc["seeds"][index])
+    left, right, mb, ml, edits = replay_traces(env_cfg, actor, editor_params, editor_cfg, seed,
+                                               report.get("steps"))
+    got = (int(np.sum(mb["collisions"])), int(np.sum(ml["collisions"])))
+    want = (int(pc["base_collisions"][index]), int(pc["edited_collisions"][index]))
+    if got != want:  # one world alone should replay its batched run bit for bit
+        print(f"fig5_pair: configuration {seed} replays with {got} collisions, the evaluation "
+              f"had {want}", file=sys.stderr)
+    ok = (int(np.sum(mb["success"])), int(np.sum(ml["success"])))
+    n = env_cfg.n_drones
+    titles = (f"base policy ({ok[0]}/{n} succeed)",
+              f"with LAE ({ok[1]}/{n} succeed, {100 * edits.mean():.1f}% of drone-steps edited)")
+    return plot_pair(env_cfg, left, right, titles=titles,
+                     suptitle=f"configuration {seed}, without and with LAE")
