@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lae_jax import invariant
+
 
 @dataclasses.dataclass(frozen=True)
 class ClassifierConfig:
@@ -46,12 +48,12 @@ class BehaviourClassifier(nn.Module):
     def __call__(self, z: jax.Array, train: bool) -> jax.Array:
         """z (..., in_dim) -> logit (...). Batch norm reduces over every leading axis."""
         c = self.cfg
-        h = nn.Dense(c.hidden, name="hidden")(z)
+        h = invariant.dense(c.hidden, name="hidden")(z)  # batch-invariant, lae_jax.invariant
         h = nn.BatchNorm(use_running_average=not train, momentum=c.bn_momentum,
                          epsilon=c.bn_epsilon, name="norm")(h)
         h = nn.relu(h)
         h = nn.Dropout(c.dropout, deterministic=not train)(h)
-        return nn.Dense(1, name="logit")(h)[..., 0]
+        return invariant.dense(1, name="logit")(h)[..., 0]
 
 
 def init_classifier(key: jax.Array, cfg: ClassifierConfig = ClassifierConfig()) -> dict:

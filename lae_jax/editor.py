@@ -96,7 +96,9 @@ def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = Edi
     edited = flagged & (count >= cfg.history_n)
     pred = lcwm.predict(params["lcwm"], buffer)  # computed for all, kept where edited
     new_part = jnp.where(edited[..., None], pred, part)
-    z_edited = z.at[..., sl].set(new_part)
+    # Barrier: the downstream layers see the same fusion boundary as in the plain policy
+    # (see lae_jax.policy._split_point), so an unedited step is bitwise a base step.
+    z_edited = jax.lax.optimization_barrier(z.at[..., sl].set(new_part))
     return EditorState(buffer, count), z_edited, flagged, edited
 
 

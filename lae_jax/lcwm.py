@@ -6,7 +6,9 @@ latent it predicts for the near future of an unsafe trajectory.
 GRU variant (the paper's deployed one), hidden 32:
     h_0 = 0;  h_i = GRU(h_{i-1}, Z_i) for the n items;  Z'_t = W h_n + b     (eq. 4)
 
-The cell is `flax.linen.GRUCell`, whose gate equations are NOT PyTorch's nn.GRU: Flax puts the
+The cell is `GRUCell` below: `flax.linen.GRUCell`'s parameters and equations, with the
+batch-invariant contraction of `lae_jax.invariant` (Flax's cell hard-wires a GEMM). Flax's gate
+equations are NOT PyTorch's nn.GRU: Flax puts the
 bias of the r and z gates on the input side only and has no recurrent bias there,
     r  = sigmoid(W_ir x + b_ir + W_hr h)
     z  = sigmoid(W_iz x + b_iz + W_hz h)
@@ -32,7 +34,28 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from lae_jax import invariant
+
 KINDS = ("gru", "transformer")
+
+
+class GRUCell(nn.Module):
+    """flax.linen.GRUCell's parameters ('ir', 'iz', 'in' with bias; 'hr', 'hz' without;
+    'hn' with bias) and gate equations, batch-invariant."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, h: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        f = self.features
+        rec = nn.initializers.orthogonal()  # Flax's defaults
+        di = lambda name: invariant.dense(f, True, name)
+        dh = lambda name, bias: invariant.dense(f, bias, name, kernel_init=rec)
+        r = jax.nn.sigmoid(di("ir")(x) + dh("hr", False)(h))
+        z = jax.nn.sigmoid(di("iz")(x) + dh("hz", False)(h))
+        n = jnp.tanh(di("in")(x) + r * dh("hn", True)(h))
+        h = (1.0 - z) * n + z * h
+        return h, h
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,11 +81,11 @@ class GRULCWM(nn.Module):
     @nn.compact
     def __call__(self, history: jax.Array) -> jax.Array:
         """history (..., n, d) -> prediction (..., d)."""
-        cell = nn.GRUCell(self.cfg.hidden, name="cell")
+        cell = GRUCell(self.cfg.hidden, name="cell")
         h = jnp.zeros(history.shape[:-2] + (self.cfg.hidden,), history.dtype)
         for i in range(history.shape[-2]):  # n is small and static: unrolled, as the C loop
             h, _ = cell(h, history[..., i, :])
-        return nn.Dense(self.cfg.d, name="head")(h)
+        return invariant.dense(self.cfg.d, name="head")(h)
 
 
 class TransformerLCWM(nn.Module):
@@ -118,10 +141,11 @@ def predict(params: dict, history: jax.Array) -> jax.Array:
 def gru_step(params: dict, h: jax.Array, x: jax.Array) -> jax.Array:
     """One GRU cell step of a GRU LCWM: h (..., hidden), x (..., d) -> h' (..., hidden)."""
     cfg = config_of(params)
-    h_new, _ = nn.GRUCell(cfg.hidden).apply({"params": params["cell"]}, h, x)
+    h_new, _ = GRUCell(cfg.hidden).apply({"params": params["cell"]}, h, x)
     return h_new
 
 
 def gru_head(params: dict, h: jax.Array) -> jax.Array:
     """The linear read-out W h + b: (..., hidden) -> (..., d)."""
-    return h @ params["head"]["kernel"] + params["head"]["bias"]
+    return invariant.dot_general(h, params["head"]["kernel"], (((h.ndim - 1,), (0,)), ((), ()))
+                                 ) + params["head"]["bias"]

@@ -22,6 +22,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from lae_jax import invariant
+
 # Index layout of Z1 (and of the policy's observation slices).
 Z1_SELF = slice(0, 10)
 Z1_NEIGH = slice(10, 20)
@@ -54,6 +56,15 @@ class PolicyConfig:
         return dataclasses.asdict(self)
 
 
+def _split_point(z: jax.Array) -> jax.Array:
+    """Materialise a latent behind an optimisation barrier. XLA:CPU fuses elementwise chains
+    and may contract a multiply and an add into one FMA inside a fusion; where the fusion
+    boundaries fall depends on what else consumes the latent. The barrier fixes them at the
+    split points, so the plain policy, the policy with the editor switched off and an edited
+    run whose classifier never fires compute bitwise the same actions."""
+    return jax.lax.optimization_barrier(z)
+
+
 class _Trunk(nn.Module):
     """Encoders + attention + Z2 layer, shared in shape by actor and critic."""
 
@@ -61,15 +72,18 @@ class _Trunk(nn.Module):
 
     def setup(self) -> None:
         c = self.cfg
-        dense = lambda n, name: nn.Dense(n, kernel_init=nn.initializers.xavier_uniform(),
-                                         name=name)
+        # Batch-invariant layers (lae_jax.invariant): a drone's action never depends on how
+        # many other drones share its batch.
+        dense = lambda n, name: invariant.dense(n, kernel_init=nn.initializers.xavier_uniform(),
+                                                name=name)
         self.self_enc = dense(c.width, "self_encoder")
         self.neigh_enc = dense(c.width, "neighbour_encoder")
         self.obst_enc = dense(c.width, "obstacle_encoder")
-        nobias = lambda name: nn.Dense(c.width, use_bias=False,
-                                       kernel_init=nn.initializers.xavier_uniform(), name=name)
+        nobias = lambda name: invariant.dense(c.width, use_bias=False,
+                                              kernel_init=nn.initializers.xavier_uniform(),
+                                              name=name)
         self.wq, self.wk, self.wv, self.wo = (nobias(n) for n in ("query", "key", "value", "out"))
-        self.norm = nn.LayerNorm(epsilon=1e-6, name="attention_norm")
+        self.norm = invariant.LayerNorm(epsilon=1e-6, name="attention_norm")
         self.mix_layer = dense(c.latent_dim, "mix")
 
     def encode(self, obs: jax.Array) -> jax.Array:
@@ -81,14 +95,19 @@ class _Trunk(nn.Module):
         e_self = jnp.tanh(self.self_enc(s))
         tokens = jnp.stack([jnp.tanh(self.neigh_enc(n)), jnp.tanh(self.obst_enc(o))], axis=-2)
         q, k, v = self.wq(tokens), self.wk(tokens), self.wv(tokens)
-        scores = jnp.einsum("...qd,...kd->...qk", q, k) / math.sqrt(c.width)
-        attended = self.wo(jnp.einsum("...qk,...kd->...qd", jax.nn.softmax(scores, -1), v))
-        tokens = self.norm(tokens + attended)
-        return jnp.concatenate([e_self, tokens[..., 0, :], tokens[..., 1, :]], axis=-1)
+        # Single-head attention over the 2 tokens, written out (fixed summation order).
+        scores = invariant.sum_last(q[..., :, None, :] * k[..., None, :, :]) / math.sqrt(c.width)
+        m = jnp.maximum(scores[..., 0], scores[..., 1])[..., None]
+        e = jnp.exp(scores - m)
+        probs = e / (e[..., 0:1] + e[..., 1:2])  # softmax over the key axis
+        mixed = probs[..., :, 0:1] * v[..., None, 0, :] + probs[..., :, 1:2] * v[..., None, 1, :]
+        tokens = self.norm(tokens + self.wo(mixed))
+        z1 = jnp.concatenate([e_self, tokens[..., 0, :], tokens[..., 1, :]], axis=-1)
+        return _split_point(z1)
 
     def mix(self, z1: jax.Array) -> jax.Array:
         """Z1 (..., 30) -> Z2 (..., 30)."""
-        return jnp.tanh(self.mix_layer(z1))
+        return _split_point(jnp.tanh(self.mix_layer(z1)))
 
 
 class Actor(nn.Module):
@@ -99,7 +118,7 @@ class Actor(nn.Module):
     def setup(self) -> None:
         c = self.cfg
         self.trunk = _Trunk(c)
-        self.head = nn.Dense(
+        self.head = invariant.dense(
             c.action_dim,
             kernel_init=nn.initializers.variance_scaling(c.action_kernel_scale**2, "fan_avg",
                                                          "uniform"),
@@ -138,7 +157,8 @@ class Critic(nn.Module):
 
     def setup(self) -> None:
         self.trunk = _Trunk(self.cfg)
-        self.head = nn.Dense(1, kernel_init=nn.initializers.xavier_uniform(), name="value_head")
+        self.head = invariant.dense(1, kernel_init=nn.initializers.xavier_uniform(),
+                                    name="value_head")
 
     def __call__(self, obs: jax.Array) -> jax.Array:
         """(..., 40) -> value (...)."""
