@@ -65,23 +65,30 @@ def _split_point(z: jax.Array) -> jax.Array:
     return jax.lax.optimization_barrier(z)
 
 
+def _dense_cls(batch_invariant: bool):
+    """Batch-invariant layers (lae_jax.invariant) for inference: a drone's action never depends
+    on how many drones share its batch. Training opts out (`batch_invariant=False`): the
+    unrolled contraction's gradient is ~6x slower than a GEMM's on the CPU, and PPO needs no
+    cross-batch identity. Both give the same parameters."""
+    return invariant.dense if batch_invariant else (
+        lambda n, use_bias=True, name=None, **kw: nn.Dense(n, use_bias=use_bias, name=name, **kw))
+
+
 class _Trunk(nn.Module):
     """Encoders + attention + Z2 layer, shared in shape by actor and critic."""
 
     cfg: PolicyConfig
+    batch_invariant: bool = True
 
     def setup(self) -> None:
         c = self.cfg
-        # Batch-invariant layers (lae_jax.invariant): a drone's action never depends on how
-        # many other drones share its batch.
-        dense = lambda n, name: invariant.dense(n, kernel_init=nn.initializers.xavier_uniform(),
-                                                name=name)
+        make = _dense_cls(self.batch_invariant)
+        dense = lambda n, name: make(n, kernel_init=nn.initializers.xavier_uniform(), name=name)
         self.self_enc = dense(c.width, "self_encoder")
         self.neigh_enc = dense(c.width, "neighbour_encoder")
         self.obst_enc = dense(c.width, "obstacle_encoder")
-        nobias = lambda name: invariant.dense(c.width, use_bias=False,
-                                              kernel_init=nn.initializers.xavier_uniform(),
-                                              name=name)
+        nobias = lambda name: make(c.width, use_bias=False,
+                                   kernel_init=nn.initializers.xavier_uniform(), name=name)
         self.wq, self.wk, self.wv, self.wo = (nobias(n) for n in ("query", "key", "value", "out"))
         self.norm = invariant.LayerNorm(epsilon=1e-6, name="attention_norm")
         self.mix_layer = dense(c.latent_dim, "mix")
@@ -114,11 +121,12 @@ class Actor(nn.Module):
     """Gaussian actor. `__call__` returns the action mean; `log_std` is a separate parameter."""
 
     cfg: PolicyConfig = PolicyConfig()
+    batch_invariant: bool = True  # False for training (see _dense_cls)
 
     def setup(self) -> None:
         c = self.cfg
-        self.trunk = _Trunk(c)
-        self.head = invariant.dense(
+        self.trunk = _Trunk(c, self.batch_invariant)
+        self.head = _dense_cls(self.batch_invariant)(
             c.action_dim,
             kernel_init=nn.initializers.variance_scaling(c.action_kernel_scale**2, "fan_avg",
                                                          "uniform"),
@@ -154,11 +162,12 @@ class Actor(nn.Module):
 
 class Critic(nn.Module):
     cfg: PolicyConfig = PolicyConfig()
+    batch_invariant: bool = True
 
     def setup(self) -> None:
-        self.trunk = _Trunk(self.cfg)
-        self.head = invariant.dense(1, kernel_init=nn.initializers.xavier_uniform(),
-                                    name="value_head")
+        self.trunk = _Trunk(self.cfg, self.batch_invariant)
+        self.head = _dense_cls(self.batch_invariant)(
+            1, kernel_init=nn.initializers.xavier_uniform(), name="value_head")
 
     def __call__(self, obs: jax.Array) -> jax.Array:
         """(..., 40) -> value (...)."""

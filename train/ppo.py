@@ -171,7 +171,8 @@ def _boundary(cfg: TrainConfig, ts: TrainState, nxt: State, key, penalty, replay
     every, s = rc.snapshot_every, n_snapshot_slots(cfg)
     done = nxt.done > 0.5
     k_fresh, k_pick, k_u, k_dyn = jax.random.split(key, 4)
-    v_term = Critic(cfg.policy).apply({"params": critic_p}, nxt.obs)  # (B, N)
+    critic = Critic(cfg.policy, batch_invariant=False)  # GEMM: training needs no invariance
+    v_term = critic.apply({"params": critic_p}, nxt.obs)  # (B, N)
     # Episode metrics of the worlds that finish now (fresh episodes only).
     em = _env.episode_metrics(cfg.env, nxt.pipeline_state)
     ended = done & ts.counted
@@ -236,7 +237,8 @@ def _insert_collisions(cfg: TrainConfig, ts: TrainState, nxt: State, replay_on) 
 def collect(cfg: TrainConfig, ts: TrainState):
     """One rollout of `rollout_len` steps. Returns (state, batch dict with (T, B, N, ...) arrays,
     episode statistics summed over the rollout)."""
-    actor, critic = Actor(cfg.policy), Critic(cfg.policy)
+    actor, critic = (Actor(cfg.policy, batch_invariant=False),
+                     Critic(cfg.policy, batch_invariant=False))  # GEMM: fast gradients
     params = ts.params
     progress = _progress(cfg, ts.iteration)
     penalty = jnp.clip(progress / max(cfg.penalty_ramp_fraction, 1e-9), 0.0, 1.0)
@@ -283,7 +285,8 @@ def collect(cfg: TrainConfig, ts: TrainState):
 
 # ---- the update ---------------------------------------------------------------------------
 def _loss_fn(params, mb, cfg: TrainConfig):
-    actor, critic = Actor(cfg.policy), Critic(cfg.policy)
+    actor, critic = (Actor(cfg.policy, batch_invariant=False),
+                     Critic(cfg.policy, batch_invariant=False))  # GEMM: fast gradients
     mean = actor.apply({"params": params["actor"]}, mb["obs"])
     log_std = params["actor"]["log_std"]
     new_logp = gaussian_logp(mb["action"], mean, log_std)
