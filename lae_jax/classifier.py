@@ -43,17 +43,19 @@ class ClassifierConfig:
 
 class BehaviourClassifier(nn.Module):
     cfg: ClassifierConfig = ClassifierConfig()
+    batch_invariant: bool = True  # training uses GEMM layers (lae_jax.invariant.dense_factory)
 
     @nn.compact
     def __call__(self, z: jax.Array, train: bool) -> jax.Array:
         """z (..., in_dim) -> logit (...). Batch norm reduces over every leading axis."""
         c = self.cfg
-        h = invariant.dense(c.hidden, name="hidden")(z)  # batch-invariant, lae_jax.invariant
+        dense = invariant.dense_factory(self.batch_invariant)
+        h = dense(c.hidden, name="hidden")(z)
         h = nn.BatchNorm(use_running_average=not train, momentum=c.bn_momentum,
                          epsilon=c.bn_epsilon, name="norm")(h)
         h = nn.relu(h)
         h = nn.Dropout(c.dropout, deterministic=not train)(h)
-        return invariant.dense(1, name="logit")(h)[..., 0]
+        return dense(1, name="logit")(h)[..., 0]
 
 
 def init_classifier(key: jax.Array, cfg: ClassifierConfig = ClassifierConfig()) -> dict:
@@ -73,7 +75,7 @@ def apply_train(variables: dict, z: jax.Array, dropout_key: jax.Array,
                 cfg: ClassifierConfig | None = None) -> tuple[jax.Array, dict]:
     """Train mode: z (B, in_dim) -> (logits (B,), new batch_stats)."""
     cfg = cfg or config_of(variables)
-    logits, updates = BehaviourClassifier(cfg).apply(
+    logits, updates = BehaviourClassifier(cfg, batch_invariant=False).apply(
         variables, z, train=True, rngs={"dropout": dropout_key}, mutable=["batch_stats"])
     return logits, updates["batch_stats"]
 

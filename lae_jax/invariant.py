@@ -49,6 +49,15 @@ def dense(features: int, use_bias: bool = True, name: str | None = None,
                     dot_general=dot_general, **kw)
 
 
+def dense_factory(batch_invariant: bool):
+    """`dense` for inference, a plain GEMM nn.Dense (same parameters) for training, whose
+    gradient through the unrolled chain is ~6x slower on the CPU."""
+    if batch_invariant:
+        return dense
+    return lambda features, use_bias=True, name=None, kernel_init=_LECUN, **kw: nn.Dense(
+        features, use_bias=use_bias, name=name, kernel_init=kernel_init, **kw)
+
+
 class LayerNorm(nn.Module):
     """Drop-in for nn.LayerNorm over the last axis (same 'scale' and 'bias' parameters),
     with the mean and variance summed in a fixed order."""

@@ -44,13 +44,15 @@ class GRUCell(nn.Module):
     'hn' with bias) and gate equations, batch-invariant."""
 
     features: int
+    batch_invariant: bool = True
 
     @nn.compact
     def __call__(self, h: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
         f = self.features
         rec = nn.initializers.orthogonal()  # Flax's defaults
-        di = lambda name: invariant.dense(f, True, name)
-        dh = lambda name, bias: invariant.dense(f, bias, name, kernel_init=rec)
+        dense = invariant.dense_factory(self.batch_invariant)
+        di = lambda name: dense(f, True, name)
+        dh = lambda name, bias: dense(f, bias, name, kernel_init=rec)
         r = jax.nn.sigmoid(di("ir")(x) + dh("hr", False)(h))
         z = jax.nn.sigmoid(di("iz")(x) + dh("hz", False)(h))
         n = jnp.tanh(di("in")(x) + r * dh("hn", True)(h))
@@ -77,15 +79,16 @@ class LCWMConfig:
 
 class GRULCWM(nn.Module):
     cfg: LCWMConfig
+    batch_invariant: bool = True  # training uses GEMM layers (lae_jax.invariant.dense_factory)
 
     @nn.compact
     def __call__(self, history: jax.Array) -> jax.Array:
         """history (..., n, d) -> prediction (..., d)."""
-        cell = GRUCell(self.cfg.hidden, name="cell")
+        cell = GRUCell(self.cfg.hidden, self.batch_invariant, name="cell")
         h = jnp.zeros(history.shape[:-2] + (self.cfg.hidden,), history.dtype)
         for i in range(history.shape[-2]):  # n is small and static: unrolled, as the C loop
             h, _ = cell(h, history[..., i, :])
-        return invariant.dense(self.cfg.d, name="head")(h)
+        return invariant.dense_factory(self.batch_invariant)(self.cfg.d, name="head")(h)
 
 
 class TransformerLCWM(nn.Module):
@@ -108,8 +111,8 @@ class TransformerLCWM(nn.Module):
         return nn.Dense(c.d, name="head")(nn.LayerNorm(name="norm_out")(x[..., -1, :]))
 
 
-def _module(cfg: LCWMConfig) -> nn.Module:
-    return GRULCWM(cfg) if cfg.kind == "gru" else TransformerLCWM(cfg)
+def _module(cfg: LCWMConfig, batch_invariant: bool = True) -> nn.Module:
+    return GRULCWM(cfg, batch_invariant) if cfg.kind == "gru" else TransformerLCWM(cfg)
 
 
 def init_lcwm(key: jax.Array, kind: str = "gru", d: int = 30, history_n: int = 3,
@@ -132,9 +135,9 @@ def config_of(params: dict) -> LCWMConfig:
                       max_len=int(params["positions"].shape[0]))
 
 
-def predict(params: dict, history: jax.Array) -> jax.Array:
+def predict(params: dict, history: jax.Array, batch_invariant: bool = True) -> jax.Array:
     """history (..., n, d), oldest first -> predicted latent (..., d)."""
-    return _module(config_of(params)).apply({"params": params}, history)
+    return _module(config_of(params), batch_invariant).apply({"params": params}, history)
 
 
 # ---- GRU pieces the C runtime mirrors one by one ------------------------------------------

@@ -70,8 +70,7 @@ def _dense_cls(batch_invariant: bool):
     on how many drones share its batch. Training opts out (`batch_invariant=False`): the
     unrolled contraction's gradient is ~6x slower than a GEMM's on the CPU, and PPO needs no
     cross-batch identity. Both give the same parameters."""
-    return invariant.dense if batch_invariant else (
-        lambda n, use_bias=True, name=None, **kw: nn.Dense(n, use_bias=use_bias, name=name, **kw))
+    return invariant.dense_factory(batch_invariant)
 
 
 class _Trunk(nn.Module):

@@ -187,9 +187,12 @@ def fit_lcwm(data: dict, site: str, kind: str = "gru", cfg: FitConfig = FitConfi
     def windows(p_idx, seg):
         return seg[p_idx[:, 0:1] + offsets[None, :]], seg[p_idx[:, 1]]
 
+    invariant_layers = False  # GEMM layers while fitting (same parameters): lae_jax.invariant
+
     def mse(params, p_idx, seg):
         hist, target = windows(p_idx, seg)
-        return jnp.mean((lcwm.predict(params, hist) - target) ** 2)
+        pred = lcwm.predict(params, hist, batch_invariant=invariant_layers)
+        return jnp.mean((pred - target) ** 2)
 
     def loss_fn(params, key, idx, pos_t, seg):
         del key
