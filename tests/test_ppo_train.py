@@ -113,3 +113,13 @@ def test_eval_policy_cli_json_on_a_trained_run(tmp_path, capsys):
     for k in JSON_KEYS:
         assert k in out
     assert out["worlds"] == 3 and (tmp_path / "traj.png").is_file()
+
+
+def test_finalise_a_stopped_run(tmp_path):
+    from train.loop import finalise_from_checkpoint
+
+    train(TINY, tmp_path, progress=False, stop_after=2)
+    m = finalise_from_checkpoint(tmp_path)
+    man = read_manifest(tmp_path)
+    assert man["kind"] == "policy" and man["metrics"]["stopped_early"] is True
+    assert man["params_fingerprint"] is not None and "val_success_rate" in m

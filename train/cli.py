@@ -67,6 +67,8 @@ def add_policy_commands(sub) -> None:
     p.add_argument("--worlds", type=int, help="parallel worlds (n_worlds)")
     p.add_argument("--no-replay", action="store_true", help="disable the collision replay")
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    p.add_argument("--finalise", action="store_true",
+                   help="write params/manifest from the last checkpoint of a stopped run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_train_policy)
 
@@ -108,8 +110,13 @@ def build_config(args):
 
 def run_train_policy(args) -> int:
     from train.config import TrainConfig
-    from train.loop import train
+    from train.loop import finalise_from_checkpoint, train
 
+    if args.finalise:
+        m = finalise_from_checkpoint(args.out)
+        print(json.dumps({k: m.get(k) for k in ("agent_steps", "wall_s", "val_success_rate",
+                                                "stopped_note")}))
+        return 0
     cfg = build_config(args)
     if args.resume and (args.out / "config.json").is_file() and not (args.config or args.set):
         cfg = TrainConfig.from_file(args.out / "config.json")  # resume what was started

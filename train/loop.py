@@ -138,3 +138,22 @@ def finalise(cfg: TrainConfig, run_dir: Path, params, row: dict, host: dict) -> 
     except Exception as e:  # a figure must never lose a finished run
         print(f"learning curve not drawn: {e}")
     return metrics
+
+
+def finalise_from_checkpoint(run_dir, note: str | None = None) -> dict:
+    """Finish a stopped run from its last checkpoint: params/, manifest.json (with
+    `stopped_early`), learning_curve.png. The metrics file is cut at that checkpoint."""
+    run_dir = Path(run_dir)
+    cfg = TrainConfig.from_file(run_dir / "config.json")
+    ckpts = ck.checkpoint_dirs(run_dir)
+    if not ckpts:
+        raise ArtifactError(f"{run_dir}: no complete checkpoint to finalise from")
+    ts, host = ck.restore(ckpts[-1], ppo.init_train_state(cfg), cfg.to_dict())
+    rows = _read_rows(run_dir / "metrics.jsonl", host["chunk"] - 1)
+    (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    row = dict(rows[-1])
+    if "val_success_rate" not in row:  # validate the parameters actually shipped
+        row.update(validate(cfg, ts.params["actor"]))
+    row["stopped_early"] = True
+    row["stopped_note"] = note or f"stopped after chunk {host['chunk']} of {cfg.n_chunks}"
+    return finalise(cfg, run_dir, ts.params, row, host)
