@@ -143,12 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     from train.cli import add_policy_commands
 
     add_policy_commands(sub)
-    try:  # the evaluation commands land separately
-        from train.eval_cli import add_lae_eval_commands
-    except ImportError:
-        pass
-    else:
-        add_lae_eval_commands(sub)
+    from train.eval_cli import add_lae_eval_commands
+
+    add_lae_eval_commands(sub)
     _add_pipeline(sub)
     from export.cli import add_export_command
 
