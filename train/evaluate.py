@@ -126,6 +126,14 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: ed.EditorConfig | None, steps
     return sh.per_world(local, mesh, n_replicated=3)
 
 
+def chunk_size(n: int, batch: int, mesh) -> int:
+    """Worlds per chunk for n worlds in chunks of at most ~`batch`: as many chunks as `batch`
+    needs, evened out so the padded last chunk wastes little (2,600 at 512: 6 x 434, not
+    6 x 512), rounded up to a multiple of the device count."""
+    chunks = -(-n // max(1, min(batch, n)))
+    return sh.padded_size(-(-n // chunks), mesh)
+
+
 def _signature(tree) -> tuple:
     """Hashable structure, shapes and dtypes of a parameter pytree."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
@@ -167,7 +175,7 @@ def run_worlds(actor_params, editor_params, editor_cfg: ed.EditorConfig | None,
         raise ValueError(f"steps: must be >= 1, got {steps}")
     mesh = sh.world_mesh() if mesh is None else mesh
     n = seeds.size
-    chunk = sh.padded_size(min(batch, n), mesh)
+    chunk = chunk_size(n, batch, mesh)
     actor = sh.put_replicated(jax.device_get(actor_params), mesh)
     eparams = ({} if editor_cfg is None
                else sh.put_replicated(jax.device_get(editor_params), mesh))
@@ -342,7 +350,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: ed.EditorConfig,
       'per_config': {'seeds', 'base_collisions', 'edited_collisions', 'flagged_steps',
                      'edited_steps'} numpy (B,),
       'per_drone': {'base_collisions', 'edited_collisions', 'base_success', 'edited_success',
-                    'edit_fraction', 'flagged_fraction'} numpy (B, N),
+                    'edit_fraction', 'flagged_fraction'} numpy (B, N), and
+                    'base_final_pos', 'edited_final_pos' (B, N, 3),
       'stochastic' (with stochastic_runs K >= 1): for noise seeds noise_seed_start + k, the
                mean and t 95% CI over the K runs of each metric of 'base' and 'edited', of
                the mean reduction and of the edit rate, and 'runs' (the K per-run blocks)}.
@@ -373,7 +382,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: ed.EditorConfig,
         "base_collisions": base["collisions"], "edited_collisions": edited["collisions"],
         "base_success": base["success"], "edited_success": edited["success"],
         "edit_fraction": edited["edited_steps"] / steps,
-        "flagged_fraction": edited["flagged_steps"] / steps}
+        "flagged_fraction": edited["flagged_steps"] / steps,
+        "base_final_pos": base["final_pos"], "edited_final_pos": edited["final_pos"]}
     if stochastic_runs:
         report["stochastic"] = evaluate_stochastic(
             actor_params, editor_params, editor_cfg, env_cfg, seeds, runs=stochastic_runs,

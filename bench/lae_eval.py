@@ -1,0 +1,161 @@
+"""Time the full LAE evaluation: N configurations, base and edited, one episode each.
+
+    python bench/lae_eval.py [--configs 2600] [--steps 1500] [--batch 512]
+                             [--policy DIR] [--editor DIR] [--seeds FILE]
+
+Uses the shipped policy, editor and evaluation configurations when they exist (and belong
+together), otherwise a randomly initialised policy/editor on consecutive LAE_EVAL seeds: the
+cost per step does not depend on the weights (Algorithm 1 computes the classifier and the LCWM
+for every drone at every step and selects with `jnp.where`), so the timing is representative.
+
+Reported: `seconds_total` (wall, with compilation), `seconds_base` / `seconds_edited` (the
+runs, compilation excluded), `edit_overhead_ratio` = seconds_edited / seconds_base (simulator
+included: the cost of LAE per evaluation step relative to the base policy's), and
+`act_overhead_ratio`, the same for the networks alone (policy forward vs policy + Algorithm 1
+on a batch of observations, no simulator). The last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from envs import EnvConfig  # noqa: E402
+from lae_jax import classifier as clf  # noqa: E402
+from lae_jax import editor as ed  # noqa: E402
+from lae_jax import lcwm  # noqa: E402
+from lae_jax import policy as pol  # noqa: E402
+from lae_jax.seeds import LAE_EVAL  # noqa: E402
+from train import evaluate as ev  # noqa: E402
+
+
+def _artifacts(args):
+    """(actor, editor params, editor cfg, seeds or None, description)."""
+    from lae_jax.artifacts import ArtifactError
+
+    try:
+        from train.cli import load_policy
+
+        actor, _, _ = load_policy(args.policy)
+        fp = ev.policy_fingerprint(actor)
+        src = {"policy": str(args.policy or "shipped")}
+    except (ArtifactError, FileNotFoundError, ValueError) as e:
+        if args.policy is not None:
+            raise
+        actor, fp = pol.init_policy(jax.random.PRNGKey(0))["actor"], None
+        src = {"policy": f"random ({type(e).__name__}: no shipped policy)"}
+    try:
+        from train.eval_cli import load_checked_editor
+
+        eparams, ecfg, _ = load_checked_editor(args.editor, fp)
+        src["editor"] = str(args.editor or "shipped")
+    except (ArtifactError, FileNotFoundError, ValueError):
+        if args.editor is not None:
+            raise
+        ecfg = ed.EditorConfig()
+        eparams = {"classifier": clf.init_classifier(jax.random.PRNGKey(1)),
+                   "lcwm": lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", ecfg.edit_dim)}
+        src["editor"] = "random"
+    seeds = None
+    try:
+        from train.eval_cli import read_configs
+
+        doc = read_configs(args.seeds, policy_fingerprint=fp)
+        seeds = doc["seeds"]
+        src["seeds"] = doc["path"]
+    except (ArtifactError, FileNotFoundError, ValueError):
+        if args.seeds is not None:
+            raise
+    return actor, eparams, ecfg, seeds, src
+
+
+def act_overhead(actor, eparams, ecfg, worlds: int, n_drones: int, steps: int = 200) -> dict:
+    """Seconds per step of the networks alone on (worlds, n_drones, 40) observations."""
+    obs = jax.random.normal(jax.random.PRNGKey(5), (steps, worlds, n_drones, 40))
+
+    @jax.jit
+    def base(obs):
+        return jax.lax.scan(lambda c, o: (c + pol.forward(actor, o)[0].sum(), None),
+                            jnp.float32(0), obs)[0]
+
+    @jax.jit
+    def edited(obs):
+        def body(c, o):
+            acc, st = c
+            st, a, _ = ed.lae_forward(actor, eparams, st, o, ecfg)
+            return (acc + a.sum(), st), None
+
+        return jax.lax.scan(body, (jnp.float32(0), ed.init_state((worlds, n_drones), ecfg)),
+                            obs)[0][0]
+
+    out = {}
+    for name, f in (("base", base), ("edited", edited)):
+        jax.block_until_ready(f(obs))
+        t = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(obs))
+            t.append(time.perf_counter() - t0)
+        out[name] = float(np.median(t)) / steps
+    return {"act_ms_per_step_base": 1e3 * out["base"], "act_ms_per_step_edited":
+            1e3 * out["edited"], "act_overhead_ratio": out["edited"] / out["base"]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--configs", type=int, default=2600)
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--drones", type=int, default=8)
+    ap.add_argument("--batch", type=int, default=ev.DEFAULT_BATCH)
+    ap.add_argument("--policy", type=Path, default=None)
+    ap.add_argument("--editor", type=Path, default=None)
+    ap.add_argument("--seeds", type=Path, default=None, help="evaluation-configuration file")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    t_all = time.perf_counter()
+    actor, eparams, ecfg, seeds, src = _artifacts(args)
+    if seeds is None or len(seeds) < args.configs:
+        seeds = list(range(LAE_EVAL[0], LAE_EVAL[0] + args.configs))
+        src["seeds"] = "consecutive LAE_EVAL seeds"
+    seeds = seeds[: args.configs]
+    env_cfg = EnvConfig(n_drones=args.drones, episode_steps=args.steps)
+    rep = ev.evaluate_lae(actor, eparams, ecfg, env_cfg, seeds, batch=args.batch,
+                          progress=not args.no_progress)
+    seconds_total = time.perf_counter() - t_all
+    t = rep["timing"]
+    drone_steps = len(seeds) * args.steps * args.drones
+    out = {
+        "configs": len(seeds), "steps": args.steps, "n_drones": args.drones,
+        "batch": t["chunk_size"], "devices": rep["devices"],
+        "backend": jax.default_backend(), "cpu_count": os.cpu_count(),
+        "machine": platform.processor() or platform.machine(),
+        "seconds_total": round(seconds_total, 2),
+        "seconds_base": round(t["seconds_base"], 2),
+        "seconds_edited": round(t["seconds_edited"], 2),
+        "compile_s": round(t["compile_s"], 2),
+        "edit_overhead_ratio": round(t["edit_overhead_ratio"], 3),
+        "drone_steps_per_s_base": round(drone_steps / t["seconds_base"]),
+        "drone_steps_per_s_edited": round(drone_steps / t["seconds_edited"]),
+        "edit_rate": rep["edited"]["edit_rate"],
+        "total_collisions": [rep["base"]["total_collisions"], rep["edited"]["total_collisions"]],
+        "sources": src,
+    }
+    out.update({k: round(v, 4) for k, v in act_overhead(actor, eparams, ecfg, t["chunk_size"],
+                                                         args.drones).items()})
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

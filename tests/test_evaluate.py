@@ -1,0 +1,283 @@
+"""Selection and the base-vs-LAE evaluation on a random policy (few worlds, short episodes).
+
+Every test uses the same EnvConfig and chunk size, so the compiled programs are shared."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from envs import EnvConfig
+from lae_jax import artifacts, lcwm
+from lae_jax import classifier as clf
+from lae_jax.artifacts import ArtifactError
+from lae_jax.editor import EditorConfig
+from lae_jax.editor_artifact import save_editor
+from lae_jax.policy import PolicyConfig, init_policy
+from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
+from train import eval_cli
+from train import evaluate as ev
+
+ENV = EnvConfig(episode_steps=200)
+BATCH = 4
+SEEDS = list(range(LAE_EVAL[0], LAE_EVAL[0] + 7))  # chunks of 4, the second one padded
+ACTOR = init_policy(jax.random.PRNGKey(3))["actor"]
+ECFG = EditorConfig()
+
+
+def editor(bias: float) -> dict:
+    """Random classifier + LCWM; `bias` shifts the logit (raw logits here are about -1.3 on
+    this policy's latents: -1e3 never fires, +0.2 fires in 5 of the 7 worlds, +1.3 on about
+    half the drone-steps)."""
+    c = clf.init_classifier(jax.random.PRNGKey(1))
+    c["params"]["logit"]["bias"] = c["params"]["logit"]["bias"] + bias
+    return {"classifier": c, "lcwm": lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", 20)}
+
+
+def evaluate(bias, seeds=SEEDS, **kw):
+    return ev.evaluate_lae(ACTOR, editor(bias), ECFG, ENV, seeds, batch=BATCH, progress=False,
+                           **kw)
+
+
+@pytest.fixture(scope="module")
+def often():
+    return evaluate(1.3)
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    return evaluate(0.2)
+
+
+def _same(a, b):
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def test_classifier_never_firing_gives_the_base_run_bit_for_bit():
+    r = evaluate(-1e3)
+    assert r["edited"]["flagged_rate"] == 0.0 and r["edited"]["edit_rate"] == 0.0
+    pd = r["per_drone"]
+    assert _same(pd["base_final_pos"], pd["edited_final_pos"])
+    assert _same(pd["base_collisions"], pd["edited_collisions"])
+    assert _same(pd["base_success"], pd["edited_success"])
+    assert r["stats"]["never_flagged_configs"] == len(SEEDS)
+    assert r["stats"]["never_edited_identical"] is True
+    assert r["stats"]["mean_reduction"] == 0.0 and r["stats"]["p_value"] == 1.0
+
+
+def test_never_edited_configurations_identical_while_others_are_edited(mixed):
+    pc, pd = mixed["per_config"], mixed["per_drone"]
+    never = pc["edited_steps"] == 0
+    assert 0 < never.sum() < len(SEEDS), "retune the bias of `mixed` for a mix of both"
+    for b in np.flatnonzero(never):
+        assert _same(pd["base_final_pos"][b], pd["edited_final_pos"][b])
+    # ... and editing does change the worlds where it happens.
+    changed = [not _same(pd["base_final_pos"][b], pd["edited_final_pos"][b])
+               for b in np.flatnonzero(~never)]
+    assert any(changed)
+    assert mixed["stats"]["never_edited_identical"] is True
+    assert mixed["stats"]["never_edited_configs"] == int(never.sum())
+
+
+def test_report_structure_and_definitions(often):
+    r = often
+    assert r["configs"] == len(SEEDS) and r["steps"] == 200 and r["n_drones"] == 8
+    pc, pd = r["per_config"], r["per_drone"]
+    assert pc["seeds"].tolist() == SEEDS
+    for mode, key in (("base", "base_collisions"), ("edited", "edited_collisions")):
+        per_config = pd[key].sum(1)
+        assert np.array_equal(pc[key], per_config)
+        assert r[mode]["total_collisions"] == int(per_config.sum())
+        assert r[mode]["zero_collision_trajectories"] == int(np.sum(per_config == 0))
+    assert r["edited"]["success_rate"] == pytest.approx(pd["edited_success"].mean())
+    assert r["edited"]["edit_rate"] == pytest.approx(pd["edit_fraction"].mean())
+    assert 0.2 < r["edited"]["edit_rate"] < r["edited"]["flagged_rate"] < 0.9
+    assert r["stats"]["mean_reduction"] == pytest.approx(
+        (pc["base_collisions"] - pc["edited_collisions"]).mean())
+    j = json.loads(json.dumps(ev.report_json(r)))  # JSON-clean without the arrays
+    for k in ("configs", "base", "edited", "stats"):
+        assert k in j
+    assert "per_drone" not in j
+    assert json.loads(json.dumps(ev.report_json(r, arrays=True)))["per_config"]["seeds"] == SEEDS
+
+
+def test_deterministic_and_independent_of_chunking(often):
+    again = ev.evaluate_lae(ACTOR, editor(1.3), ECFG, ENV, SEEDS, batch=7, progress=False)
+    for k, v in often["per_drone"].items():
+        assert _same(v, again["per_drone"][k]), k
+    # A world alone replays the batched run (the figure path).
+    from train.figures import replay_traces
+
+    b = int(np.argmax(often["per_config"]["edited_steps"]))
+    left, right, mb, ml, edits = replay_traces(ENV, ACTOR, editor(1.3), ECFG, SEEDS[b])
+    assert _same(np.asarray(mb["collisions"][0]), often["per_drone"]["base_collisions"][b])
+    assert _same(np.asarray(ml["collisions"][0]), often["per_drone"]["edited_collisions"][b])
+    assert _same(right.pos[-1], often["per_drone"]["edited_final_pos"][b])
+    assert int(edits.sum()) == int(often["per_config"]["edited_steps"][b])
+
+
+def test_figures(often, tmp_path):
+    from train import figures
+
+    figures.fig3_bars(often).savefig(tmp_path / "f3.png")
+    i = figures.showcase_config(often)
+    gain = often["per_config"]["base_collisions"] - often["per_config"]["edited_collisions"]
+    assert (i is None) == (gain.max() <= 0)
+    if i is not None:
+        assert gain[i] == gain.max()
+        assert figures.fig5_pair(often, ENV, ACTOR, editor(1.3), ECFG, index=i) is not None
+    with pytest.raises(ValueError, match="stochastic"):
+        figures.fig4_bars(often)
+
+
+def test_stochastic_runs_change_only_the_noise():
+    r = ev.evaluate_stochastic(ACTOR, editor(1.3), ECFG, ENV, SEEDS[:4], runs=2, batch=BATCH,
+                               progress=False)
+    assert r["runs"] == 2 and r["noise_seeds"] == [0, 1]
+    for mode in ("base", "edited"):
+        m = r[mode]["total_collisions"]
+        assert len(m["values"]) == 2 and m["ci95"][0] <= m["mean"] <= m["ci95"][1]
+    det = evaluate(1.3, SEEDS[:4])
+    # The noise is on, and differs between noise seeds (mean final distances to the goals).
+    dist = [p["base"]["mean_final_distance"] for p in r["per_run"]]
+    assert len({*dist, det["base"]["mean_final_distance"]}) == 3
+
+
+def test_selection_keeps_the_first_colliding_configurations():
+    sel = ev.select(ACTOR, ENV, SEEDS[0], count=3, batch=BATCH, progress=False)
+    assert sel.count == 3 and list(sel.seeds) == sorted(sel.seeds)
+    assert sel.scanned == (SEEDS[0], sel.seeds[-1] + 1)
+    scanned = list(range(*sel.scanned))
+    out, _ = ev.run_worlds(ACTOR, None, None, ENV, scanned, batch=BATCH, progress=False)
+    per_config = out["collisions"].sum(1)
+    assert [s for s, c in zip(scanned, per_config, strict=True) if c > 0] == list(sel.seeds)
+    assert list(sel.base_collisions) == [int(c) for c in per_config if c > 0]
+    assert ev.select_configs(ACTOR, ENV, SEEDS[0], 3, batch=BATCH, progress=False) == \
+        list(sel.seeds)
+
+
+def test_selection_and_evaluation_refuse_seeds_outside_the_evaluation_range():
+    with pytest.raises(ValueError, match="LAE_EVAL"):
+        ev.select(ACTOR, ENV, LATENT_COLLECT[0], count=2, progress=False)
+    with pytest.raises(ValueError, match="LAE_EVAL"):
+        ev.evaluate_lae(ACTOR, editor(0.0), ECFG, ENV, [LATENT_COLLECT[0], LAE_EVAL[0]],
+                        progress=False)
+    with pytest.raises(ValueError, match="more than once"):
+        ev.check_eval_seeds([LAE_EVAL[0]] * 2)
+    with pytest.raises(RuntimeError, match="found only"):
+        ev.select(ACTOR, ENV, SEEDS[0], count=50, batch=BATCH, max_scan=4, progress=False)
+
+
+def test_editor_of_the_wrong_site_is_refused():
+    with pytest.raises(ValueError, match="edits 30"):
+        ev.evaluate_lae(ACTOR, editor(0.0), EditorConfig(site="z1_all"), ENV, SEEDS,
+                        progress=False)
+
+
+# ---- files and the command -----------------------------------------------------------------
+@pytest.fixture(scope="module")
+def run_dirs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("lae_eval")
+    params = init_policy(jax.random.PRNGKey(3))
+    artifacts.save_params(d / "policy", params)
+    artifacts.write_manifest(d / "policy", "policy", {"policy": PolicyConfig().to_dict()}, {})
+    fp = ev.policy_fingerprint(params["actor"])
+    for name, h, fpr in (("editor", 60, fp), ("editor_h_lt_m", 5, fp), ("editor_other", 60,
+                                                                        "0" * 64)):
+        e = editor(1.3)
+        save_editor(d / name, e, ECFG, clf.ClassifierConfig(), lcwm.config_of(e["lcwm"]), fpr,
+                    {"horizon_h": h, "history_n": 3, "lookahead_m": 10})
+    sel = ev.Selection(tuple(SEEDS), tuple([1] * len(SEEDS)), (SEEDS[0], SEEDS[-1] + 1))
+    eval_cli.write_configs(d / "configs.json", sel, fp, ENV)
+    eval_cli.write_configs(d / "configs_other.json", sel, "f" * 64, ENV)
+    return d, fp
+
+
+def test_configs_file_round_trip_and_bad_files(run_dirs, tmp_path):
+    d, fp = run_dirs
+    doc = eval_cli.read_configs(d / "configs.json", policy_fingerprint=fp)
+    assert doc["seeds"] == SEEDS and doc["count"] == 7 and doc["seed_range_name"] == "lae_eval"
+    assert EnvConfig.from_dict(doc["env"]) == ENV
+    with pytest.raises(ArtifactError, match="lae select"):
+        eval_cli.read_configs(tmp_path / "none.json")
+    with pytest.raises(ArtifactError, match="selected for policy"):
+        eval_cli.read_configs(d / "configs_other.json", policy_fingerprint=fp)
+    bad = json.loads((d / "configs.json").read_text())
+    bad["seeds"][0] = LATENT_COLLECT[0]
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    with pytest.raises(ArtifactError, match="LAE_EVAL"):
+        eval_cli.read_configs(tmp_path / "bad.json")
+    (tmp_path / "broken.json").write_text("{")
+    with pytest.raises(ArtifactError, match="not valid JSON"):
+        eval_cli.read_configs(tmp_path / "broken.json")
+
+
+def test_editor_checks(run_dirs, tmp_path):
+    d, fp = run_dirs
+    params, cfg, _ = eval_cli.load_checked_editor(d / "editor", fp)
+    assert cfg == ECFG
+    with pytest.raises(ArtifactError, match="missing manifest"):
+        eval_cli.load_checked_editor(tmp_path / "nothing", fp)
+    with pytest.raises(ArtifactError, match="another policy|fitted on the latents"):
+        eval_cli.load_checked_editor(d / "editor_other", fp)
+    with pytest.raises(ArtifactError, match="H = 5 < lookahead m = 10"):
+        eval_cli.load_checked_editor(d / "editor_h_lt_m", fp)
+
+
+def _lae(argv):
+    from lae_jax.cli import main
+
+    return main(argv)
+
+
+def test_evaluate_command_json(run_dirs, tmp_path, capsys):
+    d, _ = run_dirs
+    rc = _lae(["evaluate", "--policy", str(d / "policy"), "--editor", str(d / "editor"),
+               "--configs", str(d / "configs.json"), "--batch", str(BATCH), "--json",
+               "--no-progress", "--out", str(tmp_path / "out")])
+    assert rc == 0
+    j = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert j["configs"] == 7
+    for block in ("base", "edited"):
+        for k in ("total_collisions", "zero_collision_trajectories", "success_rate"):
+            assert k in j[block]
+    for k in ("mean_reduction", "ci95", "p_value", "cohens_d", "p_text"):
+        assert k in j["stats"]
+    assert "edit_rate" in j["edited"]
+    assert j["stats"]["base_matches_selection"] is False  # the file says 1 collision each
+    assert (tmp_path / "out" / "evaluation.json").is_file()
+    assert (tmp_path / "out" / "fig3_base_vs_lae.png").is_file()
+
+
+@pytest.mark.parametrize("extra,match", [
+    (["--configs", "missing.json"], "no evaluation configurations"),
+    (["--configs", "configs_other.json"], "selected for policy"),
+    (["--editor", "editor_other"], "fitted on the latents"),
+    (["--editor", "editor_h_lt_m"], "H = 5 < lookahead m = 10"),
+    (["--editor", "no_editor"], "no editor artifact"),
+    (["--policy", "no_policy"], "no manifest"),
+])
+def test_evaluate_command_bad_input_one_line_error(run_dirs, extra, match):
+    d, _ = run_dirs
+    args = {"--policy": "policy", "--editor": "editor", "--configs": "configs.json"}
+    args.update(dict(zip(extra[::2], extra[1::2], strict=True)))
+    argv = ["evaluate", "--no-progress"]
+    for k, v in args.items():
+        argv += [k, str(d / v)]
+    with pytest.raises(SystemExit, match=match) as e:
+        _lae(argv)
+    assert str(e.value).startswith("lae evaluate: ")
+
+
+def test_select_command_writes_a_readable_file(run_dirs, tmp_path, capsys):
+    d, fp = run_dirs
+    out = tmp_path / "sel.json"
+    rc = _lae(["select", "--policy", str(d / "policy"), "--count", "2", "--episode-steps",
+               "200", "--batch", str(BATCH), "--out", str(out), "--json", "--no-progress"])
+    assert rc == 0
+    doc = eval_cli.read_configs(out, policy_fingerprint=fp)
+    assert doc["count"] == 2 and all(c > 0 for c in doc["base_collisions"])
+    with pytest.raises(SystemExit, match="outside the evaluation range"):
+        _lae(["select", "--policy", str(d / "policy"), "--seed-start", str(LATENT_COLLECT[0]),
+              "--out", str(out)])
