@@ -92,6 +92,9 @@ def _add_pipeline(sub) -> None:
     p.add_argument("--episode-steps", type=int, default=d.episode_steps)
     p.add_argument("--batch", type=int, default=d.batch, help="worlds per jitted chunk")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--ship", action="store_true",
+                   help="afterwards, install the editor and evaluation configurations as the "
+                   "package defaults (lae_jax/assets/)")
     p.set_defaults(func=_run_pipeline)
 
 
@@ -105,6 +108,11 @@ def _run_pipeline(args) -> int:
         episode_steps=args.episode_steps, batch=args.batch,
     )
     result = run_pipeline(args.policy, args.out, cfg)
+    if args.ship:
+        from train.pipeline import ship
+
+        print(f"lae pipeline: shipped the editor and configurations to {ship(args.out)}",
+              file=sys.stderr)
     if args.json:
         print(json.dumps({k: v for k, v in result.items() if k != "per_config"}))
     else:

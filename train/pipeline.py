@@ -148,6 +148,26 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     return result
 
 
+def ship(out_dir, assets_dir=None) -> Path:
+    """Copy a finished report's editor and evaluation configurations into the package
+    (`lae_jax/assets/editor/`, `lae_jax/assets/eval_configs.json`): the defaults of
+    `lae evaluate` and `lae demo`. Returns the assets directory."""
+    import shutil
+
+    from lae_jax.editor_artifact import shipped_editor_dir
+
+    out = Path(out_dir)
+    for need in ("editor/manifest.json", "eval_configs.json", "report.json"):
+        if not (out / need).exists():
+            raise FileNotFoundError(f"{out}: no {need}; run the whole pipeline first")
+    assets = Path(assets_dir) if assets_dir is not None else shipped_editor_dir().parent
+    if (assets / "editor").exists():
+        shutil.rmtree(assets / "editor")
+    shutil.copytree(out / "editor", assets / "editor")
+    shutil.copy2(out / "eval_configs.json", assets / "eval_configs.json")
+    return assets
+
+
 def write_eval_configs(path, selection, fingerprint: str, env_cfg: EnvConfig) -> None:
     """The evaluation-configuration file `lae evaluate` reads (see train.eval_cli)."""
     from train import eval_cli
