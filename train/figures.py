@@ -131,5 +131,12 @@ def fig5_pair(report: dict, env_cfg: EnvConfig, actor, editor_params, editor_cfg
     n = env_cfg.n_drones
     titles = (f"base policy ({ok[0]}/{n} succeed)",
               f"with LAE ({ok[1]}/{n} succeed, {100 * edits.mean():.1f}% of drone-steps edited)")
-    return plot_pair(env_cfg, left, right, titles=titles,
-                     suptitle=f"configuration {seed}, without and with LAE")
+    fig = plot_pair(env_cfg, left, right, titles=titles,
+                    suptitle=f"configuration {seed}, without and with LAE")
+    t, i = np.nonzero(edits)  # where the editor replaced the latent: outside, both runs agree
+    if t.size:
+        ax = fig.axes[1]
+        ax.scatter(right.pos[t, i, 0], right.pos[t, i, 1], s=4, c="tab:red", alpha=0.35,
+                   linewidths=0, zorder=3, label="latent edited")
+        ax.legend(loc="upper right", fontsize=7)
+    return fig
