@@ -281,3 +281,8 @@ def test_select_command_writes_a_readable_file(run_dirs, tmp_path, capsys):
     with pytest.raises(SystemExit, match="outside the evaluation range"):
         _lae(["select", "--policy", str(d / "policy"), "--seed-start", str(LATENT_COLLECT[0]),
               "--out", str(out)])
+
+
+def test_command_defaults_agree_with_the_library():
+    assert (eval_cli.DEFAULT_BATCH, eval_cli.DEFAULT_COUNT) == (ev.DEFAULT_BATCH,
+                                                                ev.DEFAULT_COUNT)

@@ -36,10 +36,19 @@ import time
 from importlib import resources
 from pathlib import Path
 
-from lae_jax.artifacts import ArtifactError
 from lae_jax.seeds import LAE_EVAL, range_of
 
 FORMAT = "lae_eval_configs/1"
+# train.evaluate's defaults, repeated so that building the parser does not import JAX
+# (tests/test_evaluate.py checks they agree).
+DEFAULT_BATCH = 512
+DEFAULT_COUNT = 2600
+
+
+def _artifact_error():
+    from lae_jax.artifacts import ArtifactError
+
+    return ArtifactError
 
 
 def shipped_configs_path() -> Path:
@@ -76,6 +85,7 @@ def read_configs(path=None, policy_fingerprint: str | None = None) -> dict:
     added. Raises `ArtifactError` when it is missing, malformed, outside LAE_EVAL, or (given
     `policy_fingerprint`) selected for another policy."""
     from envs import EnvConfig
+    from lae_jax.artifacts import ArtifactError
     from train.evaluate import check_eval_seeds
 
     path = Path(path) if path is not None else shipped_configs_path()
@@ -116,6 +126,7 @@ def load_checked_editor(editor_dir, policy_fingerprint: str, **overrides):
     """`load_editor` plus the dataset settings an editor must satisfy: horizon H >= lookahead
     m (a forecast cannot reach past the labelled window) and the history n the LCWM was fitted
     with equal to the editor's. Raises `ArtifactError` naming the problem."""
+    from lae_jax.artifacts import ArtifactError
     from lae_jax.editor_artifact import load_editor, shipped_editor_dir
 
     params, editor_cfg, manifest = load_editor(editor_dir, policy_fingerprint, **overrides)
@@ -136,8 +147,6 @@ def load_checked_editor(editor_dir, policy_fingerprint: str, **overrides):
 # ---- the commands --------------------------------------------------------------------------
 def add_lae_eval_commands(sub) -> None:
     """Add `select` and `evaluate` to an argparse subparsers object."""
-    from train.evaluate import DEFAULT_BATCH, DEFAULT_COUNT
-
     s = sub.add_parser("select", help="find the first N evaluation configurations (LAE_EVAL "
                                       "seeds) in which the base policy collides")
     s.add_argument("--policy", type=Path, default=None, help="policy run dir (default: shipped)")
@@ -184,7 +193,7 @@ def _clear_errors(command: str):
 
             try:
                 return fn(args)
-            except (ArtifactError, ConfigError) as e:
+            except (_artifact_error(), ConfigError) as e:
                 raise SystemExit(f"lae {command}: {e}") from e
 
         run.__doc__ = fn.__doc__
