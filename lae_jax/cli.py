@@ -164,11 +164,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from envs.config import ConfigError
+    from lae_jax.artifacts import ArtifactError
+
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except (ArtifactError, ConfigError, FileNotFoundError) as e:  # bad input: one clear line
+        print(f"lae {args.command}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 from envs import EnvConfig
-from lae_jax.editor_artifact import load_editor
 
 
 def run_demo(configs: int | None = None, out: Path = Path("out"), as_json: bool = False) -> int:
@@ -24,7 +23,7 @@ def run_demo(configs: int | None = None, out: Path = Path("out"), as_json: bool 
     t0 = time.perf_counter()
     actor, _pcfg, _ = load_policy(None)
     fingerprint = ev.policy_fingerprint(actor)
-    editor_params, editor_cfg, _ = load_editor(None, policy_fingerprint=fingerprint)
+    editor_params, editor_cfg, _ = eval_cli.load_checked_editor(None, fingerprint)
     sel = eval_cli.read_configs(None, policy_fingerprint=fingerprint)
     seeds = list(sel["seeds"])
     expected = sel.get("base_collisions")
