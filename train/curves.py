@@ -6,8 +6,10 @@ import json
 from pathlib import Path
 
 
-def plot_learning_curve(jsonl, png, title: str | None = None) -> Path:
-    """Validation/training success, collision rate and return against agent-steps and minutes."""
+def plot_learning_curve(jsonl, png, title: str | None = None,
+                        mark_steps: float | None = None) -> Path:
+    """Validation/training success, collision rate and return against agent-steps. `mark_steps`:
+    draw a vertical line there (e.g. the checkpoint that was shipped)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -36,6 +38,10 @@ def plot_learning_curve(jsonl, png, title: str | None = None) -> Path:
     ax = axes[2]
     ax.plot([s for s, _ in tr], [r["train_return"] for _, r in tr])
     ax.set(xlabel="agent-steps (M)", ylabel="episode return per drone")
+    if mark_steps is not None:
+        for ax in axes:
+            ax.axvline(mark_steps / 1e6, c="tab:green", lw=1, ls=":")
+        axes[0].text(mark_steps / 1e6, 0.95, " shipped", color="tab:green", fontsize=8, va="top")
     minutes = rows[-1]["wall_s"] / 60 if rows else 0.0
     sps = rows[-1]["agent_steps"] / max(rows[-1]["wall_s"], 1e-9) if rows else 0.0
     fig.suptitle(title or f"PPO: {steps[-1] if steps else 0:.0f}M agent-steps in "
