@@ -155,9 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_lae_eval_commands(sub)
     _add_pipeline(sub)
-    from export.cli import add_export_command
+    from export.cli import add_export_command, run_export
 
-    add_export_command(sub)
+    add_export_command(sub).set_defaults(func=run_export)
     return parser
 
 
