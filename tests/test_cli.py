@@ -13,3 +13,11 @@ def test_lae_simulate_prints_json_and_writes_figure(tmp_path, capsys):
     assert 0.0 <= out["success_rate"] <= 1.0
     fig = tmp_path / "simulate_rollout.png"
     assert fig.exists() and fig.stat().st_size > 10_000
+
+
+def test_lae_export_through_the_lae_command(tmp_path):
+    rc = main(["export", "--random-seed", "0", "--out", str(tmp_path), "--golden-n", "4",
+               "--golden-t", "8"])
+    assert rc == 0
+    for name in ("lae_config.h", "lae_params.h", "lae_golden.h"):
+        assert (tmp_path / name).stat().st_size > 1000, name
