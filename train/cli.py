@@ -120,8 +120,15 @@ def run_train_policy(args) -> int:
     cfg = build_config(args)
     if args.resume and (args.out / "config.json").is_file() and not (args.config or args.set):
         cfg = TrainConfig.from_file(args.out / "config.json")  # resume what was started
+    import jax
+
+    from lae_jax.policy import init_policy, param_count
+
+    p = init_policy(jax.random.PRNGKey(0), cfg.policy)
+    n_actor, n_critic = param_count(p["actor"]), param_count(p["critic"])
     print(f"lae train-policy: {cfg.n_chunks} chunks x {cfg.steps_per_chunk:,} agent-steps "
-          f"({cfg.n_worlds} worlds x {cfg.env.n_drones} drones) -> {args.out}")
+          f"({cfg.n_worlds} worlds x {cfg.env.n_drones} drones) -> {args.out}; policy "
+          f"{n_actor:,} parameters (actor), {n_actor + n_critic:,} with the critic")
     summary = train(cfg, args.out, resume=args.resume, progress=not args.no_progress)
     keys = ("agent_steps", "wall_s", "median_steps_per_s", "val_success_rate",
             "val_collision_rate", "time_to_val_success_0.8_s")
