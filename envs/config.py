@@ -178,11 +178,10 @@ class EnvConfig:
         unknown = set(d) - known
         if unknown:
             raise ConfigError(f"EnvConfig: unknown field(s) {sorted(unknown)}")
-        if "vehicle" in d and isinstance(d["vehicle"], dict):
-            v = dict(d["vehicle"])
-            v = {k: tuple(map(tuple, x)) if k == "motor_signs" else x for k, x in v.items()}
-            d["vehicle"] = VehicleParams(**{k: tuple(x) if isinstance(x, list) else x
-                                            for k, x in v.items()})
+        if isinstance(d.get("vehicle"), dict):  # JSON lists back to the tuples hashing needs
+            d["vehicle"] = VehicleParams(**{
+                k: tuple(map(tuple, x)) if k == "motor_signs" else
+                (tuple(x) if isinstance(x, list) else x) for k, x in d["vehicle"].items()})
         for k in ("room_size", "scenarios", "start_z", "same_goal_z"):
             if k in d and isinstance(d[k], list):
                 d[k] = tuple(d[k])

@@ -54,12 +54,11 @@ def _largest_free_square_centre(free: jax.Array, config: EnvConfig) -> jax.Array
         n = side - k + 1
         s = (integral[k:, k:] - integral[:n, k:] - integral[k:, :n] + integral[:n, :n])
         full = (s == k * k).ravel()
-        has = jnp.any(full)
+        has = jnp.any(full)  # a larger k always wins when it exists
         idx = jnp.argmax(full)
-        better = has  # larger k always wins when it exists
-        best_k = jnp.where(better, k, best_k)
-        best_ix = jnp.where(better, idx // n, best_ix)
-        best_iy = jnp.where(better, idx % n, best_iy)
+        best_k = jnp.where(has, k, best_k)
+        best_ix = jnp.where(has, idx // n, best_ix)
+        best_iy = jnp.where(has, idx % n, best_iy)
     origin = -config.obstacle_area / 2 + config.cell_size / 2
     cx = origin + config.cell_size * (best_ix + (best_k - 1) / 2)
     cy = origin + config.cell_size * (best_iy + (best_k - 1) / 2)

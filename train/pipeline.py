@@ -195,14 +195,14 @@ def _json_default(x):
 def results_markdown(r: dict) -> str:
     """The results table (paper Fig. 3 / Table I row) from a pipeline or evaluate report."""
     b, e, s = r["base"], r["edited"], r["stats"]
-    red = s.get("collision_reduction_pct")
+    red = s["collision_reduction_pct"]
     rel = (e["success_rate"] / b["success_rate"] - 1) * 100 if b["success_rate"] else float("nan")
     n = r["configs"]
     lines = [
         f"| metric ({n} configurations) | base policy | with LAE | change |",
         "| --- | ---: | ---: | ---: |",
         f"| total collisions | {b['total_collisions']:,} | {e['total_collisions']:,} | "
-        f"{-red:+.1f}% |" if red is not None else "",
+        f"{-red:+.1f}% |",
         f"| zero-collision trajectories | {b['zero_collision_trajectories']:,} | "
         f"{e['zero_collision_trajectories']:,} ({100 * e['zero_collision_trajectories'] / n:.1f}%)"
         " | |",
@@ -215,4 +215,4 @@ def results_markdown(r: dict) -> str:
         f"p {s['p_text']}, Cohen's d = "
         f"{'undefined' if s['cohens_d'] is None else format(s['cohens_d'], '.2f')}.",
     ]
-    return "\n".join(x for x in lines if x is not None) + "\n"
+    return "\n".join(lines) + "\n"
