@@ -88,6 +88,11 @@ class EnvConfig:
     collision_penalty: float = 5.0
     proximity_penalty: float = 4.0 * 0.01
     reward_clip: float = 10.0
+    # Progress shaping (our addition, 0 = the reference reward): + progress_reward * (|p - g|
+    # before the step - |p - g| after it), i.e. metres gained toward the goal. A potential-based
+    # term (Ng et al. 1999, potential -progress_reward |p - g|): it pays for speed toward the goal
+    # at once instead of through the critic, and leaves the metrics untouched.
+    progress_reward: float = 0.0
     # Collision responses.
     floor_friction: float = 0.6
     vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams)

@@ -111,7 +111,8 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         collisions=w.collisions + (events & counted).astype(jnp.int32),
         nonfinite_actions=w.nonfinite_actions + bad.astype(jnp.int32),
     )
-    r = _reward(config, pos, w.goal, rot, omega, action, contact, events, dist, w.penalty_scale)
+    r = _reward(config, pos, w.goal, rot, omega, action, contact, events, dist, w.penalty_scale,
+                w.pos)
     obs = observe(config, world, k_obs if config.stochastic else None)
     done = (world.step >= config.episode_steps).astype(jnp.float32)
     return state.replace(

@@ -3,6 +3,7 @@
     r = -0.005 (|p - g| + 0.05 |a| + [on floor] - R[2,2] + 0.1 |w|)
         - 5 s (new drone-drone collision) - 5 s (new drone-obstacle collision)
         - 0.04 s sum_j (1 - d_ij / 0.184) over neighbours closer than 0.184 m
+        + k (|p_prev - g| - |p - g|)      (progress shaping, ours: k = `progress_reward`, 0 = off)
     clipped to +-10, where s in [0, 1] is the collision-penalty ramp (`WorldState.penalty_scale`),
     which the trainer raises linearly over the first 3e8 agent steps.
 """
@@ -29,6 +30,7 @@ def reward(
     events: jax.Array,
     dist: jax.Array,
     penalty_scale: jax.Array,
+    prev_pos: jax.Array | None = None,
 ) -> jax.Array:
     shaping = (
         norm3(pos - goal)
@@ -42,4 +44,6 @@ def reward(
         config, dist
     )
     r = -0.005 * shaping - penalty_scale * penalty
+    if config.progress_reward and prev_pos is not None:
+        r = r + config.progress_reward * (norm3(prev_pos - goal) - norm3(pos - goal))
     return jnp.clip(r, -config.reward_clip, config.reward_clip)

@@ -1,0 +1,62 @@
+"""The per-step reward: the reference terms, the penalty ramp, and our progress shaping."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs import EnvConfig
+from envs.env import step as env_step
+from envs.reward import reward
+from envs.runner import make_worlds
+from envs.state import DRONE, OBSTACLE
+
+CFG = EnvConfig(n_drones=2, obstacle_density=0.0)
+
+
+def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None):
+    n = pos.shape[0]
+    rot = jnp.broadcast_to(jnp.eye(3), (n, 3, 3))
+    zeros = jnp.zeros((n, 3))
+    action = jnp.zeros((n, 4))
+    contact = jnp.zeros((n, 4), bool)
+    events = jnp.zeros((n, 4), bool) if events is None else events
+    dist = jnp.full((n, n), jnp.inf) if dist is None else dist
+    return np.asarray(reward(cfg, pos, jnp.zeros((n, 3)), rot, zeros, action, contact, events,
+                             dist, jnp.float32(penalty), prev_pos))
+
+
+def test_reference_terms_distance_uprightness_and_collisions():
+    pos = jnp.asarray([[0.0, 0.0, 0.0], [3.0, 4.0, 0.0]])
+    r = _call(CFG, pos)
+    # upright (R22 = 1) at rest, zero action: -0.005 (|p - g| - 1)
+    np.testing.assert_allclose(r, [-0.005 * (0.0 - 1.0), -0.005 * (5.0 - 1.0)], rtol=1e-6)
+    ev = jnp.zeros((2, 4), bool).at[0, DRONE].set(True).at[1, OBSTACLE].set(True)
+    r_hit = _call(CFG, pos, events=ev, penalty=0.5)
+    np.testing.assert_allclose(r_hit - r, [-2.5, -2.5], rtol=1e-6)  # ramp s = 0.5 of -5
+
+
+def test_progress_shaping_pays_the_distance_gained_and_is_off_by_default():
+    prev = jnp.asarray([[2.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    pos = jnp.asarray([[1.5, 0.0, 0.0], [0.0, 1.2, 0.0]])  # 0.5 m closer, 0.2 m farther
+    base = _call(CFG, pos, prev)
+    np.testing.assert_array_equal(base, _call(CFG, pos))  # k = 0: the reference reward
+    shaped = _call(dataclasses.replace(CFG, progress_reward=2.0), pos, prev)
+    np.testing.assert_allclose(shaped - base, [2.0 * 0.5, -2.0 * 0.2], rtol=1e-5, atol=1e-7)
+
+
+def test_env_step_applies_progress_to_the_motion_of_the_step():
+    cfg = dataclasses.replace(CFG, progress_reward=1.0)
+    w = make_worlds(cfg, [5])
+    s = jax.tree_util.tree_map(lambda x: x[0], w)  # one world, unbatched
+    ps = s.pipeline_state
+    toward = (ps.goal - ps.pos) / jnp.linalg.norm(ps.goal - ps.pos, axis=-1, keepdims=True)
+    s = s.replace(pipeline_state=ps.replace(vel=2.0 * toward))  # 2 m/s toward the goal
+    hover = 2.0 * cfg.vehicle.hover_cmd - 1.0
+    a = jnp.full((2, 4), hover)
+    shaped = env_step(cfg, s, a).reward
+    plain = env_step(dataclasses.replace(cfg, progress_reward=0.0), s, a).reward
+    # 0.01 s at about 2 m/s: about 0.02 m gained by each drone
+    np.testing.assert_allclose(np.asarray(shaped - plain), 0.02, rtol=0.05)
+
