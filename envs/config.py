@@ -89,9 +89,10 @@ class EnvConfig:
     proximity_penalty: float = 4.0 * 0.01
     reward_clip: float = 10.0
     # Progress shaping (our addition, 0 = the reference reward): + progress_reward * (|p - g|
-    # before the step - |p - g| after it), i.e. metres gained toward the goal. A potential-based
-    # term (Ng et al. 1999, potential -progress_reward |p - g|): it pays for speed toward the goal
-    # at once instead of through the critic, and leaves the metrics untouched.
+    # before the step - |p - g| after it), metres gained toward the goal. It pays for speed toward
+    # the goal at once instead of through the critic. It is the potential-based shaping of Ng et
+    # al. (1999) with potential -k |p - g| (which leaves the optimal policy unchanged) plus an
+    # extra distance cost (1 - gamma) k |p - g|; the metrics do not see it.
     progress_reward: float = 0.0
     # Collision responses.
     floor_friction: float = 0.6
