@@ -94,6 +94,10 @@ class EnvConfig:
     # al. (1999) with potential -k |p - g| (which leaves the optimal policy unchanged) plus an
     # extra distance cost (1 - gamma) k |p - g|; the metrics do not see it.
     progress_reward: float = 0.0
+    # Goal bonus (our addition, 0 = off): + goal_bonus per step while within the scenario's goal
+    # radius, the region the success metric counts; it pays for holding the goal, not for
+    # passing through it.
+    goal_bonus: float = 0.0
     # Collision responses.
     floor_friction: float = 0.6
     vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams)

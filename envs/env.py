@@ -112,7 +112,7 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         nonfinite_actions=w.nonfinite_actions + bad.astype(jnp.int32),
     )
     r = _reward(config, pos, w.goal, rot, omega, action, contact, events, dist, w.penalty_scale,
-                w.pos)
+                w.pos, w.goal_radius)
     obs = observe(config, world, k_obs if config.stochastic else None)
     done = (world.step >= config.episode_steps).astype(jnp.float32)
     return state.replace(

@@ -4,6 +4,7 @@
         - 5 s (new drone-drone collision) - 5 s (new drone-obstacle collision)
         - 0.04 s sum_j (1 - d_ij / 0.184) over neighbours closer than 0.184 m
         + k (|p_prev - g| - |p - g|)      (progress shaping, ours: k = `progress_reward`, 0 = off)
+        + b [|p - g| <= goal radius]       (goal bonus, ours: b = `goal_bonus`, 0 = off)
     clipped to +-10, where s in [0, 1] is the collision-penalty ramp (`WorldState.penalty_scale`),
     which the trainer raises linearly over the first 3e8 agent steps.
 """
@@ -31,6 +32,7 @@ def reward(
     dist: jax.Array,
     penalty_scale: jax.Array,
     prev_pos: jax.Array | None = None,
+    goal_radius: jax.Array | None = None,
 ) -> jax.Array:
     shaping = (
         norm3(pos - goal)
@@ -46,4 +48,6 @@ def reward(
     r = -0.005 * shaping - penalty_scale * penalty
     if config.progress_reward and prev_pos is not None:
         r = r + config.progress_reward * (norm3(prev_pos - goal) - norm3(pos - goal))
+    if config.goal_bonus and goal_radius is not None:
+        r = r + config.goal_bonus * (norm3(pos - goal) <= goal_radius).astype(jnp.float32)
     return jnp.clip(r, -config.reward_clip, config.reward_clip)

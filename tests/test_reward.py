@@ -15,7 +15,7 @@ from envs.state import DRONE, OBSTACLE
 CFG = EnvConfig(n_drones=2, obstacle_density=0.0)
 
 
-def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None):
+def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None, radius=None):
     n = pos.shape[0]
     rot = jnp.broadcast_to(jnp.eye(3), (n, 3, 3))
     zeros = jnp.zeros((n, 3))
@@ -24,7 +24,7 @@ def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None):
     events = jnp.zeros((n, 4), bool) if events is None else events
     dist = jnp.full((n, n), jnp.inf) if dist is None else dist
     return np.asarray(reward(cfg, pos, jnp.zeros((n, 3)), rot, zeros, action, contact, events,
-                             dist, jnp.float32(penalty), prev_pos))
+                             dist, jnp.float32(penalty), prev_pos, radius))
 
 
 def test_reference_terms_distance_uprightness_and_collisions():
@@ -44,6 +44,13 @@ def test_progress_shaping_pays_the_distance_gained_and_is_off_by_default():
     np.testing.assert_array_equal(base, _call(CFG, pos))  # k = 0: the reference reward
     shaped = _call(dataclasses.replace(CFG, progress_reward=2.0), pos, prev)
     np.testing.assert_allclose(shaped - base, [2.0 * 0.5, -2.0 * 0.2], rtol=1e-5, atol=1e-7)
+
+
+def test_goal_bonus_only_inside_the_goal_radius():
+    pos = jnp.asarray([[0.3, 0.0, 0.0], [0.0, 0.6, 0.0]])
+    cfg = dataclasses.replace(CFG, goal_bonus=0.01)
+    diff = _call(cfg, pos, radius=jnp.float32(0.5)) - _call(CFG, pos, radius=jnp.float32(0.5))
+    np.testing.assert_allclose(diff, [0.01, 0.0], atol=1e-7)
 
 
 def test_env_step_applies_progress_to_the_motion_of_the_step():
