@@ -98,6 +98,13 @@ class EnvConfig:
     # radius, the region the success metric counts; it pays for holding the goal, not for
     # passing through it.
     goal_bonus: float = 0.0
+    # Obstacle proximity penalty (our addition, 0 = off; ramped like the collision penalties):
+    # - obstacle_proximity_penalty * (1 - gap / obstacle_proximity_zone) per step while the gap
+    # between the drone's body (arm radius) and the nearest column surface is below the zone:
+    # the column analogue of the reference's drone-drone proximity penalty, a warning before
+    # the -5.
+    obstacle_proximity_penalty: float = 0.0
+    obstacle_proximity_zone: float = 0.15
     # Collision responses.
     floor_friction: float = 0.6
     vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams)
@@ -173,6 +180,8 @@ class EnvConfig:
             fail("n_neighbours", "must be >= 0")
         if self.grace_steps < 0:
             fail("grace_steps", "must be >= 0")
+        if self.obstacle_proximity_zone <= 0:
+            fail("obstacle_proximity_zone", "must be > 0 m")
 
     # ---- (de)serialisation ----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -21,6 +21,7 @@ from envs.dynamics import orthonormalise, physics_substep
 from envs.observation import observe
 from envs.ops import all_last, hash_uniform, norm3, sum_last
 from envs.reward import reward as _reward
+from envs.sdf import sdf
 from envs.state import COLLISION_KINDS, DRONE, OBSTACLE, State, WorldState
 from envs.world import make_world
 
@@ -111,8 +112,11 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         collisions=w.collisions + (events & counted).astype(jnp.int32),
         nonfinite_actions=w.nonfinite_actions + bad.astype(jnp.int32),
     )
+    gap = None
+    if config.obstacle_proximity_penalty:  # body-to-column-surface gap, < 0 in contact
+        gap = sdf(pos[:, :2], w.obstacles, config) - config.vehicle.arm
     r = _reward(config, pos, w.goal, rot, omega, action, contact, events, dist, w.penalty_scale,
-                w.pos, w.goal_radius)
+                w.pos, w.goal_radius, gap)
     obs = observe(config, world, k_obs if config.stochastic else None)
     done = (world.step >= config.episode_steps).astype(jnp.float32)
     return state.replace(

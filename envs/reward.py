@@ -5,6 +5,7 @@
         - 0.04 s sum_j (1 - d_ij / 0.184) over neighbours closer than 0.184 m
         + k (|p_prev - g| - |p - g|)      (progress shaping, ours: k = `progress_reward`, 0 = off)
         + b [|p - g| <= goal radius]       (goal bonus, ours: b = `goal_bonus`, 0 = off)
+        - c s (1 - gap / zone)^+          (column proximity, ours: c = `obstacle_proximity_penalty`)
     clipped to +-10, where s in [0, 1] is the collision-penalty ramp (`WorldState.penalty_scale`),
     which the trainer raises linearly over the first 3e8 agent steps.
 """
@@ -33,6 +34,7 @@ def reward(
     penalty_scale: jax.Array,
     prev_pos: jax.Array | None = None,
     goal_radius: jax.Array | None = None,
+    obstacle_gap: jax.Array | None = None,
 ) -> jax.Array:
     shaping = (
         norm3(pos - goal)
@@ -45,6 +47,9 @@ def reward(
     penalty = config.collision_penalty * collisions + config.proximity_penalty * proximity_penalty(
         config, dist
     )
+    if config.obstacle_proximity_penalty and obstacle_gap is not None:
+        near = jnp.clip(1.0 - obstacle_gap / config.obstacle_proximity_zone, 0.0, 1.0)
+        penalty = penalty + config.obstacle_proximity_penalty * near
     r = -0.005 * shaping - penalty_scale * penalty
     if config.progress_reward and prev_pos is not None:
         r = r + config.progress_reward * (norm3(prev_pos - goal) - norm3(pos - goal))

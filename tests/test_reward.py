@@ -15,7 +15,7 @@ from envs.state import DRONE, OBSTACLE
 CFG = EnvConfig(n_drones=2, obstacle_density=0.0)
 
 
-def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None, radius=None):
+def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None, radius=None, gap=None):
     n = pos.shape[0]
     rot = jnp.broadcast_to(jnp.eye(3), (n, 3, 3))
     zeros = jnp.zeros((n, 3))
@@ -24,7 +24,7 @@ def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None, radius=N
     events = jnp.zeros((n, 4), bool) if events is None else events
     dist = jnp.full((n, n), jnp.inf) if dist is None else dist
     return np.asarray(reward(cfg, pos, jnp.zeros((n, 3)), rot, zeros, action, contact, events,
-                             dist, jnp.float32(penalty), prev_pos, radius))
+                             dist, jnp.float32(penalty), prev_pos, radius, gap))
 
 
 def test_reference_terms_distance_uprightness_and_collisions():
@@ -51,6 +51,16 @@ def test_goal_bonus_only_inside_the_goal_radius():
     cfg = dataclasses.replace(CFG, goal_bonus=0.01)
     diff = _call(cfg, pos, radius=jnp.float32(0.5)) - _call(CFG, pos, radius=jnp.float32(0.5))
     np.testing.assert_allclose(diff, [0.01, 0.0], atol=1e-7)
+
+
+def test_column_proximity_penalty_ramps_in_below_the_zone():
+    pos = jnp.zeros((3, 3))
+    gap = jnp.asarray([0.3, 0.075, -0.01])  # outside, half-way into the 0.15 m zone, in contact
+    cfg = dataclasses.replace(CFG, n_drones=3, obstacle_proximity_penalty=0.05)
+    base = _call(dataclasses.replace(cfg, obstacle_proximity_penalty=0.0), pos, gap=gap)
+    diff = _call(cfg, pos, gap=gap, penalty=0.5) - _call(cfg, pos, gap=gap, penalty=0.0)
+    np.testing.assert_allclose(diff, [0.0, -0.5 * 0.05 * 0.5, -0.5 * 0.05], rtol=1e-5, atol=1e-8)
+    np.testing.assert_array_equal(_call(cfg, pos, gap=gap, penalty=0.0), base)  # ramp s = 0
 
 
 def test_env_step_applies_progress_to_the_motion_of_the_step():
