@@ -34,16 +34,25 @@ class ReplayConfig:
     start_fraction: float = 0.1  # replay only after this fraction of training ("once they fly")
 
 
+def training_env() -> EnvConfig:
+    """The training world: the evaluation world with our reward shaping on top of the
+    reference reward (see `envs.reward`): progress toward the goal paid at once, a bonus while
+    within the goal radius, a column proximity warning, and a -10 (not -5) collision penalty.
+    None of it changes a metric; the shipped policy was trained with exactly this."""
+    return EnvConfig(progress_reward=1.0, goal_bonus=0.05, obstacle_proximity_penalty=0.05,
+                     collision_penalty=10.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    env: EnvConfig = dataclasses.field(default_factory=training_env)
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
     replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
     seed: int = 0
     n_worlds: int = 256  # parallel worlds B; agents per step = B * n_drones
     rollout_len: int = 64  # policy steps per world per PPO update
     iters_per_chunk: int = 8  # PPO updates per jitted chunk (one host round trip)
-    total_agent_steps: int = 240_000_000
+    total_agent_steps: int = 180_000_000
     # Initial std of the Gaussian actor, exp(init_log_std) = 0.37 (the reference: 1.0). Set on the
     # actor's `log_std` after `init_policy`, so the network config stays the default one.
     init_log_std: float = -1.0
@@ -51,7 +60,7 @@ class TrainConfig:
     lr: float = 1e-3
     lr_final_fraction: float = 0.1  # linear decay of the learning rate to this fraction
     adam_eps: float = 1e-6
-    gamma: float = 0.99
+    gamma: float = 0.995  # the reference: 0.99 (a 1 s horizon; too short to pay for reaching)
     gae_lambda: float = 0.95
     clip: float = 0.1
     value_clip: float = 5.0
