@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
-from importlib import resources
 
 import numpy as np
 
@@ -22,6 +21,7 @@ from envs import EnvConfig
 from export.bundle import load_bundle
 from export.c_binding import compiler, runtime_for
 from export.closed_loop import compare_closed_loop
+from lae_jax.editor_artifact import shipped_editor_dir
 from train import eval_cli
 from train import evaluate as ev
 from train.cli import load_policy, shipped_policy_dir
@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     actor, _, _ = load_policy(None)
     seeds = eval_cli.read_configs(None, policy_fingerprint=ev.policy_fingerprint(actor))["seeds"]
     seeds = np.asarray(seeds[: a.configs])
-    bundle = load_bundle(shipped_policy_dir(), resources.files("lae_jax") / "assets" / "editor")
+    bundle = load_bundle(shipped_policy_dir(), shipped_editor_dir())
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         lib = runtime_for(bundle, tmp)

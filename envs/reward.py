@@ -36,8 +36,9 @@ def reward(
     goal_radius: jax.Array | None = None,
     obstacle_gap: jax.Array | None = None,
 ) -> jax.Array:
+    to_goal = norm3(pos - goal)
     shaping = (
-        norm3(pos - goal)
+        to_goal
         + 0.05 * jnp.sqrt(sum_last(action * action))
         + contact[:, FLOOR].astype(jnp.float32)
         - rot[:, 2, 2]
@@ -52,7 +53,7 @@ def reward(
         penalty = penalty + config.obstacle_proximity_penalty * near
     r = -0.005 * shaping - penalty_scale * penalty
     if config.progress_reward and prev_pos is not None:
-        r = r + config.progress_reward * (norm3(prev_pos - goal) - norm3(pos - goal))
+        r = r + config.progress_reward * (norm3(prev_pos - goal) - to_goal)
     if config.goal_bonus and goal_radius is not None:
-        r = r + config.goal_bonus * (norm3(pos - goal) <= goal_radius).astype(jnp.float32)
+        r = r + config.goal_bonus * (to_goal <= goal_radius).astype(jnp.float32)
     return jnp.clip(r, -config.reward_clip, config.reward_clip)
