@@ -98,6 +98,13 @@ class EnvConfig:
     # radius, the region the success metric counts; it pays for holding the goal, not for
     # passing through it.
     goal_bonus: float = 0.0
+    # Goal precision (our addition, 0 = off): + goal_precision * (1 - |p - g| / radius)^+, the
+    # same in every scenario. The flat bonus above has no slope inside or outside its radius;
+    # with it alone, drones learnt to stop about 0.55 m from their own goal, just outside the
+    # 0.5 m radius of `o_random` (the shared goal's radius is 1 m, and the policy cannot see
+    # the scenario). This term pays for every centimetre closer.
+    goal_precision: float = 0.0
+    goal_precision_radius: float = 1.0
     # Obstacle proximity penalty (our addition, 0 = off; ramped like the collision penalties):
     # - obstacle_proximity_penalty * (1 - gap / obstacle_proximity_zone) per step while the gap
     # between the drone's body (arm radius) and the nearest column surface is below the zone:
@@ -105,6 +112,11 @@ class EnvConfig:
     # the -5.
     obstacle_proximity_penalty: float = 0.0
     obstacle_proximity_zone: float = 0.15
+    # A zone that grows with the horizontal speed: zone + obstacle_proximity_time * |v_xy| (s;
+    # 0 = a fixed zone). A drone at 1.5 m/s needs about 0.3 m to brake; the fixed 0.15 m zone
+    # warns it too late (the first column contacts of a policy trained with it happened at a
+    # median 1.4 m/s, twice its median transit speed).
+    obstacle_proximity_time: float = 0.0
     # Collision responses.
     floor_friction: float = 0.6
     vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams)
@@ -182,6 +194,12 @@ class EnvConfig:
             fail("grace_steps", "must be >= 0")
         if self.obstacle_proximity_zone <= 0:
             fail("obstacle_proximity_zone", "must be > 0 m")
+        if self.obstacle_proximity_time < 0:
+            fail("obstacle_proximity_time", "must be >= 0 s")
+        if self.goal_precision_radius <= 0:
+            fail("goal_precision_radius", "must be > 0 m")
+        if self.reward_clip <= 0:
+            fail("reward_clip", "must be > 0")
 
     # ---- (de)serialisation ----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -112,11 +112,12 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         collisions=w.collisions + (events & counted).astype(jnp.int32),
         nonfinite_actions=w.nonfinite_actions + bad.astype(jnp.int32),
     )
-    gap = None
+    gap = speed = None
     if config.obstacle_proximity_penalty:  # body-to-column-surface gap, < 0 in contact
         gap = sdf(pos[:, :2], w.obstacles, config) - config.vehicle.arm
+        speed = jnp.sqrt(vel[:, 0] ** 2 + vel[:, 1] ** 2)
     r = _reward(config, pos, w.goal, rot, omega, action, contact, events, dist, w.penalty_scale,
-                w.pos, w.goal_radius, gap)
+                w.pos, w.goal_radius, gap, speed)
     obs = observe(config, world, k_obs if config.stochastic else None)
     done = (world.step >= config.episode_steps).astype(jnp.float32)
     return state.replace(

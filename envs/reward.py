@@ -5,7 +5,11 @@
         - 0.04 s sum_j (1 - d_ij / 0.184) over neighbours closer than 0.184 m
         + k (|p_prev - g| - |p - g|)      (progress shaping, ours: k = `progress_reward`, 0 = off)
         + b [|p - g| <= goal radius]       (goal bonus, ours: b = `goal_bonus`, 0 = off)
-        - c s (1 - gap / zone)^+          (column proximity, ours: c = `obstacle_proximity_penalty`)
+        + q (1 - |p - g| / rho)^+          (goal precision, ours: q = `goal_precision`, rho =
+                                            `goal_precision_radius`, 0 = off)
+        - c s (1 - gap / zone)^+          (column proximity, ours: c = `obstacle_proximity_penalty`,
+                                            zone = `obstacle_proximity_zone` +
+                                            `obstacle_proximity_time` |v_xy|)
     clipped to +-10, where s in [0, 1] is the collision-penalty ramp (`WorldState.penalty_scale`),
     which the trainer raises linearly over the first 3e8 agent steps.
 """
@@ -35,6 +39,7 @@ def reward(
     prev_pos: jax.Array | None = None,
     goal_radius: jax.Array | None = None,
     obstacle_gap: jax.Array | None = None,
+    speed: jax.Array | None = None,
 ) -> jax.Array:
     to_goal = norm3(pos - goal)
     shaping = (
@@ -49,11 +54,17 @@ def reward(
         config, dist
     )
     if config.obstacle_proximity_penalty and obstacle_gap is not None:
-        near = jnp.clip(1.0 - obstacle_gap / config.obstacle_proximity_zone, 0.0, 1.0)
+        zone = config.obstacle_proximity_zone
+        if config.obstacle_proximity_time and speed is not None:
+            zone = zone + config.obstacle_proximity_time * speed
+        near = jnp.clip(1.0 - obstacle_gap / zone, 0.0, 1.0)
         penalty = penalty + config.obstacle_proximity_penalty * near
     r = -0.005 * shaping - penalty_scale * penalty
     if config.progress_reward and prev_pos is not None:
         r = r + config.progress_reward * (norm3(prev_pos - goal) - to_goal)
     if config.goal_bonus and goal_radius is not None:
         r = r + config.goal_bonus * (to_goal <= goal_radius).astype(jnp.float32)
+    if config.goal_precision:
+        r = r + config.goal_precision * jnp.clip(
+            1.0 - to_goal / config.goal_precision_radius, 0.0, 1.0)
     return jnp.clip(r, -config.reward_clip, config.reward_clip)

@@ -15,7 +15,8 @@ from envs.state import DRONE, OBSTACLE
 CFG = EnvConfig(n_drones=2, obstacle_density=0.0)
 
 
-def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None, radius=None, gap=None):
+def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None, radius=None, gap=None,
+          speed=None):
     n = pos.shape[0]
     rot = jnp.broadcast_to(jnp.eye(3), (n, 3, 3))
     zeros = jnp.zeros((n, 3))
@@ -24,7 +25,7 @@ def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None, radius=N
     events = jnp.zeros((n, 4), bool) if events is None else events
     dist = jnp.full((n, n), jnp.inf) if dist is None else dist
     return np.asarray(reward(cfg, pos, jnp.zeros((n, 3)), rot, zeros, action, contact, events,
-                             dist, jnp.float32(penalty), prev_pos, radius, gap))
+                             dist, jnp.float32(penalty), prev_pos, radius, gap, speed))
 
 
 def test_reference_terms_distance_uprightness_and_collisions():
@@ -53,6 +54,13 @@ def test_goal_bonus_only_inside_the_goal_radius():
     np.testing.assert_allclose(diff, [0.01, 0.0], atol=1e-7)
 
 
+def test_goal_precision_grows_linearly_toward_the_goal():
+    pos = jnp.asarray([[0.0, 0.0, 0.0], [0.0, 0.25, 0.0], [0.0, 0.0, 0.6]])
+    cfg = dataclasses.replace(CFG, n_drones=3, goal_precision=0.1, goal_precision_radius=0.5)
+    plain = dataclasses.replace(cfg, goal_precision=0.0)
+    np.testing.assert_allclose(_call(cfg, pos) - _call(plain, pos), [0.1, 0.05, 0.0], atol=1e-7)
+
+
 def test_column_proximity_penalty_ramps_in_below_the_zone():
     pos = jnp.zeros((3, 3))
     gap = jnp.asarray([0.3, 0.075, -0.01])  # outside, half-way into the 0.15 m zone, in contact
@@ -61,6 +69,17 @@ def test_column_proximity_penalty_ramps_in_below_the_zone():
     diff = _call(cfg, pos, gap=gap, penalty=0.5) - _call(cfg, pos, gap=gap, penalty=0.0)
     np.testing.assert_allclose(diff, [0.0, -0.5 * 0.05 * 0.5, -0.5 * 0.05], rtol=1e-5, atol=1e-8)
     np.testing.assert_array_equal(_call(cfg, pos, gap=gap, penalty=0.0), base)  # ramp s = 0
+
+
+def test_column_proximity_zone_grows_with_speed():
+    pos = jnp.zeros((3, 3))
+    gap = jnp.full((3,), 0.15)  # at the edge of the fixed zone
+    speed = jnp.asarray([0.0, 0.5, 1.5])  # zone 0.15, 0.30, 0.60 m with 0.3 s
+    cfg = dataclasses.replace(CFG, n_drones=3, obstacle_proximity_penalty=0.1,
+                              obstacle_proximity_time=0.3)
+    diff = (_call(cfg, pos, gap=gap, speed=speed)
+            - _call(dataclasses.replace(cfg, obstacle_proximity_penalty=0.0), pos, gap=gap))
+    np.testing.assert_allclose(diff, [0.0, -0.1 * 0.5, -0.1 * 0.75], rtol=1e-5, atol=1e-8)
 
 
 def test_env_step_applies_progress_to_the_motion_of_the_step():
