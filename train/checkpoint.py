@@ -59,11 +59,13 @@ def save(run_dir, chunk: int, ts: Any, host: dict, config: dict, metrics: dict,
     return path
 
 
-def restore(path, like: Any, expected_config: dict) -> tuple[Any, dict]:
+def restore(path, like: Any, expected_config: dict,
+            absent: dict | None = None) -> tuple[Any, dict]:
     """Restore checkpoint `path` into the structure of `like` (a TrainState of the same config).
-    Raises ArtifactError naming the mismatching config field or leaf."""
+    Raises ArtifactError naming the mismatching config field or leaf. `absent`: see
+    `check_manifest` (what fields newer than the checkpoint stand for)."""
     path = Path(path).resolve()
-    check_manifest(read_manifest(path), KIND, expected_config)
+    check_manifest(read_manifest(path), KIND, expected_config, absent)
     leaves, treedef = jax.tree_util.tree_flatten(like)
     target = {f"{i:05d}": jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype)
               for i, x in enumerate(leaves)}

@@ -137,6 +137,21 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    @staticmethod
+    def absent_values() -> dict[str, Any]:
+        """What a field missing from an older run's manifest stands for: the class defaults of
+        the nested configs, which keep new terms off (`EnvConfig()`, not `training_env()`), so
+        that a run made before a field existed still resumes, and fails if the field is set."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(TrainConfig):
+            if f.name == "env":
+                out[f.name] = EnvConfig().to_dict()
+            elif f.default is not dataclasses.MISSING:
+                out[f.name] = f.default
+            elif isinstance(f.default_factory, type):
+                out[f.name] = dataclasses.asdict(f.default_factory())
+        return out
+
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 

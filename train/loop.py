@@ -74,7 +74,7 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
         ckpts = ck.checkpoint_dirs(run_dir)
         if not ckpts:
             raise ArtifactError(f"{run_dir}: nothing to resume (no complete checkpoint)")
-        ts, host = ck.restore(ckpts[-1], ts, cfg_dict)
+        ts, host = ck.restore(ckpts[-1], ts, cfg_dict, TrainConfig.absent_values())
         start = host["chunk"]
         rows = _read_rows(log_path, start - 1)
     elif ck.checkpoint_dirs(run_dir) or (run_dir / "manifest.json").exists():
