@@ -140,3 +140,29 @@ def test_finalise_a_stopped_run(tmp_path):
     man = read_manifest(tmp_path)
     assert man["kind"] == "policy" and man["metrics"]["stopped_early"] is True
     assert man["params_fingerprint"] is not None and "val_success_rate" in m
+
+
+def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
+    from train.cli import load_policy
+    from train.eval_policy import evaluate_policy
+    from train.select import select_checkpoint
+
+    run = tmp_path / "run"
+    train(TINY, run, progress=False)
+    m = select_checkpoint(run, n_configs=6, progress=False)
+    table = m["selection"]["candidates"]
+    assert [r["chunk"] for r in table] == [1, 2, 3, 4]
+    best = max(r["success_rate"] for r in table)
+    chosen = [r for r in table if r["chunk"] == m["selected_chunk"]][0]
+    assert chosen["success_rate"] == best
+    assert m["selection"]["seed_start"] == TINY.validation_seed_start  # never a test seed
+    # The selected run loads like any policy and evaluates to the figure in its table.
+    actor, pcfg, _ = load_policy(run / "selected")
+    seeds = TINY.validation_seed_start + np.arange(6)
+    again = evaluate_policy(actor, TINY.env, seeds, pcfg)
+    assert again["success_rate"] == chosen["success_rate"]
+    assert (run / "selected" / "selection.png").is_file()
+    with pytest.raises(ArtifactError, match="configs"):
+        select_checkpoint(run, n_configs=0, progress=False)
+    with pytest.raises(ArtifactError, match="run directory"):
+        select_checkpoint(run, n_configs=2, out=run, progress=False)

@@ -3,6 +3,7 @@
     lae train-policy --out runs/policy [--config cfg.json] [--set lr=3e-4 --set env.n_drones=1]
     lae train-policy --out runs/policy --resume           # continue a killed run, bitwise
     lae eval-policy [--policy RUN_DIR] [--configs N] [--seed-start S] [--json]
+    lae select-policy RUN_DIR [--configs 1000] [--out RUN_DIR/selected]
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def _parse_value(text: str):
 
 
 def add_policy_commands(sub) -> None:
-    """Add the `train-policy` and `eval-policy` subcommands to an argparse subparsers object."""
+    """Add `train-policy`, `eval-policy` and `select-policy` to an argparse subparsers object."""
     p = sub.add_parser("train-policy", help="train the base policy with independent PPO (CPU)")
     p.add_argument("--out", type=Path, required=True, help="run directory to write")
     p.add_argument("--config", type=Path, help="TrainConfig JSON (fields not given: defaults)")
@@ -85,6 +86,15 @@ def add_policy_commands(sub) -> None:
                    help="trajectory figure of a few configurations ('' for none)")
     e.add_argument("--figure-configs", type=int, default=3)
     e.set_defaults(func=run_eval_policy)
+
+    s = sub.add_parser("select-policy",
+                       help="ship-ready copy of a run's best checkpoint on a large validation")
+    s.add_argument("run", type=Path, help="policy run directory (with checkpoints/)")
+    s.add_argument("--configs", type=int, default=1000,
+                   help="validation configurations (the reserved top of POLICY_TRAIN)")
+    s.add_argument("--out", type=Path, default=None, help="output run (default RUN/selected)")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=run_select_policy)
 
 
 def build_config(args):
@@ -133,6 +143,21 @@ def run_train_policy(args) -> int:
     keys = ("agent_steps", "wall_s", "median_steps_per_s", "val_success_rate",
             "val_collision_rate", "time_to_val_success_0.8_s")
     print(json.dumps({k: summary.get(k) for k in keys}))
+    return 0
+
+
+def run_select_policy(args) -> int:
+    from train.select import select_checkpoint
+
+    m = select_checkpoint(args.run, args.configs, args.out, progress=not args.no_progress)
+    print(f"lae select-policy: {len(m['selection']['candidates'])} checkpoints of {args.run} "
+          f"on {args.configs} validation configurations")
+    for r in m["selection"]["candidates"]:
+        mark = "  <- selected" if r["chunk"] == m["selected_chunk"] else ""
+        print(f"  chunk {r['chunk']:5d} ({r['agent_steps'] / 1e6:6.1f}M steps): success "
+              f"{r['success_rate']:.3f}, reached {r['reached_goal_rate']:.3f}, collision rate "
+              f"{r['collision_rate']:.3f}{mark}")
+    print(f"wrote {args.out or Path(args.run) / 'selected'}")
     return 0
 
 

@@ -1,0 +1,121 @@
+"""Pick the checkpoint of a run to ship by a large validation (model selection).
+
+    lae select-policy runs/policy [--configs 1000] [--out runs/policy/selected]
+
+The 128-configuration validation logged during training moves by +-0.05 between neighbouring
+checkpoints, so the last checkpoint is often not the best one. This evaluates every retained
+checkpoint of a run (deterministic actions) on `--configs` worlds from the reserved validation
+range at the top of POLICY_TRAIN (never a training world, and disjoint from POLICY_EVAL, the
+held-out range that `lae eval-policy` reports on), and writes the one with the highest success
+rate (ties: the later) to `--out` as a finished policy run: params/, manifest.json (with the
+selection table), config.json, metrics.jsonl, learning_curve.png (the whole run, the selected
+checkpoint marked) and selection.png.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from lae_jax.artifacts import ArtifactError, read_manifest, save_params, write_manifest
+from train import checkpoint as ck
+from train import ppo
+from train.config import TrainConfig
+from train.eval_policy import evaluate_policy
+
+KEYS = ("success_rate", "reached_goal_rate", "collision_rate", "collisions_per_episode",
+        "fraction_configs_with_collision", "mean_final_distance")
+
+
+def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool = True) -> dict:
+    """Evaluate the retained checkpoints of `run_dir` and write the best to `out` (default
+    `run_dir/selected`). Returns the new manifest."""
+    run_dir = Path(run_dir)
+    out = Path(out) if out is not None else run_dir / "selected"
+    cfg = TrainConfig.from_file(run_dir / "config.json")
+    if not 1 <= n_configs <= cfg.validation_seeds:
+        raise ArtifactError(f"--configs must lie in [1, {cfg.validation_seeds}] (the reserved "
+                            f"validation range), got {n_configs}")
+    ckpts = ck.checkpoint_dirs(run_dir)
+    if not ckpts:
+        raise ArtifactError(f"{run_dir}: no complete checkpoint to select from")
+    if out.resolve() == run_dir.resolve() or out.resolve() in ckpts[0].resolve().parents:
+        raise ArtifactError(f"--out {out}: must not be the run directory itself")
+    seeds = cfg.validation_seed_start + np.arange(n_configs)
+    like = ppo.init_train_state(cfg)
+    table, best, best_state = [], None, None
+    t0 = time.perf_counter()
+    for path in tqdm(ckpts, desc="checkpoints", disable=not progress, dynamic_ncols=True):
+        ts, host = ck.restore(path, like, cfg.to_dict(), TrainConfig.absent_values())
+        m = evaluate_policy(jax.device_get(ts.params["actor"]), cfg.env, seeds, cfg.policy)
+        row = {"chunk": int(host["chunk"]),
+               "agent_steps": int(host["chunk"]) * cfg.steps_per_chunk,
+               **{k: float(m[k]) for k in KEYS}}
+        table.append(row)
+        if best is None or row["success_rate"] >= best["success_rate"]:
+            best, best_state = row, jax.device_get(ts.params)
+    seconds = time.perf_counter() - t0
+
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    save_params(out, best_state)
+    for name in ("config.json", "metrics.jsonl"):
+        if (run_dir / name).is_file():
+            shutil.copy2(run_dir / name, out / name)
+    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()
+            if x.strip()] if (run_dir / "metrics.jsonl").is_file() else []
+    at = [r for r in rows if r["chunk"] == best["chunk"] - 1]
+    metrics = dict(at[-1]) if at else {}
+    run_manifest = read_manifest(run_dir) if (run_dir / "manifest.json").is_file() else {}
+    for k in ("time_to_val_success_0.8_s", "agent_steps_to_val_success_0.8",
+              "median_steps_per_s"):
+        if k in run_manifest.get("metrics", {}):
+            metrics[k] = run_manifest["metrics"][k]
+    metrics.update({f"selection_{k}": best[k] for k in KEYS})
+    extra = {
+        "agent_steps": best["agent_steps"],
+        "training_wall_s": metrics.get("wall_s"),
+        "run_wall_s": rows[-1]["wall_s"] if rows else None,
+        "selected_from": str(run_dir),
+        "selected_chunk": best["chunk"],
+        "selection": {"configs": n_configs, "seed_start": int(seeds[0]),
+                      "metric": "success_rate", "seconds": round(seconds, 1),
+                      "candidates": table},
+    }
+    manifest = write_manifest(out, "policy", cfg.to_dict(), metrics, extra)
+    _figures(out, table, best)
+    return manifest
+
+
+def _figures(out: Path, table: list[dict], best: dict) -> None:
+    """selection.png (the candidates) and learning_curve.png (the selected one marked). A
+    figure never loses the selection: failures are printed."""
+    try:
+        from matplotlib.figure import Figure
+
+        x = [r["agent_steps"] / 1e6 for r in table]
+        fig = Figure(figsize=(6.4, 3.6), layout="constrained")
+        ax = fig.add_subplot()
+        ax.plot(x, [r["success_rate"] for r in table], "o-", label="success rate")
+        ax.plot(x, [r["collision_rate"] for r in table], "s-", label="collision rate / drone")
+        ax.plot(x, [r["reached_goal_rate"] for r in table], "^-", label="goal reached")
+        ax.axvline(best["agent_steps"] / 1e6, color="k", lw=0.8, ls="--")
+        ax.set_xlabel("agent-steps (M)")
+        ax.set_title(f"checkpoint selection over {len(table)} checkpoints", fontsize=9)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.savefig(out / "selection.png", dpi=110)
+        if (out / "metrics.jsonl").is_file():
+            from train.curves import plot_learning_curve
+
+            plot_learning_curve(out / "metrics.jsonl", out / "learning_curve.png",
+                                mark_steps=best["agent_steps"])
+    except Exception as e:  # noqa: BLE001 - a figure must never lose a selection
+        print(f"selection figures not drawn: {e}")
