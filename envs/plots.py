@@ -84,10 +84,15 @@ def draw_top_down(ax, config: EnvConfig, tr: WorldTrace, norm: Normalize | None 
                         fontsize=8)
     for k, kind in enumerate(COLLISION_KINDS):
         t, i = np.nonzero(tr.events[:, :, k])
-        if len(t):
-            m, col = _KIND_MARKERS[kind]
-            ax.scatter(tr.pos[t, i, 0], tr.pos[t, i, 1], marker=m, s=60, c=col, zorder=4,
-                       label=f"{kind} collision")
+        m, col = _KIND_MARKERS[kind]
+        late = t >= config.grace_steps  # what the metrics count
+        if late.any():
+            ax.scatter(tr.pos[t[late], i[late], 0], tr.pos[t[late], i[late], 1], marker=m, s=60,
+                       c=col, zorder=4, label=f"{kind} collision")
+        if (~late).any():  # contacts of the grace period: drawn hollow, not counted
+            ax.scatter(tr.pos[t[~late], i[~late], 0], tr.pos[t[~late], i[~late], 1], marker=m,
+                       s=60, facecolors="none", edgecolors=col, zorder=4,
+                       label=f"{kind} contact, first {config.grace_steps * config.policy_dt:g} s")
     ax.set_xlim(-half_x, half_x)
     ax.set_ylim(-half_y, half_y)
     ax.set_aspect("equal")
