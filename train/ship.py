@@ -2,8 +2,9 @@
 
     python -m train.ship runs/policy_main [--eval-json eval.json]
 
-Copies params/, metrics.jsonl, learning_curve.png and config.json, and writes a fresh manifest
-(kind "policy") that keeps the training run's metrics, git commit and time, plus the held-out
+Copies params/, metrics.jsonl, learning_curve.png, config.json (and selection.png from a `lae
+select-policy` output), and writes a fresh manifest (kind "policy") that keeps the training run's
+metrics, git commit and time, the checkpoint selection when there was one, plus the held-out
 evaluation (`lae eval-policy --json` output) when given.
 """
 
@@ -28,7 +29,7 @@ def ship_policy(run_dir, dest=SHIPPED_POLICY, eval_metrics: dict | None = None,
         shutil.rmtree(dest)
     dest.mkdir(parents=True)
     shutil.copytree(run_dir / PARAMS_DIR, dest / PARAMS_DIR)
-    for name in ("metrics.jsonl", "learning_curve.png", "config.json"):
+    for name in ("metrics.jsonl", "learning_curve.png", "config.json", "selection.png"):
         if (run_dir / name).is_file():
             shutil.copy2(run_dir / name, dest / name)
     info = {
@@ -38,6 +39,9 @@ def ship_policy(run_dir, dest=SHIPPED_POLICY, eval_metrics: dict | None = None,
         "agent_steps": src.get("agent_steps"),
         "training_wall_s": src.get("training_wall_s"),
     }
+    for k in ("selected_from", "selected_chunk", "selection", "run_wall_s"):  # select-policy
+        if k in src:
+            info[k] = src[k]
     if eval_metrics is not None:
         info["eval"] = eval_metrics
     info.update(extra or {})
