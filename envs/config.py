@@ -100,9 +100,9 @@ class EnvConfig:
     goal_bonus: float = 0.0
     # Goal precision (our addition, 0 = off): + goal_precision * (1 - |p - g| / radius)^+, the
     # same in every scenario. The flat bonus above has no slope inside or outside its radius;
-    # with it alone, drones learnt to stop about 0.55 m from their own goal, just outside the
-    # 0.5 m radius of `o_random` (the shared goal's radius is 1 m, and the policy cannot see
-    # the scenario). This term pays for every centimetre closer.
+    # with it alone, 15% of o_random drones learnt to stop 0.5-0.9 m from their own goal, just
+    # outside the 0.5 m radius of `o_random` (the shared goal's radius is 1 m, and the policy
+    # cannot see the scenario; `bench/policy_diagnostics.py`). This pays for every cm closer.
     goal_precision: float = 0.0
     goal_precision_radius: float = 1.0
     # Obstacle proximity penalty (our addition, 0 = off; ramped like the collision penalties):
@@ -115,7 +115,7 @@ class EnvConfig:
     # A zone that grows with the horizontal speed: zone + obstacle_proximity_time * |v_xy| (s;
     # 0 = a fixed zone). A drone at 1.5 m/s needs about 0.3 m to brake; the fixed 0.15 m zone
     # warns it too late (the first column contacts of a policy trained with it happened at a
-    # median 1.4 m/s, twice its median transit speed).
+    # median 1.6 m/s). Tried once with 0.3 s (README): no better at 88M steps; off by default.
     obstacle_proximity_time: float = 0.0
     # Collision responses.
     floor_friction: float = 0.6

@@ -1,0 +1,117 @@
+"""Where a policy fails: goal near-misses per scenario, and the geometry of its column contacts.
+
+    python bench/policy_diagnostics.py [--policy RUN_DIR] [--configs 200] [--seed-start S]
+
+Deterministic episodes on validation configurations by default (the reserved top of
+POLICY_TRAIN, as `lae select-policy`), never the `eval-policy` range. Prints, per scenario, the
+goal-reached rate, the fraction of drones that end 0.5-0.9 m from their goal (just outside
+o_random's 0.5 m radius) and the median final distance; then, for the first column contact of
+every drone that has one (after the 1.5 s grace period): the fraction that were head-on
+(velocity within 45 degrees of the direction to the column's axis), the speed at contact, the
+body-to-column gap 0.5 s before, and how often the column stood between the drone and its goal.
+The README's reward-shaping notes quote this script.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from envs import EnvConfig, make_worlds, rollout  # noqa: E402
+from lae_jax.seeds import POLICY_TRAIN  # noqa: E402
+from train.cli import load_policy  # noqa: E402
+from train.eval_policy import deterministic_act_fn  # noqa: E402
+
+SCENARIOS = ("o_random", "o_static_same_goal")
+
+
+def diagnose(policy=None, configs: int = 200, seed_start: int | None = None) -> dict:
+    actor, pcfg, _ = load_policy(policy)
+    cfg = EnvConfig()
+    start = POLICY_TRAIN[1] - 1_000_000 if seed_start is None else seed_start
+    worlds = make_worlds(cfg, np.arange(start, start + configs, dtype=np.int64).astype(np.uint32))
+    res = rollout(cfg, deterministic_act_fn(pcfg), actor, worlds, cfg.episode_steps,
+                  record=True)
+    ws = res.state.pipeline_state
+    pos, vel = np.asarray(res.trace["pos"]), np.asarray(res.trace["vel"])
+    events = np.asarray(res.trace["events"])
+    goal, scen = np.asarray(ws.goal), np.asarray(ws.scenario)
+    columns = np.asarray(worlds.pipeline_state.obstacles)
+    m = {k: np.asarray(v) for k, v in res.metrics.items()}
+    final = np.linalg.norm(pos[-1] - goal, axis=-1)
+    out: dict = {"configs": configs, "seed_start": start, "scenarios": {}}
+    for s, name in enumerate(SCENARIOS):
+        sel = scen == s
+        if not sel.any():
+            continue
+        out["scenarios"][name] = {
+            "drones": int(sel.sum() * cfg.n_drones),
+            "reached": float(m["reached_goal"][sel].mean()),
+            "success": float(m["success"][sel].mean()),
+            "near_miss_0.5_0.9m": float(((final[sel] > 0.5) & (final[sel] < 0.9)).mean()),
+            "median_final_distance": float(np.median(final[sel])),
+        }
+    g = cfg.grace_steps
+    t, b, n = np.nonzero(events[g:, :, :, 1])  # OBSTACLE
+    first: dict = {}
+    for ti, bi, ni in zip(t + g, b, n, strict=True):
+        first.setdefault((int(bi), int(ni)), int(ti))
+    rows = []
+    lookback = int(round(0.5 / cfg.policy_dt))
+    for (bi, ni), ti in first.items():
+        p, v = pos[ti - 1, bi, ni, :2], vel[ti - 1, bi, ni, :2]
+        d = np.linalg.norm(columns[bi] - p, axis=-1)
+        c = columns[bi][np.argmin(d)]
+        u = (c - p) / max(np.linalg.norm(c - p), 1e-9)
+        speed = float(np.linalg.norm(v))
+        p0 = pos[max(ti - lookback, 0), bi, ni, :2]
+        gap0 = (np.linalg.norm(columns[bi] - p0, axis=-1).min() - cfg.obstacle_radius
+                - cfg.vehicle.arm)
+        to_goal = goal[bi, ni, :2] - p
+        to_goal = to_goal / max(np.linalg.norm(to_goal), 1e-9)
+        rows.append((float(v @ u) / max(speed, 1e-9), speed, gap0, float(to_goal @ u)))
+    r = np.asarray(rows).reshape(-1, 4)
+    out["first_column_contacts"] = {
+        "count": len(r),
+        "head_on_fraction": float((r[:, 0] > np.cos(np.pi / 4)).mean()) if len(r) else None,
+        "median_speed": float(np.median(r[:, 1])) if len(r) else None,
+        "median_gap_0.5s_before": float(np.median(r[:, 2])) if len(r) else None,
+        "column_toward_goal_fraction": float((r[:, 3] > 0.5).mean()) if len(r) else None,
+    }
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", type=Path, default=None, help="policy run (default: shipped)")
+    p.add_argument("--configs", type=int, default=200)
+    p.add_argument("--seed-start", type=int, default=None,
+                   help="first seed (default: the validation range)")
+    a = p.parse_args(argv)
+    if a.configs < 1:
+        raise SystemExit("--configs must be >= 1")
+    out = diagnose(a.policy, a.configs, a.seed_start)
+    print(f"policy {a.policy or 'shipped'}: {out['configs']} configurations from seed "
+          f"{out['seed_start']}, deterministic")
+    for name, s in out["scenarios"].items():
+        print(f"  {name:20s} {s['drones']:5d} drones: reached {s['reached']:.3f}, success "
+              f"{s['success']:.3f}, ending 0.5-0.9 m from the goal {s['near_miss_0.5_0.9m']:.3f},"
+              f" median final distance {s['median_final_distance']:.2f} m")
+    f = out["first_column_contacts"]
+    if f["count"]:
+        print(f"  first column contacts: {f['count']}; head-on {f['head_on_fraction']:.2f}, "
+              f"median speed {f['median_speed']:.2f} m/s, median gap 0.5 s before "
+              f"{f['median_gap_0.5s_before']:.2f} m, column toward the goal "
+              f"{f['column_toward_goal_fraction']:.2f}")
+    else:
+        print("  no column contacts")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
