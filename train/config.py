@@ -37,10 +37,11 @@ class ReplayConfig:
 def training_env() -> EnvConfig:
     """The training world: the evaluation world with our reward shaping on top of the
     reference reward (see `envs.reward`): progress toward the goal paid at once, a bonus while
-    within the goal radius, a column proximity warning, and a -10 (not -5) collision penalty.
-    None of it changes a metric; the shipped policy was trained with exactly this."""
-    return EnvConfig(progress_reward=1.0, goal_bonus=0.05, obstacle_proximity_penalty=0.05,
-                     collision_penalty=10.0)
+    within the goal radius and a graded one toward its centre, a column proximity warning,
+    and -20 (not -5) per collision, with the reward clip raised to match. None of it changes a
+    metric; the shipped policy was trained with exactly this."""
+    return EnvConfig(progress_reward=1.0, goal_bonus=0.05, goal_precision=0.05,
+                     obstacle_proximity_penalty=0.05, collision_penalty=20.0, reward_clip=20.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +53,7 @@ class TrainConfig:
     n_worlds: int = 256  # parallel worlds B; agents per step = B * n_drones
     rollout_len: int = 64  # policy steps per world per PPO update
     iters_per_chunk: int = 8  # PPO updates per jitted chunk (one host round trip)
-    total_agent_steps: int = 180_000_000
+    total_agent_steps: int = 220_000_000
     # Initial std of the Gaussian actor, exp(init_log_std) = 0.37 (the reference: 1.0). Set on the
     # actor's `log_std` after `init_policy`, so the network config stays the default one.
     init_log_std: float = -1.0
@@ -61,7 +62,9 @@ class TrainConfig:
     lr_final_fraction: float = 0.1  # linear decay of the learning rate to this fraction
     adam_eps: float = 1e-6
     gamma: float = 0.995  # the reference: 0.99 (a 1 s horizon; too short to pay for reaching)
-    gae_lambda: float = 0.95
+    # 0.99, not 0.95: at 100 Hz, 0.95 gives a step's action (0.995 x 0.95)^50 = 6% of the
+    # credit for a collision 0.5 s later, about the time a drone needs to steer around a column.
+    gae_lambda: float = 0.99
     clip: float = 0.1
     value_clip: float = 5.0
     vf_coef: float = 0.5
@@ -76,7 +79,7 @@ class TrainConfig:
     eval_worlds: int = 128
     eval_every: int = 6  # chunks
     checkpoint_every: int = 5  # chunks
-    keep_checkpoints: int = 3
+    keep_checkpoints: int = 12  # the candidates of `lae select-policy` (the last 60 chunks)
     validation_seeds: int = 1_000_000  # size of the reserved top of POLICY_TRAIN
 
     def __post_init__(self) -> None:
