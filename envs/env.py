@@ -115,7 +115,8 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
     gap = speed = None
     if config.obstacle_proximity_penalty:  # body-to-column-surface gap, < 0 in contact
         gap = sdf(pos[:, :2], w.obstacles, config) - config.vehicle.arm
-        speed = jnp.sqrt(vel[:, 0] ** 2 + vel[:, 1] ** 2)
+        if config.obstacle_proximity_time:
+            speed = jnp.sqrt(vel[:, 0] ** 2 + vel[:, 1] ** 2)
     r = _reward(config, pos, w.goal, rot, omega, action, contact, events, dist, w.penalty_scale,
                 w.pos, w.goal_radius, gap, speed)
     obs = observe(config, world, k_obs if config.stochastic else None)

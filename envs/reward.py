@@ -10,8 +10,9 @@
         - c s (1 - gap / zone)^+          (column proximity, ours: c = `obstacle_proximity_penalty`,
                                             zone = `obstacle_proximity_zone` +
                                             `obstacle_proximity_time` |v_xy|)
-    clipped to +-10, where s in [0, 1] is the collision-penalty ramp (`WorldState.penalty_scale`),
-    which the trainer raises linearly over the first 3e8 agent steps.
+    clipped to +-`reward_clip` (10, the reference's), where s in [0, 1] is the collision-penalty
+    ramp (`WorldState.penalty_scale`), which the trainer raises linearly over the first
+    `penalty_ramp_fraction` of training (the reference: the first 3e8 agent steps).
 """
 
 from __future__ import annotations
