@@ -14,7 +14,6 @@ checkpoint marked) and selection.png.
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ from train import checkpoint as ck
 from train import ppo
 from train.config import TrainConfig
 from train.eval_policy import evaluate_policy
+from train.loop import _read_rows
 
 KEYS = ("success_rate", "reached_goal_rate", "collision_rate", "collisions_per_episode",
         "fraction_configs_with_collision", "mean_final_distance")
@@ -69,8 +69,7 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
     for name in ("config.json", "metrics.jsonl"):
         if (run_dir / name).is_file():
             shutil.copy2(run_dir / name, out / name)
-    rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()
-            if x.strip()] if (run_dir / "metrics.jsonl").is_file() else []
+    rows = _read_rows(run_dir / "metrics.jsonl", upto_chunk=10**9)  # every row
     at = [r for r in rows if r["chunk"] == best["chunk"] - 1]
     metrics = dict(at[-1]) if at else {}
     run_manifest = read_manifest(run_dir) if (run_dir / "manifest.json").is_file() else {}
