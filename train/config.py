@@ -57,6 +57,10 @@ class TrainConfig:
     # Initial std of the Gaussian actor, exp(init_log_std) = 0.37 (the reference: 1.0). Set on the
     # actor's `log_std` after `init_policy`, so the network config stays the default one.
     init_log_std: float = -1.0
+    # Running per-feature observation normalisation inside training, folded into the encoders'
+    # first layers whenever a policy leaves the run (`train.obs_norm`): the deployed network is
+    # the reference architecture on raw observations.
+    obs_norm: bool = False
     # PPO.
     lr: float = 1e-3
     lr_final_fraction: float = 0.1  # linear decay of the learning rate to this fraction

@@ -99,7 +99,7 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
         row.update(_chunk_row(stats, cfg))
         last = chunk == cfg.n_chunks - 1
         if (chunk + 1) % cfg.eval_every == 0 or last:
-            row.update(validate(cfg, ts.params["actor"]))
+            row.update(validate(cfg, ppo.deployable_params(ts, cfg)["actor"]))
         elapsed += time.perf_counter() - t0
         row["wall_s"] = elapsed
         if (host["time_to_val_success_0.8_s"] is None
@@ -117,7 +117,7 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
     bar.close()
     if stop_after is not None and n_chunks < cfg.n_chunks:
         return row
-    return finalise(cfg, run_dir, ts.params, row, host)
+    return finalise(cfg, run_dir, ppo.deployable_params(ts, cfg), row, host)
 
 
 def finalise(cfg: TrainConfig, run_dir: Path, params, row: dict, host: dict) -> dict:
@@ -153,7 +153,7 @@ def finalise_from_checkpoint(run_dir, note: str | None = None) -> dict:
     (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     row = dict(rows[-1])
     if "val_success_rate" not in row:  # validate the parameters actually shipped
-        row.update(validate(cfg, ts.params["actor"]))
+        row.update(validate(cfg, ppo.deployable_params(ts, cfg)["actor"]))
     row["stopped_early"] = True
     row["stopped_note"] = note or f"stopped after chunk {host['chunk']} of {cfg.n_chunks}"
-    return finalise(cfg, run_dir, ts.params, row, host)
+    return finalise(cfg, run_dir, ppo.deployable_params(ts, cfg), row, host)

@@ -27,6 +27,7 @@ from flax import struct
 from envs import env as _env
 from envs.state import DRONE, OBSTACLE, State
 from lae_jax.policy import Actor, Critic
+from train import obs_norm
 from train import replay as rb
 from train.config import TrainConfig
 
@@ -45,6 +46,9 @@ class TrainState:
     buffer: rb.ReplayBuffer
     key: jax.Array  # (2,) uint32
     iteration: jax.Array  # () int32 PPO iterations done
+    # Running observation statistics (`TrainConfig.obs_norm`), None when off: then the state
+    # has exactly the leaves of a run made before the option existed, and its checkpoints load.
+    obs_stats: obs_norm.ObsStats | None = None
 
 
 # ---- pure PPO pieces (tested against numpy) -----------------------------------------------
@@ -150,7 +154,15 @@ def init_train_state(cfg: TrainConfig, params: dict | None = None) -> TrainState
         buffer=rb.init(example, cfg.replay.capacity),
         key=key,
         iteration=jnp.int32(0),
+        obs_stats=obs_norm.init(cfg.policy.obs_dim) if cfg.obs_norm else None,
     )
+
+
+def deployable_params(ts: TrainState, cfg: TrainConfig) -> dict:
+    """{'actor', 'critic'} on raw observations: the training parameters with the observation
+    normaliser folded in (unchanged when `cfg.obs_norm` is off). What every policy written
+    from a run holds."""
+    return obs_norm.fold_all(ts.params, ts.obs_stats, cfg.policy)
 
 
 # ---- the rollout --------------------------------------------------------------------------
@@ -172,7 +184,8 @@ def _boundary(cfg: TrainConfig, ts: TrainState, nxt: State, key, penalty, replay
     done = nxt.done > 0.5
     k_fresh, k_pick, k_u, k_dyn = jax.random.split(key, 4)
     critic = Critic(cfg.policy, batch_invariant=False)  # GEMM: training needs no invariance
-    v_term = critic.apply({"params": critic_p}, nxt.obs)  # (B, N)
+    v_term = critic.apply({"params": critic_p},
+                          obs_norm.normalise(ts.obs_stats, nxt.obs))  # (B, N)
     # Episode metrics of the worlds that finish now (fresh episodes only).
     em = _env.episode_metrics(cfg.env, nxt.pipeline_state)
     ended = done & ts.counted
@@ -248,7 +261,7 @@ def collect(cfg: TrainConfig, ts: TrainState):
     def body(ts: TrainState, _):
         key, k_act, k_b = jax.random.split(ts.key, 3)
         obs = ts.env.obs  # (B, N, O)
-        mean = actor.apply({"params": params["actor"]}, obs)
+        mean = actor.apply({"params": params["actor"]}, obs_norm.normalise(ts.obs_stats, obs))
         log_std = params["actor"]["log_std"]
         action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
         logp = gaussian_logp(action, mean, log_std)
@@ -269,8 +282,9 @@ def collect(cfg: TrainConfig, ts: TrainState):
         return ts, (out, ep)
 
     ts, (batch, ep) = jax.lax.scan(body, ts, None, length=cfg.rollout_len)
-    values = critic.apply({"params": params["critic"]}, batch["obs"])  # (T, B, N)
-    last = critic.apply({"params": params["critic"]}, ts.env.obs)  # (B, N)
+    stats = ts.obs_stats
+    values = critic.apply({"params": params["critic"]}, obs_norm.normalise(stats, batch["obs"]))
+    last = critic.apply({"params": params["critic"]}, obs_norm.normalise(stats, ts.env.obs))
     next_values = jnp.concatenate([values[1:], last[None]], 0)
     next_values = jnp.where(batch["done"] > 0.5, batch["v_term"], next_values)
     adv, ret = gae(batch["reward"], values, next_values, batch["done"], cfg.gamma,
@@ -284,20 +298,22 @@ def collect(cfg: TrainConfig, ts: TrainState):
 
 
 # ---- the update ---------------------------------------------------------------------------
-def _loss_fn(params, mb, cfg: TrainConfig):
+def _loss_fn(params, mb, cfg: TrainConfig, stats=None):
     actor, critic = (Actor(cfg.policy, batch_invariant=False),
                      Critic(cfg.policy, batch_invariant=False))  # GEMM: fast gradients
-    mean = actor.apply({"params": params["actor"]}, mb["obs"])
+    obs = obs_norm.normalise(stats, mb["obs"])
+    mean = actor.apply({"params": params["actor"]}, obs)
     log_std = params["actor"]["log_std"]
     new_logp = gaussian_logp(mb["action"], mean, log_std)
-    new_v = critic.apply({"params": params["critic"]}, mb["obs"])
+    new_v = critic.apply({"params": params["critic"]}, obs)
     entropy = jnp.sum(log_std + 0.5 * (LOG_2PI + 1.0))
     return ppo_loss(new_logp, mb["logp"], mb["adv"], new_v, mb["value"], mb["ret"], entropy, cfg)
 
 
-def update(cfg: TrainConfig, params, opt_state, batch, key):
-    """`epochs` x `minibatches` Adam steps on the flattened batch. Returns (params, opt_state,
-    mean of the loss diagnostics)."""
+def update(cfg: TrainConfig, params, opt_state, batch, key, stats=None):
+    """`epochs` x `minibatches` Adam steps on the flattened batch, the networks seeing the
+    observations normalised by `stats` (the rollout's). Returns (params, opt_state, mean of
+    the loss diagnostics)."""
     keys = ("obs", "action", "logp", "adv", "value", "ret")
     flat = {k: batch[k].reshape((-1,) + batch[k].shape[3:]) for k in keys}
     n = flat["logp"].shape[0]
@@ -312,7 +328,7 @@ def update(cfg: TrainConfig, params, opt_state, batch, key):
 
         def step(carry, mb):
             params, opt_state = carry
-            grads, aux = grad_fn(params, mb, cfg)
+            grads, aux = grad_fn(params, mb, cfg, stats)
             upd, opt_state = opt.update(grads, opt_state, params)
             aux["grad_norm"] = optax.tree.norm(grads)
             return (optax.apply_updates(params, upd), opt_state), aux
@@ -328,10 +344,12 @@ def iteration(cfg: TrainConfig, ts: TrainState, _=None):
     """One PPO iteration: rollout, advantages, update. Returns (state, per-iteration stats)."""
     ts, batch, stats = collect(cfg, ts)
     key, k_upd = jax.random.split(ts.key)
-    params, opt_state, aux = update(cfg, ts.params, ts.opt_state, batch, k_upd)
+    params, opt_state, aux = update(cfg, ts.params, ts.opt_state, batch, k_upd, ts.obs_stats)
     stats.update(aux)
     stats["std"] = jnp.mean(jnp.exp(params["actor"]["log_std"]))
-    return ts.replace(params=params, opt_state=opt_state, key=key,
+    # The statistics move after the update, so a rollout and its update share them.
+    obs_stats = None if ts.obs_stats is None else obs_norm.merge(ts.obs_stats, batch["obs"])
+    return ts.replace(params=params, opt_state=opt_state, key=key, obs_stats=obs_stats,
                       iteration=ts.iteration + 1), stats
 
 

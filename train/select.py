@@ -53,13 +53,14 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
     t0 = time.perf_counter()
     for path in tqdm(ckpts, desc="checkpoints", disable=not progress, dynamic_ncols=True):
         ts, host = ck.restore(path, like, cfg.to_dict(), TrainConfig.absent_values())
-        m = evaluate_policy(jax.device_get(ts.params["actor"]), cfg.env, seeds, cfg.policy)
+        deploy = jax.device_get(ppo.deployable_params(ts, cfg))
+        m = evaluate_policy(deploy["actor"], cfg.env, seeds, cfg.policy)
         row = {"chunk": int(host["chunk"]),
                "agent_steps": int(host["chunk"]) * cfg.steps_per_chunk,
                **{k: float(m[k]) for k in KEYS}}
         table.append(row)
         if best is None or row["success_rate"] >= best["success_rate"]:
-            best, best_state = row, jax.device_get(ts.params)
+            best, best_state = row, deploy
     seconds = time.perf_counter() - t0
 
     if out.exists():
