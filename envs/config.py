@@ -117,6 +117,12 @@ class EnvConfig:
     # warns it too late (the first column contacts of a policy trained with it happened at a
     # median 1.6 m/s). Tried once with 0.3 s (README): no better at 88M steps; off by default.
     obstacle_proximity_time: float = 0.0
+    # Room contacts (our addition, 0 = off; ramped like the collision penalties): -room_penalty
+    # per new floor contact and per new wall or ceiling contact. The reference charges only
+    # 0.005 per step on the floor and nothing for a wall, and the metrics count neither; but a
+    # wall contact throws the drone down at speed and most drones that end far from their goal
+    # touched the floor or a wall first (`bench/policy_diagnostics.py`).
+    room_penalty: float = 0.0
     # Collision responses.
     floor_friction: float = 0.6
     vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams)
@@ -192,6 +198,8 @@ class EnvConfig:
             fail("n_neighbours", "must be >= 0")
         if self.grace_steps < 0:
             fail("grace_steps", "must be >= 0")
+        if self.room_penalty < 0:
+            fail("room_penalty", "must be >= 0 (it is subtracted)")
         if self.obstacle_proximity_zone <= 0:
             fail("obstacle_proximity_zone", "must be > 0 m")
         if self.obstacle_proximity_time < 0:

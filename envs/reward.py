@@ -10,6 +10,8 @@
         - c s (1 - gap / zone)^+          (column proximity, ours: c = `obstacle_proximity_penalty`,
                                             zone = `obstacle_proximity_zone` +
                                             `obstacle_proximity_time` |v_xy|)
+        - h s (new floor contact + new wall/ceiling contact)
+                                           (room contacts, ours: h = `room_penalty`, 0 = off)
     clipped to +-`reward_clip` (10, the reference's), where s in [0, 1] is the collision-penalty
     ramp (`WorldState.penalty_scale`), which the trainer raises linearly over the first
     `penalty_ramp_fraction` of training (the reference: the first 3e8 agent steps).
@@ -23,7 +25,7 @@ import jax.numpy as jnp
 from envs.collisions import proximity_penalty
 from envs.config import EnvConfig
 from envs.ops import norm3, sum_last
-from envs.state import DRONE, FLOOR, OBSTACLE
+from envs.state import DRONE, FLOOR, OBSTACLE, WALL
 
 
 def reward(
@@ -54,6 +56,9 @@ def reward(
     penalty = config.collision_penalty * collisions + config.proximity_penalty * proximity_penalty(
         config, dist
     )
+    if config.room_penalty:
+        room = events[:, FLOOR].astype(jnp.float32) + events[:, WALL].astype(jnp.float32)
+        penalty = penalty + config.room_penalty * room
     if config.obstacle_proximity_penalty and obstacle_gap is not None:
         zone = config.obstacle_proximity_zone
         if config.obstacle_proximity_time and speed is not None:

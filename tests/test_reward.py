@@ -5,12 +5,13 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from envs import EnvConfig
 from envs.env import step as env_step
 from envs.reward import reward
 from envs.runner import make_worlds
-from envs.state import DRONE, OBSTACLE
+from envs.state import DRONE, FLOOR, OBSTACLE, WALL
 
 CFG = EnvConfig(n_drones=2, obstacle_density=0.0)
 
@@ -36,6 +37,18 @@ def test_reference_terms_distance_uprightness_and_collisions():
     ev = jnp.zeros((2, 4), bool).at[0, DRONE].set(True).at[1, OBSTACLE].set(True)
     r_hit = _call(CFG, pos, events=ev, penalty=0.5)
     np.testing.assert_allclose(r_hit - r, [-2.5, -2.5], rtol=1e-6)  # ramp s = 0.5 of -5
+
+
+def test_room_penalty_charges_new_floor_and_wall_contacts_ramped_and_is_off_by_default():
+    pos = jnp.asarray([[0.0, 0.0, 0.0], [3.0, 4.0, 0.0], [1.0, 0.0, 0.0]])
+    ev = jnp.zeros((3, 4), bool).at[0, FLOOR].set(True).at[1, WALL].set(True)
+    cfg = dataclasses.replace(CFG, n_drones=3)
+    np.testing.assert_array_equal(_call(cfg, pos, events=ev), _call(cfg, pos))  # off
+    on = dataclasses.replace(cfg, room_penalty=20.0)
+    np.testing.assert_allclose(_call(on, pos, events=ev, penalty=0.25) - _call(cfg, pos),
+                               [-5.0, -5.0, 0.0], rtol=1e-6)
+    with pytest.raises(ValueError, match="room_penalty"):
+        dataclasses.replace(cfg, room_penalty=-1.0)
 
 
 def test_progress_shaping_pays_the_distance_gained_and_is_off_by_default():
