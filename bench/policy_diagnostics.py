@@ -8,7 +8,9 @@ goal-reached rate, the fraction of drones that end 0.5-0.9 m from their goal (ju
 o_random's 0.5 m radius) and the median final distance; then, for the first column contact of
 every drone that has one (after the 1.5 s grace period): the fraction that were head-on
 (velocity within 45 degrees of the direction to the column's axis), the speed at contact, the
-body-to-column gap 0.5 s before, and how often the column stood between the drone and its goal.
+body-to-column gap 0.5 s before, and how often the column stood between the drone and its goal;
+then the goal-reached rate by the initial distance to the goal, and how often the drones that
+miss their goal, and those that reach it, touched the floor or a wall (after the grace period).
 The README's reward-shaping notes quote this script.
 """
 
@@ -23,6 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from envs import EnvConfig, make_worlds, rollout  # noqa: E402
+from envs.state import FLOOR, OBSTACLE, WALL  # noqa: E402
 from lae_jax.seeds import POLICY_TRAIN  # noqa: E402
 from train.cli import load_policy  # noqa: E402
 from train.eval_policy import deterministic_act_fn  # noqa: E402
@@ -57,7 +60,7 @@ def diagnose(policy=None, configs: int = 200, seed_start: int | None = None) -> 
             "median_final_distance": float(np.median(final[sel])),
         }
     g = cfg.grace_steps
-    t, b, n = np.nonzero(events[g:, :, :, 1])  # OBSTACLE
+    t, b, n = np.nonzero(events[g:, :, :, OBSTACLE])
     first: dict = {}
     for ti, bi, ni in zip(t + g, b, n, strict=True):
         first.setdefault((int(bi), int(ni)), int(ti))
@@ -83,7 +86,21 @@ def diagnose(policy=None, configs: int = 200, seed_start: int | None = None) -> 
         "median_gap_0.5s_before": float(np.median(r[:, 2])) if len(r) else None,
         "column_toward_goal_fraction": float((r[:, 3] > 0.5).mean()) if len(r) else None,
     }
+    g0 = np.linalg.norm(pos[0] - goal, axis=-1)
+    reached = m["reached_goal"].astype(bool)
+    out["reached_by_initial_distance"] = [
+        {"from_m": lo, "to_m": hi, "drones": int(sel.sum()),
+         "reached": float(reached[sel].mean())}
+        for lo, hi in DISTANCE_BINS if (sel := (g0 >= lo) & (g0 < hi)).any()]
+    touched = {k: events[g:, :, :, i].any(0) for k, i in (("floor", FLOOR), ("wall", WALL))}
+    out["room_contacts"] = {
+        who: {"drones": int(sel.sum()),
+              **{k: float(v[sel].mean()) if sel.any() else None for k, v in touched.items()}}
+        for who, sel in (("missed_goal", ~reached), ("reached_goal", reached))}
     return out
+
+
+DISTANCE_BINS = ((0, 2), (2, 4), (4, 5), (5, 6), (6, 7), (7, 8), (8, 15))
 
 
 def main(argv=None) -> int:
@@ -110,6 +127,13 @@ def main(argv=None) -> int:
               f"{f['column_toward_goal_fraction']:.2f}")
     else:
         print("  no column contacts")
+    print("  reached by initial distance to the goal: " + ", ".join(
+        f"{b['from_m']}-{b['to_m']} m {b['reached']:.3f} ({b['drones']})"
+        for b in out["reached_by_initial_distance"]))
+    for who, c in out["room_contacts"].items():
+        if c["drones"]:
+            print(f"  {who.replace('_', ' ')} ({c['drones']} drones): touched the floor "
+                  f"{c['floor']:.2f}, a wall {c['wall']:.2f}")
     return 0
 
 
