@@ -38,10 +38,12 @@ def training_env() -> EnvConfig:
     """The training world: the evaluation world with our reward shaping on top of the
     reference reward (see `envs.reward`): progress toward the goal paid at once, a bonus while
     within the goal radius and a graded one toward its centre, a column proximity warning,
-    and -20 (not -5) per collision, with the reward clip raised to match. None of it changes a
-    metric; the shipped policy was trained with exactly this."""
+    -20 (not -5) per collision, with the reward clip raised to match, and -20 per new floor or
+    wall contact. None of it changes a metric; the shipped policy was trained with exactly
+    this."""
     return EnvConfig(progress_reward=1.0, goal_bonus=0.05, goal_precision=0.05,
-                     obstacle_proximity_penalty=0.05, collision_penalty=20.0, reward_clip=20.0)
+                     obstacle_proximity_penalty=0.05, collision_penalty=20.0, reward_clip=20.0,
+                     room_penalty=20.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +55,7 @@ class TrainConfig:
     n_worlds: int = 256  # parallel worlds B; agents per step = B * n_drones
     rollout_len: int = 64  # policy steps per world per PPO update
     iters_per_chunk: int = 8  # PPO updates per jitted chunk (one host round trip)
-    total_agent_steps: int = 220_000_000
+    total_agent_steps: int = 440_000_000  # 52 min alone on the 2-core CPU
     # Initial std of the Gaussian actor, exp(init_log_std) = 0.37 (the reference: 1.0). Set on the
     # actor's `log_std` after `init_policy`, so the network config stays the default one.
     init_log_std: float = -1.0
