@@ -10,7 +10,9 @@ every drone that has one (after the 1.5 s grace period): the fraction that were 
 (velocity within 45 degrees of the direction to the column's axis), the speed at contact, the
 body-to-column gap 0.5 s before, and how often the column stood between the drone and its goal;
 then the goal-reached rate by the initial distance to the goal, and how often the drones that
-miss their goal, and those that reach it, touched the floor or a wall (after the grace period).
+miss their goal, and those that reach it, touched the floor or a wall (after the grace period),
+and the fraction of the self encoder's tanh units that saturate (|pre-activation| > 2) in the
+first observation, by the same distance bins.
 The README's reward-shaping notes quote this script.
 """
 
@@ -92,6 +94,13 @@ def diagnose(policy=None, configs: int = 200, seed_start: int | None = None) -> 
         {"from_m": lo, "to_m": hi, "drones": int(sel.sum()),
          "reached": float(reached[sel].mean())}
         for lo, hi in DISTANCE_BINS if (sel := (g0 >= lo) & (g0 < hi)).any()]
+    first = np.asarray(worlds.obs)[..., : pcfg.self_dim]  # (B, N, 19)
+    enc = actor["trunk"]["self_encoder"]
+    pre = first @ np.asarray(enc["kernel"]) + np.asarray(enc["bias"])
+    saturated = (np.abs(pre) > 2.0).mean(-1)
+    for row in out["reached_by_initial_distance"]:
+        sel = (g0 >= row["from_m"]) & (g0 < row["to_m"])
+        row["saturated_self_units"] = float(saturated[sel].mean())
     touched = {k: events[g:, :, :, i].any(0) for k, i in (("floor", FLOOR), ("wall", WALL))}
     out["room_contacts"] = {
         who: {"drones": int(sel.sum()),
@@ -130,6 +139,8 @@ def main(argv=None) -> int:
     print("  reached by initial distance to the goal: " + ", ".join(
         f"{b['from_m']}-{b['to_m']} m {b['reached']:.3f} ({b['drones']})"
         for b in out["reached_by_initial_distance"]))
+    print("  saturated self-encoder units in the first observation, same bins: " + ", ".join(
+        f"{b['saturated_self_units']:.2f}" for b in out["reached_by_initial_distance"]))
     for who, c in out["room_contacts"].items():
         if c["drones"]:
             print(f"  {who.replace('_', ' ')} ({c['drones']} drones): touched the floor "
