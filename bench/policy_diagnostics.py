@@ -12,7 +12,9 @@ body-to-column gap 0.5 s before, and how often the column stood between the dron
 then the goal-reached rate by the initial distance to the goal, and how often the drones that
 miss their goal, and those that reach it, touched the floor or a wall (after the grace period),
 and the fraction of the self encoder's tanh units that saturate (|pre-activation| > 2) in the
-first observation, by the same distance bins.
+first observation, by the same distance bins; and, for the drones that miss, percentiles of
+their final distance, their mean speed over the last 3 s, their gap to the nearest column at
+the end and the progress they made.
 The README's reward-shaping notes quote this script.
 """
 
@@ -106,6 +108,16 @@ def diagnose(policy=None, configs: int = 200, seed_start: int | None = None) -> 
         who: {"drones": int(sel.sum()),
               **{k: float(v[sel].mean()) if sel.any() else None for k, v in touched.items()}}
         for who, sel in (("missed_goal", ~reached), ("reached_goal", reached))}
+    # Where the drones that miss end: moving or stopped, and how close to a column.
+    speed = np.linalg.norm(vel, axis=-1)  # (T, B, N)
+    last_3s = speed[-int(round(3.0 / cfg.policy_dt)):].mean(0)
+    col_gap = (np.linalg.norm(pos[-1][:, :, None, :2] - columns[:, None, :, :], axis=-1).min(-1)
+               - cfg.obstacle_radius - cfg.vehicle.arm)  # body-to-column-surface gap at the end
+    out["missed_goal_end"] = {
+        k: [float(x) for x in np.percentile(v[~reached], (10, 50, 90))] if (~reached).any()
+        else None
+        for k, v in (("final_distance", final), ("mean_speed_last_3s", last_3s),
+                     ("column_gap", col_gap), ("progress", g0 - final))}
     return out
 
 
@@ -145,6 +157,14 @@ def main(argv=None) -> int:
         if c["drones"]:
             print(f"  {who.replace('_', ' ')} ({c['drones']} drones): touched the floor "
                   f"{c['floor']:.2f}, a wall {c['wall']:.2f}")
+    e = out["missed_goal_end"]
+    if e is not None and e["final_distance"] is not None:
+        names = {"final_distance": "final distance to the goal (m)",
+                 "mean_speed_last_3s": "mean speed over the last 3 s (m/s)",
+                 "column_gap": "gap to the nearest column at the end (m)",
+                 "progress": "initial minus final distance (m)"}
+        print("  drones that miss their goal, 10th/50th/90th percentiles: " + "; ".join(
+            f"{names[k]} {' / '.join(f'{x:.2f}' for x in v)}" for k, v in e.items()))
     return 0
 
 
