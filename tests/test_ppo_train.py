@@ -166,3 +166,16 @@ def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
         select_checkpoint(run, n_configs=0, progress=False)
     with pytest.raises(ArtifactError, match="run directory"):
         select_checkpoint(run, n_configs=2, out=run, progress=False)
+    # A time budget keeps only the checkpoints written within it.
+    from train.select import checkpoint_wall_s
+
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    walls = [checkpoint_wall_s(rows, c) for c in (1, 2, 3, 4)]
+    assert walls == sorted(walls) and None not in walls
+    m2 = select_checkpoint(run, n_configs=2, out=tmp_path / "budget", progress=False,
+                           max_wall_s=walls[1])
+    assert [r["chunk"] for r in m2["selection"]["candidates"]] == [1, 2]
+    assert m2["selection"]["max_wall_s"] == walls[1]
+    with pytest.raises(ArtifactError, match="no retained checkpoint within"):
+        select_checkpoint(run, n_configs=2, out=tmp_path / "budget", progress=False,
+                          max_wall_s=walls[0] / 2)

@@ -3,7 +3,7 @@
     lae train-policy --out runs/policy [--config cfg.json] [--set lr=3e-4 --set env.n_drones=1]
     lae train-policy --out runs/policy --resume           # continue a killed run, bitwise
     lae eval-policy [--policy RUN_DIR] [--configs N] [--seed-start S] [--json]
-    lae select-policy RUN_DIR [--configs 1000] [--out RUN_DIR/selected]
+    lae select-policy RUN_DIR [--configs 1000] [--out RUN_DIR/selected] [--max-minutes M]
 """
 
 from __future__ import annotations
@@ -93,6 +93,8 @@ def add_policy_commands(sub) -> None:
     s.add_argument("--configs", type=int, default=1000,
                    help="validation configurations (the reserved top of POLICY_TRAIN)")
     s.add_argument("--out", type=Path, default=None, help="output run (default RUN/selected)")
+    s.add_argument("--max-minutes", type=float, default=None,
+                   help="only checkpoints written within this much training wall time")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=run_select_policy)
 
@@ -149,7 +151,8 @@ def run_train_policy(args) -> int:
 def run_select_policy(args) -> int:
     from train.select import select_checkpoint
 
-    m = select_checkpoint(args.run, args.configs, args.out, progress=not args.no_progress)
+    m = select_checkpoint(args.run, args.configs, args.out, progress=not args.no_progress,
+                          max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes)
     print(f"lae select-policy: {len(m['selection']['candidates'])} checkpoints of {args.run} "
           f"on {args.configs} validation configurations")
     for r in m["selection"]["candidates"]:

@@ -33,9 +33,18 @@ KEYS = ("success_rate", "reached_goal_rate", "collision_rate", "collisions_per_e
         "fraction_configs_with_collision", "mean_final_distance")
 
 
-def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool = True) -> dict:
+def checkpoint_wall_s(rows: list[dict], chunk: int) -> float | None:
+    """Training wall time at the end of chunk `chunk` (a checkpoint's `chunk` counts the chunks
+    done; the metrics row of the last of them has index chunk - 1)."""
+    at = [r for r in rows if r["chunk"] == chunk - 1 and "wall_s" in r]
+    return float(at[-1]["wall_s"]) if at else None
+
+
+def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool = True,
+                      max_wall_s: float | None = None) -> dict:
     """Evaluate the retained checkpoints of `run_dir` and write the best to `out` (default
-    `run_dir/selected`). Returns the new manifest."""
+    `run_dir/selected`). Returns the new manifest. `max_wall_s`: consider only checkpoints
+    written within this much training wall time (a time budget for the shipped policy)."""
     run_dir = Path(run_dir)
     out = Path(out) if out is not None else run_dir / "selected"
     cfg = TrainConfig.from_file(run_dir / "config.json")
@@ -47,6 +56,21 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
         raise ArtifactError(f"{run_dir}: no complete checkpoint to select from")
     if out.resolve() == run_dir.resolve() or out.resolve() in ckpts[0].resolve().parents:
         raise ArtifactError(f"--out {out}: must not be the run directory itself")
+    rows = _read_rows(run_dir / "metrics.jsonl", upto_chunk=10**9)  # every row
+    if max_wall_s is not None:
+        if not max_wall_s > 0:
+            raise ArtifactError(f"max_wall_s must be > 0, got {max_wall_s}")
+        timed = {p: checkpoint_wall_s(rows, int(p.name.split("_")[1])) for p in ckpts}
+        if any(w is None for w in timed.values()):
+            raise ArtifactError(f"{run_dir}/metrics.jsonl: no wall time for checkpoint(s) "
+                                f"{[p.name for p, w in timed.items() if w is None]}, so a time "
+                                f"budget cannot be applied")
+        within = [p for p in ckpts if timed[p] <= max_wall_s]
+        if not within:
+            raise ArtifactError(f"{run_dir}: no retained checkpoint within {max_wall_s:.0f} s of "
+                                f"training (the earliest, {ckpts[0].name}, came at "
+                                f"{timed[ckpts[0]]:.0f} s)")
+        ckpts = within
     seeds = cfg.validation_seed_start + np.arange(n_configs)
     like = ppo.init_train_state(cfg)
     table, best, best_state = [], None, None
@@ -70,7 +94,6 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
     for name in ("config.json", "metrics.jsonl"):
         if (run_dir / name).is_file():
             shutil.copy2(run_dir / name, out / name)
-    rows = _read_rows(run_dir / "metrics.jsonl", upto_chunk=10**9)  # every row
     at = [r for r in rows if r["chunk"] == best["chunk"] - 1]
     metrics = dict(at[-1]) if at else {}
     run_manifest = read_manifest(run_dir) if (run_dir / "manifest.json").is_file() else {}
@@ -86,6 +109,7 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
         "selected_from": str(run_dir),
         "selected_chunk": best["chunk"],
         "selection": {"configs": n_configs, "seed_start": int(seeds[0]),
+                      "max_wall_s": max_wall_s,
                       "metric": "success_rate", "seconds": round(seconds, 1),
                       "candidates": table},
     }
