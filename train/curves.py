@@ -51,3 +51,53 @@ def plot_learning_curve(jsonl, png, title: str | None = None,
     fig.savefig(png, dpi=110)
     plt.close(fig)
     return png
+
+
+def plot_validation_comparison(runs: dict, png, title: str = "",
+                               smooth: int = 1) -> Path:
+    """Validation success and collision rate against agent-steps for several runs, one line
+    each: `runs` maps a label to a run directory (or its metrics.jsonl). `smooth`: a
+    centred running mean over this many validation points (1: raw), to see through the +-0.05
+    point-to-point noise of a 128-configuration validation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    if not runs:
+        raise ValueError("plot_validation_comparison: no runs")
+    if smooth < 1:
+        raise ValueError(f"smooth must be >= 1, got {smooth}")
+    curves = {}
+    for label, path in runs.items():
+        path = Path(path)
+        jsonl = path / "metrics.jsonl" if path.is_dir() else path
+        rows = [json.loads(x) for x in jsonl.read_text().splitlines() if x.strip()]
+        val = [r for r in rows if "val_success_rate" in r]
+        if not val:
+            raise ValueError(f"{jsonl}: no validation rows")
+        curves[label] = val
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for label, val in curves.items():
+        x = np.array([r["agent_steps"] / 1e6 for r in val])
+        for ax, key in zip(axes, ("val_success_rate", "val_collision_rate"), strict=True):
+            y = np.array([r[key] for r in val])
+            x_s = x
+            if smooth > 1 and len(y) >= smooth:
+                y = np.convolve(y, np.ones(smooth) / smooth, mode="valid")
+                x_s = x[smooth // 2: smooth // 2 + len(y)]
+            ax.plot(x_s, y, "-", lw=1.3, label=label)
+    axes[0].set(xlabel="agent-steps (M)", ylabel="validation success rate", ylim=(0, 1))
+    axes[0].axhline(0.88, ls="--", c="gray", lw=0.8)
+    axes[1].set(xlabel="agent-steps (M)", ylabel="validation collision rate / drone")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    sub = f" (running mean of {smooth} validations)" if smooth > 1 else ""
+    fig.suptitle((title or "validation during training") + sub, fontsize=10)
+    fig.tight_layout()
+    png = Path(png)
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png

@@ -1,0 +1,53 @@
+"""Validation curves of several training runs in one figure (e.g. an ablation).
+
+    .venv/bin/python bench/compare_runs.py "replay, seed 0=runs/v6r" \
+        "no replay, seed 0=runs/abl_v6r" --out docs/figures/replay_ablation.png [--smooth 5]
+
+Each argument is LABEL=RUN_DIR (the run's metrics.jsonl is read; nothing is trained or
+evaluated). Prints, per run, the mean validation success and collision rate over the last
+`--tail` validations, the figures the plot shows at its right end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from train.curves import plot_validation_comparison  # noqa: E402
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", nargs="+", help="LABEL=RUN_DIR")
+    p.add_argument("--out", type=Path, required=True, help="figure file to write")
+    p.add_argument("--smooth", type=int, default=5, help="running mean over validations")
+    p.add_argument("--tail", type=int, default=10, help="validations averaged in the summary")
+    p.add_argument("--title", default="")
+    a = p.parse_args(argv)
+    runs = {}
+    for arg in a.runs:
+        label, sep, path = arg.rpartition("=")
+        if not sep or not label or not Path(path).exists():
+            raise SystemExit(f"compare_runs: expected LABEL=RUN_DIR with an existing run, "
+                             f"got {arg!r}")
+        runs[label] = Path(path)
+    for label, path in runs.items():
+        jsonl = path / "metrics.jsonl" if path.is_dir() else path
+        rows = map(json.loads, jsonl.read_text().splitlines())
+        val = [r for r in rows if "val_success_rate" in r]
+        if not val:
+            raise SystemExit(f"compare_runs: {jsonl} has no validation rows")
+        tail = val[-a.tail:]
+        print(f"{label}: {val[-1]['agent_steps'] / 1e6:.0f}M steps; last {len(tail)} validations: "
+              f"success {sum(r['val_success_rate'] for r in tail) / len(tail):.3f}, collision "
+              f"rate {sum(r['val_collision_rate'] for r in tail) / len(tail):.3f}")
+    print(f"wrote {plot_validation_comparison(runs, a.out, a.title, a.smooth)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
