@@ -1,6 +1,6 @@
 """Pick the checkpoint of a run to ship by a large validation (model selection).
 
-    lae select-policy runs/policy [--configs 1000] [--out runs/policy/selected]
+    lae select-policy runs/policy [--configs 1000] [--out runs/policy/selected] [--max-minutes M]
 
 The 128-configuration validation logged during training moves by +-0.05 between neighbouring
 checkpoints, so the last checkpoint is often not the best one. This evaluates every retained
@@ -9,7 +9,9 @@ range at the top of POLICY_TRAIN (never a training world, and disjoint from POLI
 held-out range that `lae eval-policy` reports on), and writes the one with the highest success
 rate (ties: the later) to `--out` as a finished policy run: params/, manifest.json (with the
 selection table), config.json, metrics.jsonl, learning_curve.png (the whole run, the selected
-checkpoint marked) and selection.png.
+checkpoint marked) and selection.png. `--max-minutes M` leaves out the checkpoints written after
+M minutes of training (their wall time from metrics.jsonl), so a run that overshoots a time
+budget on a slow machine still ships a policy trained within it.
 """
 
 from __future__ import annotations
