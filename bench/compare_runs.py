@@ -11,13 +11,12 @@ evaluated). Prints, per run, the mean validation success and collision rate over
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from train.curves import plot_validation_comparison  # noqa: E402
+from train.curves import plot_validation_comparison, validation_rows  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -35,17 +34,16 @@ def main(argv=None) -> int:
             raise SystemExit(f"compare_runs: expected LABEL=RUN_DIR with an existing run, "
                              f"got {arg!r}")
         runs[label] = Path(path)
-    for label, path in runs.items():
-        jsonl = path / "metrics.jsonl" if path.is_dir() else path
-        rows = map(json.loads, jsonl.read_text().splitlines())
-        val = [r for r in rows if "val_success_rate" in r]
-        if not val:
-            raise SystemExit(f"compare_runs: {jsonl} has no validation rows")
+    try:
+        curves = {label: validation_rows(path) for label, path in runs.items()}
+    except ValueError as e:
+        raise SystemExit(f"compare_runs: {e}") from None
+    for label, val in curves.items():
         tail = val[-a.tail:]
         print(f"{label}: {val[-1]['agent_steps'] / 1e6:.0f}M steps; last {len(tail)} validations: "
               f"success {sum(r['val_success_rate'] for r in tail) / len(tail):.3f}, collision "
               f"rate {sum(r['val_collision_rate'] for r in tail) / len(tail):.3f}")
-    print(f"wrote {plot_validation_comparison(runs, a.out, a.title, a.smooth)}")
+    print(f"wrote {plot_validation_comparison(curves, a.out, a.title, a.smooth)}")
     return 0
 
 

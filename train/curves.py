@@ -53,10 +53,22 @@ def plot_learning_curve(jsonl, png, title: str | None = None,
     return png
 
 
+def validation_rows(path) -> list[dict]:
+    """The validation rows of a run directory's (or a file's) metrics.jsonl; at least one."""
+    path = Path(path)
+    jsonl = path / "metrics.jsonl" if path.is_dir() else path
+    rows = [json.loads(x) for x in jsonl.read_text().splitlines() if x.strip()]
+    val = [r for r in rows if "val_success_rate" in r]
+    if not val:
+        raise ValueError(f"{jsonl}: no validation rows")
+    return val
+
+
 def plot_validation_comparison(runs: dict, png, title: str = "",
                                smooth: int = 1) -> Path:
     """Validation success and collision rate against agent-steps for several runs, one line
-    each: `runs` maps a label to a run directory (or its metrics.jsonl). `smooth`: a
+    each: `runs` maps a label to a run directory, its metrics.jsonl, or the run's
+    `validation_rows` already read. `smooth`: a
     centred running mean over this many validation points (1: raw), to see through the +-0.05
     point-to-point noise of a 128-configuration validation."""
     import matplotlib
@@ -69,15 +81,8 @@ def plot_validation_comparison(runs: dict, png, title: str = "",
         raise ValueError("plot_validation_comparison: no runs")
     if smooth < 1:
         raise ValueError(f"smooth must be >= 1, got {smooth}")
-    curves = {}
-    for label, path in runs.items():
-        path = Path(path)
-        jsonl = path / "metrics.jsonl" if path.is_dir() else path
-        rows = [json.loads(x) for x in jsonl.read_text().splitlines() if x.strip()]
-        val = [r for r in rows if "val_success_rate" in r]
-        if not val:
-            raise ValueError(f"{jsonl}: no validation rows")
-        curves[label] = val
+    curves = {label: val if isinstance(val, list) else validation_rows(val)
+              for label, val in runs.items()}
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     for label, val in curves.items():
         x = np.array([r["agent_steps"] / 1e6 for r in val])
