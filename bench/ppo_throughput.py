@@ -1,6 +1,7 @@
 """Agent-steps per second of the PPO chunk: rollout alone, and rollout + update.
 
-    .venv/bin/python bench/ppo_throughput.py [--worlds 256] [--rollout 64] [--reps 3]
+    .venv/bin/python bench/ppo_throughput.py [--worlds 256] [--rollout 64] [--epochs 2]
+        [--minibatches 16] [--reps 3]
 
 Prints one JSON line. Timings exclude compilation (the first call) and vary with the load on
 the machine: run it alone.
@@ -23,9 +24,12 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--worlds", type=int, default=256)
     p.add_argument("--rollout", type=int, default=64)
+    p.add_argument("--epochs", type=int, default=TrainConfig.epochs)
+    p.add_argument("--minibatches", type=int, default=TrainConfig.minibatches)
     p.add_argument("--reps", type=int, default=3)
     a = p.parse_args()
-    cfg = TrainConfig(n_worlds=a.worlds, rollout_len=a.rollout, iters_per_chunk=1)
+    cfg = TrainConfig(n_worlds=a.worlds, rollout_len=a.rollout, iters_per_chunk=1,
+                      epochs=a.epochs, minibatches=a.minibatches)
     ts = ppo.init_train_state(cfg)
     collect = jax.jit(functools.partial(ppo.collect, cfg))
     it = jax.jit(functools.partial(ppo.iteration, cfg))
