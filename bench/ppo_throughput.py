@@ -1,7 +1,7 @@
 """Agent-steps per second of the PPO chunk: rollout alone, and rollout + update.
 
     .venv/bin/python bench/ppo_throughput.py [--worlds 256] [--rollout 64] [--epochs 2]
-        [--minibatches 16] [--reps 3]
+        [--minibatches 16] [--reps 3] [--set env.progress_geodesic=true ...]
 
 Prints one JSON line. Timings exclude compilation (the first call) and vary with the load on
 the machine: run it alone.
@@ -10,6 +10,7 @@ the machine: run it alone.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import time
@@ -17,7 +18,8 @@ import time
 import jax
 
 from train import ppo
-from train.config import TrainConfig
+from train.cli import _parse_value
+from train.config import TrainConfig, with_overrides
 
 
 def main() -> None:
@@ -27,9 +29,18 @@ def main() -> None:
     p.add_argument("--epochs", type=int, default=TrainConfig.epochs)
     p.add_argument("--minibatches", type=int, default=TrainConfig.minibatches)
     p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="a config override as for `lae train-policy --set` (repeatable)")
     a = p.parse_args()
-    cfg = TrainConfig(n_worlds=a.worlds, rollout_len=a.rollout, iters_per_chunk=1,
-                      epochs=a.epochs, minibatches=a.minibatches)
+    over = {}
+    for item in a.set:
+        if "=" not in item:
+            raise SystemExit(f"--set {item}: expected FIELD=VALUE")
+        k, v = item.split("=", 1)
+        over[k.strip()] = _parse_value(v.strip())
+    cfg = with_overrides(TrainConfig(), over)
+    cfg = dataclasses.replace(cfg, n_worlds=a.worlds, rollout_len=a.rollout, iters_per_chunk=1,
+                              epochs=a.epochs, minibatches=a.minibatches)
     ts = ppo.init_train_state(cfg)
     collect = jax.jit(functools.partial(ppo.collect, cfg))
     it = jax.jit(functools.partial(ppo.iteration, cfg))
@@ -44,7 +55,7 @@ def main() -> None:
             times.append(time.perf_counter() - t0)
         best[name] = cfg.steps_per_iter / min(times)
     print(json.dumps({"worlds": a.worlds, "drones": cfg.env.n_drones, "rollout_len": a.rollout,
-                      "epochs": cfg.epochs, "minibatches": cfg.minibatches,
+                      "epochs": cfg.epochs, "minibatches": cfg.minibatches, "set": a.set,
                       "agent_steps_per_s": {k: round(v) for k, v in best.items()}}))
 
 

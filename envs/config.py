@@ -94,6 +94,13 @@ class EnvConfig:
     # al. (1999) with potential -k |p - g| (which leaves the optimal policy unchanged) plus an
     # extra distance cost (1 - gamma) k |p - g|; the metrics do not see it.
     progress_reward: float = 0.0
+    # Geodesic progress (our addition, False = the Euclidean distance above): the progress term
+    # measures the distance to the goal as the path length around the columns, keeping
+    # `progress_clearance` (m) beyond the drone's body from every column surface
+    # (`envs.geodesic`). The Euclidean term pays for flying straight at a column that stands
+    # between a drone and its goal, the situation of most column collisions.
+    progress_geodesic: bool = False
+    progress_clearance: float = 0.1
     # Goal bonus (our addition, 0 = off): + goal_bonus per step while within the scenario's goal
     # radius, the region the success metric counts; it pays for holding the goal, not for
     # passing through it.
@@ -206,6 +213,8 @@ class EnvConfig:
             fail("obstacle_proximity_time", "must be >= 0 s")
         if self.goal_precision_radius <= 0:
             fail("goal_precision_radius", "must be > 0 m")
+        if self.progress_clearance < 0:
+            fail("progress_clearance", "must be >= 0 m")
         if self.reward_clip <= 0:
             fail("reward_clip", "must be > 0")
 

@@ -118,7 +118,7 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         if config.obstacle_proximity_time:
             speed = jnp.sqrt(vel[:, 0] ** 2 + vel[:, 1] ** 2)
     r = _reward(config, pos, w.goal, rot, omega, action, contact, events, dist, w.penalty_scale,
-                w.pos, w.goal_radius, gap, speed)
+                w.pos, w.goal_radius, gap, speed, w.obstacles)
     obs = observe(config, world, k_obs if config.stochastic else None)
     done = (world.step >= config.episode_steps).astype(jnp.float32)
     return state.replace(

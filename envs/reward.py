@@ -3,7 +3,9 @@
     r = -0.005 (|p - g| + 0.05 |a| + [on floor] - R[2,2] + 0.1 |w|)
         - 5 s (new drone-drone collision) - 5 s (new drone-obstacle collision)
         - 0.04 s sum_j (1 - d_ij / 0.184) over neighbours closer than 0.184 m
-        + k (|p_prev - g| - |p - g|)      (progress shaping, ours: k = `progress_reward`, 0 = off)
+        + k (|p_prev - g| - |p - g|)      (progress shaping, ours: k = `progress_reward`, 0 = off;
+                                            with `progress_geodesic`, |.| is the path length
+                                            around the columns, `envs.geodesic`)
         + b [|p - g| <= goal radius]       (goal bonus, ours: b = `goal_bonus`, 0 = off)
         + q (1 - |p - g| / rho)^+          (goal precision, ours: q = `goal_precision`, rho =
                                             `goal_precision_radius`, 0 = off)
@@ -24,6 +26,7 @@ import jax.numpy as jnp
 
 from envs.collisions import proximity_penalty
 from envs.config import EnvConfig
+from envs.geodesic import path_length
 from envs.ops import norm3, sum_last
 from envs.state import DRONE, FLOOR, OBSTACLE, WALL
 
@@ -43,6 +46,7 @@ def reward(
     goal_radius: jax.Array | None = None,
     obstacle_gap: jax.Array | None = None,
     speed: jax.Array | None = None,
+    obstacles: jax.Array | None = None,
 ) -> jax.Array:
     to_goal = norm3(pos - goal)
     shaping = (
@@ -67,7 +71,13 @@ def reward(
         penalty = penalty + config.obstacle_proximity_penalty * near
     r = -0.005 * shaping - penalty_scale * penalty
     if config.progress_reward and prev_pos is not None:
-        r = r + config.progress_reward * (norm3(prev_pos - goal) - to_goal)
+        if config.progress_geodesic:
+            if obstacles is None:
+                raise ValueError("progress_geodesic needs the world's obstacles")
+            before = path_length(config, prev_pos, goal, obstacles)
+            r = r + config.progress_reward * (before - path_length(config, pos, goal, obstacles))
+        else:
+            r = r + config.progress_reward * (norm3(prev_pos - goal) - to_goal)
     if config.goal_bonus and goal_radius is not None:
         r = r + config.goal_bonus * (to_goal <= goal_radius).astype(jnp.float32)
     if config.goal_precision:
