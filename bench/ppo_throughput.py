@@ -18,7 +18,7 @@ import time
 import jax
 
 from train import ppo
-from train.cli import _parse_value
+from train.cli import parse_overrides
 from train.config import TrainConfig, with_overrides
 
 
@@ -32,13 +32,7 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="a config override as for `lae train-policy --set` (repeatable)")
     a = p.parse_args()
-    over = {}
-    for item in a.set:
-        if "=" not in item:
-            raise SystemExit(f"--set {item}: expected FIELD=VALUE")
-        k, v = item.split("=", 1)
-        over[k.strip()] = _parse_value(v.strip())
-    cfg = with_overrides(TrainConfig(), over)
+    cfg = with_overrides(TrainConfig(), parse_overrides(a.set))
     cfg = dataclasses.replace(cfg, n_worlds=a.worlds, rollout_len=a.rollout, iters_per_chunk=1,
                               epochs=a.epochs, minibatches=a.minibatches)
     ts = ppo.init_train_state(cfg)

@@ -55,6 +55,18 @@ def _parse_value(text: str):
         return text
 
 
+def parse_overrides(items: list[str]) -> dict:
+    """`--set FIELD=VALUE` items -> {dotted field: value}, values parsed as JSON where they
+    are JSON (numbers, true/false, lists), else kept as strings."""
+    over = {}
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"--set {item}: expected FIELD=VALUE")
+        k, v = item.split("=", 1)
+        over[k.strip()] = _parse_value(v.strip())
+    return over
+
+
 def add_policy_commands(sub) -> None:
     """Add `train-policy`, `eval-policy` and `select-policy` to an argparse subparsers object."""
     p = sub.add_parser("train-policy", help="train the base policy with independent PPO (CPU)")
@@ -103,12 +115,7 @@ def build_config(args):
     from train.config import TrainConfig, with_overrides
 
     cfg = TrainConfig.from_file(args.config) if args.config else TrainConfig()
-    over = {}
-    for item in args.set:
-        if "=" not in item:
-            raise SystemExit(f"--set {item}: expected FIELD=VALUE")
-        k, v = item.split("=", 1)
-        over[k.strip()] = _parse_value(v.strip())
+    over = parse_overrides(args.set)
     if args.seed is not None:
         over["seed"] = args.seed
     if args.total_steps is not None:
