@@ -98,7 +98,8 @@ class EnvConfig:
     # measures the distance to the goal as the path length around the columns, keeping
     # `progress_clearance` (m) beyond the drone's body from every column surface
     # (`envs.geodesic`). The Euclidean term pays for flying straight at a column that stands
-    # between a drone and its goal, the situation of most column collisions.
+    # between a drone and its goal, the situation of most column collisions. Tried in two runs
+    # (README): both lost reaching late in training, and head-on contacts stayed; off by default.
     progress_geodesic: bool = False
     progress_clearance: float = 0.1
     # Goal bonus (our addition, 0 = off): + goal_bonus per step while within the scenario's goal
