@@ -22,6 +22,10 @@ the way, a lower bound when several do, and continuous everywhere, so a per-step
 it is a bounded, potential-based reward (Ng et al. 1999). A point inside a disc (closer to an
 axis than R) is treated as on its rim at the same bearing, so the function stays finite there.
 The empty room's far sentinel column never blocks.
+
+Tried in two training runs and not adopted (README, "Tried and not adopted: geodesic
+progress"): head-on contacts stayed as frequent, and drones learnt to stop short of o_random
+goals. `EnvConfig.progress_geodesic` is off by default.
 """
 
 from __future__ import annotations
