@@ -207,3 +207,69 @@ def forward(actor_params, obs, cfg: PolicyConfig = PolicyConfig()):
 
 def value(critic_params, obs, cfg: PolicyConfig = PolicyConfig()) -> jax.Array:
     return Critic(cfg).apply({"params": critic_params}, obs)
+
+
+# ---- The training forward: the same function, laid out for the CPU's vector lanes ----------
+# PPO evaluates actor and critic on minibatches of thousands of observations and differentiates
+# them. Row-major, every layer is a GEMM with 9 to 30 inputs and 10 to 30 outputs, and the
+# attention's dot products and the LayerNorm's moments reduce over a 10-wide minor axis: XLA:CPU
+# vectorises neither well. Feature-major -- activations (features, batch), weights on the left --
+# the batch lies on the vector lanes and those reductions become adds of whole rows. With two
+# tokens the softmax is a sigmoid of the score difference, and by linearity of the bias-free
+# projections the attention needs one key and one value difference instead of two of each:
+#     p_q = softmax(q.k_n, q.k_o)[n] = sigmoid(q.(k_n - k_o) / sqrt(w)),
+#     k_n - k_o = (e_n - e_o) W_k,
+#     attended(q) = p_q v_n + (1 - p_q) v_o = v_o + p_q (e_n - e_o) W_v.
+# Same parameters, same function as `Actor` / `Critic` up to rounding (tests/test_policy.py
+# bounds the difference); the gradient of the PPO loss on 8,192 samples is ~2.4x faster on the
+# 2-core CPU (bench/ppo_throughput.py). Not batch-invariant: inference keeps the modules.
+def _dense_fm(p: dict, x: jax.Array) -> jax.Array:
+    """Feature-major Dense: x (in, M) -> (out, M)."""
+    y = p["kernel"].T @ x
+    return y + p["bias"][:, None] if "bias" in p else y
+
+
+def _trunk_fm(t: dict, x: jax.Array, cfg: PolicyConfig) -> jax.Array:
+    """Trunk parameters, observations (obs_dim, M) -> Z2 (latent_dim, M)."""
+    a, b = cfg.self_dim, cfg.self_dim + cfg.neigh_dim
+    e_self = jnp.tanh(_dense_fm(t["self_encoder"], x[:a]))
+    e_n = jnp.tanh(_dense_fm(t["neighbour_encoder"], x[a:b]))
+    e_o = jnp.tanh(_dense_fm(t["obstacle_encoder"], x[b:cfg.obs_dim]))
+    diff = e_n - e_o
+    dk, dv = _dense_fm(t["key"], diff), _dense_fm(t["value"], diff)
+    v_o = _dense_fm(t["value"], e_o)
+    scale = 1.0 / math.sqrt(cfg.width)
+    ln = t["attention_norm"]
+
+    def token(e: jax.Array) -> jax.Array:
+        p = jax.nn.sigmoid(jnp.sum(_dense_fm(t["query"], e) * dk, axis=0, keepdims=True) * scale)
+        y = e + _dense_fm(t["out"], v_o + p * dv)
+        mu = jnp.mean(y, axis=0, keepdims=True)
+        yc = y - mu
+        var = jnp.mean(yc * yc, axis=0, keepdims=True)
+        return yc * jax.lax.rsqrt(var + 1e-6) * ln["scale"][:, None] + ln["bias"][:, None]
+
+    z1 = jnp.concatenate([e_self, token(e_n), token(e_o)], axis=0)
+    return jnp.tanh(_dense_fm(t["mix"], z1))
+
+
+def _feature_major(fn, obs: jax.Array, cfg: PolicyConfig) -> jax.Array:
+    lead = obs.shape[:-1]
+    if obs.shape[-1] != cfg.obs_dim:
+        raise ValueError(f"observations of {obs.shape[-1]} values, the policy takes {cfg.obs_dim}")
+    y = fn(obs.reshape(-1, cfg.obs_dim).T)  # (out, M)
+    return y.T.reshape(lead + (y.shape[0],))
+
+
+def train_action_mean(actor_params, obs, cfg: PolicyConfig = PolicyConfig()) -> jax.Array:
+    """`Actor.__call__` for training: (..., obs_dim) -> action mean (..., action_dim)."""
+    return _feature_major(
+        lambda x: _dense_fm(actor_params["action_head"], _trunk_fm(actor_params["trunk"], x, cfg)),
+        obs, cfg)
+
+
+def train_value(critic_params, obs, cfg: PolicyConfig = PolicyConfig()) -> jax.Array:
+    """`Critic.__call__` for training: (..., obs_dim) -> value (...)."""
+    return _feature_major(
+        lambda x: _dense_fm(critic_params["value_head"], _trunk_fm(critic_params["trunk"], x, cfg)),
+        obs, cfg)[..., 0]

@@ -56,3 +56,50 @@ def test_trained_policy_split_points(tmp_path):
     split = P.act(actor, P.mix(actor, P.encode(actor, obs)))
     np.testing.assert_array_equal(np.asarray(split), np.asarray(plain))
     assert jnp.all(jnp.isfinite(plain))
+
+
+def _perturbed(seed):
+    params = P.init_policy(jax.random.PRNGKey(seed))
+    return jax.tree_util.tree_map(
+        lambda x: x + 0.5 * jax.random.normal(jax.random.PRNGKey(seed + 100), x.shape), params)
+
+
+def test_training_forward_is_the_module_function_and_gradient():
+    """The feature-major training forward (`train_action_mean`, `train_value`) computes the
+    modules' function on any leading shape, and the same parameter gradient."""
+    params = _perturbed(7)
+    obs = _obs(96, seed=8).reshape(4, 3, 8, 40)
+    ref_mean = P.Actor(batch_invariant=False).apply({"params": params["actor"]}, obs)
+    ref_v = P.Critic(batch_invariant=False).apply({"params": params["critic"]}, obs)
+    mean = jax.jit(P.train_action_mean)(params["actor"], obs)
+    v = jax.jit(P.train_value)(params["critic"], obs)
+    assert mean.shape == ref_mean.shape == (4, 3, 8, 4) and v.shape == ref_v.shape == (4, 3, 8)
+    np.testing.assert_allclose(np.asarray(mean), np.asarray(ref_mean), rtol=0, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(v), np.asarray(ref_v), rtol=0, atol=2e-5)
+    # A different network gives a different answer (the comparison can fail).
+    other = _perturbed(9)["actor"]
+    assert np.abs(np.asarray(P.train_action_mean(other, obs) - ref_mean)).max() > 1e-2
+
+    def loss(fn_a, fn_c):
+        return lambda p: (jnp.sum(fn_a(p["actor"], obs) ** 2)
+                          + jnp.sum(jnp.sin(fn_c(p["critic"], obs))))
+
+    g_ref = jax.grad(loss(
+        lambda a, o: P.Actor(batch_invariant=False).apply({"params": a}, o),
+        lambda c, o: P.Critic(batch_invariant=False).apply({"params": c}, o)))(params)
+    g = jax.grad(loss(P.train_action_mean, P.train_value))(params)
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(g_ref),
+                            jax.tree_util.tree_leaves(g), strict=True):
+        scale = float(np.abs(np.asarray(a)).max()) + 1.0
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=0, atol=1e-4 * scale,
+                                   err_msg=jax.tree_util.keystr(path))
+
+
+def test_training_forward_rejects_a_wrong_observation_size():
+    params = P.init_policy(jax.random.PRNGKey(0))
+    try:
+        P.train_action_mean(params["actor"], jnp.zeros((3, 39)))
+    except ValueError as e:
+        assert "39" in str(e)
+    else:
+        raise AssertionError("a 39-value observation was accepted")

@@ -63,6 +63,10 @@ class TrainConfig:
     # first layers whenever a policy leaves the run (`train.obs_norm`): the deployed network is
     # the reference architecture on raw observations.
     obs_norm: bool = False
+    # PPO's actor and critic evaluated feature-major (`lae_jax.policy.train_action_mean`): the
+    # same function as the modules, 1.4x the training throughput. Runs made before it existed
+    # (absent from their manifest: False) used the modules, and resume with them bitwise.
+    feature_major: bool = True
     # PPO.
     lr: float = 1e-3
     lr_final_fraction: float = 0.1  # linear decay of the learning rate to this fraction
@@ -155,6 +159,8 @@ class TrainConfig:
         for f in dataclasses.fields(TrainConfig):
             if f.name == "env":
                 out[f.name] = EnvConfig().to_dict()
+            elif f.name == "feature_major":
+                out[f.name] = False
             elif f.default is not dataclasses.MISSING:
                 out[f.name] = f.default
             elif isinstance(f.default_factory, type):

@@ -26,6 +26,7 @@ from flax import struct
 
 from envs import env as _env
 from envs.state import DRONE, OBSTACLE, State
+from lae_jax import policy as _policy
 from lae_jax.policy import Actor, Critic
 from train import obs_norm
 from train import replay as rb
@@ -95,6 +96,21 @@ def ppo_loss(new_logp, old_logp, adv, new_v, old_v, ret, entropy, cfg: TrainConf
         "clip_fraction": (jnp.abs(ratio - 1.0) > cfg.clip).mean(),
     }
     return loss, aux
+
+
+def action_mean(cfg: TrainConfig, actor_params, obs) -> jax.Array:
+    """The actor's mean on training inputs (already normalised): (..., O) -> (..., A)."""
+    if cfg.feature_major:
+        return _policy.train_action_mean(actor_params, obs, cfg.policy)
+    # GEMM modules: training needs no batch invariance, and their gradient is ~6x faster.
+    return Actor(cfg.policy, batch_invariant=False).apply({"params": actor_params}, obs)
+
+
+def value(cfg: TrainConfig, critic_params, obs) -> jax.Array:
+    """The critic on training inputs (already normalised): (..., O) -> (...)."""
+    if cfg.feature_major:
+        return _policy.train_value(critic_params, obs, cfg.policy)
+    return Critic(cfg.policy, batch_invariant=False).apply({"params": critic_params}, obs)
 
 
 # ---- set-up -------------------------------------------------------------------------------
@@ -183,9 +199,7 @@ def _boundary(cfg: TrainConfig, ts: TrainState, nxt: State, key, penalty, replay
     every, s = rc.snapshot_every, n_snapshot_slots(cfg)
     done = nxt.done > 0.5
     k_fresh, k_pick, k_u, k_dyn = jax.random.split(key, 4)
-    critic = Critic(cfg.policy, batch_invariant=False)  # GEMM: training needs no invariance
-    v_term = critic.apply({"params": critic_p},
-                          obs_norm.normalise(ts.obs_stats, nxt.obs))  # (B, N)
+    v_term = value(cfg, critic_p, obs_norm.normalise(ts.obs_stats, nxt.obs))  # (B, N)
     # Episode metrics of the worlds that finish now (fresh episodes only).
     em = _env.episode_metrics(cfg.env, nxt.pipeline_state)
     ended = done & ts.counted
@@ -250,8 +264,6 @@ def _insert_collisions(cfg: TrainConfig, ts: TrainState, nxt: State, replay_on) 
 def collect(cfg: TrainConfig, ts: TrainState):
     """One rollout of `rollout_len` steps. Returns (state, batch dict with (T, B, N, ...) arrays,
     episode statistics summed over the rollout)."""
-    actor, critic = (Actor(cfg.policy, batch_invariant=False),
-                     Critic(cfg.policy, batch_invariant=False))  # GEMM: fast gradients
     params = ts.params
     progress = _progress(cfg, ts.iteration)
     penalty = jnp.clip(progress / max(cfg.penalty_ramp_fraction, 1e-9), 0.0, 1.0)
@@ -261,7 +273,7 @@ def collect(cfg: TrainConfig, ts: TrainState):
     def body(ts: TrainState, _):
         key, k_act, k_b = jax.random.split(ts.key, 3)
         obs = ts.env.obs  # (B, N, O)
-        mean = actor.apply({"params": params["actor"]}, obs_norm.normalise(ts.obs_stats, obs))
+        mean = action_mean(cfg, params["actor"], obs_norm.normalise(ts.obs_stats, obs))
         log_std = params["actor"]["log_std"]
         action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
         logp = gaussian_logp(action, mean, log_std)
@@ -283,8 +295,8 @@ def collect(cfg: TrainConfig, ts: TrainState):
 
     ts, (batch, ep) = jax.lax.scan(body, ts, None, length=cfg.rollout_len)
     stats = ts.obs_stats
-    values = critic.apply({"params": params["critic"]}, obs_norm.normalise(stats, batch["obs"]))
-    last = critic.apply({"params": params["critic"]}, obs_norm.normalise(stats, ts.env.obs))
+    values = value(cfg, params["critic"], obs_norm.normalise(stats, batch["obs"]))
+    last = value(cfg, params["critic"], obs_norm.normalise(stats, ts.env.obs))
     next_values = jnp.concatenate([values[1:], last[None]], 0)
     next_values = jnp.where(batch["done"] > 0.5, batch["v_term"], next_values)
     adv, ret = gae(batch["reward"], values, next_values, batch["done"], cfg.gamma,
@@ -299,13 +311,11 @@ def collect(cfg: TrainConfig, ts: TrainState):
 
 # ---- the update ---------------------------------------------------------------------------
 def _loss_fn(params, mb, cfg: TrainConfig, stats=None):
-    actor, critic = (Actor(cfg.policy, batch_invariant=False),
-                     Critic(cfg.policy, batch_invariant=False))  # GEMM: fast gradients
     obs = obs_norm.normalise(stats, mb["obs"])
-    mean = actor.apply({"params": params["actor"]}, obs)
+    mean = action_mean(cfg, params["actor"], obs)
     log_std = params["actor"]["log_std"]
     new_logp = gaussian_logp(mb["action"], mean, log_std)
-    new_v = critic.apply({"params": params["critic"]}, obs)
+    new_v = value(cfg, params["critic"], obs)
     entropy = jnp.sum(log_std + 0.5 * (LOG_2PI + 1.0))
     return ppo_loss(new_logp, mb["logp"], mb["adv"], new_v, mb["value"], mb["ret"], entropy, cfg)
 
