@@ -56,6 +56,10 @@ class TrainConfig:
     rollout_len: int = 64  # policy steps per world per PPO update
     iters_per_chunk: int = 8  # PPO updates per jitted chunk (one host round trip)
     total_agent_steps: int = 440_000_000  # 52 min alone on the 2-core CPU
+    # The length of the schedules: the learning-rate decay, the collision-penalty ramp and the
+    # replay start are fractions of it, and hold their final values beyond it. 0: the whole
+    # run. A run longer than its schedule continues at the final learning rate.
+    schedule_agent_steps: int = 0
     # Initial std of the Gaussian actor, exp(init_log_std) = 0.37 (the reference: 1.0). Set on the
     # actor's `log_std` after `init_policy`, so the network config stays the default one.
     init_log_std: float = -1.0
@@ -113,6 +117,11 @@ class TrainConfig:
         return max(1, -(-self.total_agent_steps // self.steps_per_chunk))
 
     @property
+    def schedule_steps(self) -> int:
+        """Agent-steps the schedules span (`schedule_agent_steps`, or the whole run)."""
+        return self.schedule_agent_steps or self.total_agent_steps
+
+    @property
     def n_iters(self) -> int:
         return self.n_chunks * self.iters_per_chunk
 
@@ -135,6 +144,9 @@ class TrainConfig:
                   "eval_every", "checkpoint_every", "keep_checkpoints"):
             if int(getattr(self, f)) < 1:
                 fail(f, f"must be >= 1, got {getattr(self, f)!r}")
+        if not 0 <= self.schedule_agent_steps <= self.total_agent_steps:
+            fail("schedule_agent_steps", f"must lie in [0, total_agent_steps = "
+                 f"{self.total_agent_steps}], got {self.schedule_agent_steps}")
         if (self.agents * self.rollout_len) % self.minibatches:
             fail("minibatches", f"must divide the {self.agents * self.rollout_len} samples")
         if not 0.0 <= self.replay.prob <= 1.0:

@@ -115,7 +115,9 @@ def value(cfg: TrainConfig, critic_params, obs) -> jax.Array:
 
 # ---- set-up -------------------------------------------------------------------------------
 def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
-    n_updates = cfg.n_iters * cfg.epochs * cfg.minibatches
+    iters = cfg.n_iters if not cfg.schedule_agent_steps else max(
+        1, cfg.schedule_agent_steps // cfg.steps_per_iter)
+    n_updates = iters * cfg.epochs * cfg.minibatches  # then held at the final rate
     lr = optax.linear_schedule(cfg.lr, cfg.lr * cfg.lr_final_fraction, n_updates)
     return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
                        optax.adam(lr, eps=cfg.adam_eps))
@@ -189,7 +191,8 @@ def _where_world(mask, a, b):
 
 
 def _progress(cfg: TrainConfig, iteration) -> jax.Array:
-    return iteration.astype(jnp.float32) * cfg.steps_per_iter / float(cfg.total_agent_steps)
+    """Fraction of the schedule done (beyond 1 past `schedule_agent_steps`)."""
+    return iteration.astype(jnp.float32) * cfg.steps_per_iter / float(cfg.schedule_steps)
 
 
 def _boundary(cfg: TrainConfig, ts: TrainState, nxt: State, key, penalty, replay_on, critic_p):
