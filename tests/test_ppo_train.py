@@ -179,3 +179,45 @@ def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
     with pytest.raises(ArtifactError, match="no retained checkpoint within"):
         select_checkpoint(run, n_configs=2, out=tmp_path / "budget", progress=False,
                           max_wall_s=walls[0] / 2)
+
+
+def test_feature_major_training_matches_the_modules():
+    """Training with the feature-major forward (the default) follows the module forward's run
+    to rounding: the same parameters after a chunk, and both moved away from the start."""
+    start = ppo.init_train_state(TINY).params
+    runs = {}
+    for fm in (False, True):
+        cfg = dataclasses.replace(TINY, feature_major=fm)
+        ts, stats = ppo.chunk_fn(cfg)(ppo.init_train_state(cfg))
+        runs[fm] = (jax.device_get(ts.params), jax.device_get(stats))
+    for a, b in zip(jax.tree_util.tree_leaves(runs[False][0]),
+                    jax.tree_util.tree_leaves(runs[True][0]), strict=True):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-5)
+    moved = max(float(np.abs(a - s).max()) for a, s in zip(
+        jax.tree_util.tree_leaves(runs[True][0]),
+        jax.tree_util.tree_leaves(jax.device_get(start)), strict=True))
+    assert moved > 1e-3
+    np.testing.assert_allclose(runs[True][1]["value_loss"], runs[False][1]["value_loss"],
+                               rtol=1e-4)
+
+
+def test_schedule_agent_steps_ends_the_schedules_and_holds_them():
+    cfg = dataclasses.replace(TrainConfig(), total_agent_steps=640_000_000,
+                              schedule_agent_steps=440_000_000)
+    iters = 440_000_000 // cfg.steps_per_iter
+    per_iter = cfg.epochs * cfg.minibatches
+    lr = ppo.lr_schedule(cfg)
+    np.testing.assert_allclose(float(lr(0)), cfg.lr)
+    np.testing.assert_allclose(float(lr(iters * per_iter // 2)), cfg.lr * 0.55, rtol=1e-3)
+    for it in (iters, iters + 1, cfg.n_iters):
+        np.testing.assert_allclose(float(lr(it * per_iter)), cfg.lr * cfg.lr_final_fraction,
+                                   rtol=1e-6)
+    # The penalty ramp and the replay start are fractions of the schedule, not of the run.
+    np.testing.assert_allclose(float(ppo._progress(cfg, jax.numpy.int32(iters))), 1.0, rtol=1e-3)
+    # 0 (the default) is the whole run, as before the field existed.
+    whole = dataclasses.replace(cfg, schedule_agent_steps=0)
+    assert float(ppo.lr_schedule(whole)(iters * per_iter)) > 2 * cfg.lr * cfg.lr_final_fraction
+    np.testing.assert_allclose(float(ppo.lr_schedule(whole)(whole.n_iters * per_iter)),
+                               cfg.lr * cfg.lr_final_fraction, rtol=1e-6)
+    with pytest.raises(Exception, match="schedule_agent_steps"):
+        dataclasses.replace(cfg, schedule_agent_steps=cfg.total_agent_steps + 1)

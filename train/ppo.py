@@ -114,13 +114,18 @@ def value(cfg: TrainConfig, critic_params, obs) -> jax.Array:
 
 
 # ---- set-up -------------------------------------------------------------------------------
-def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
+def lr_schedule(cfg: TrainConfig) -> optax.Schedule:
+    """Learning rate by Adam step: linear from `lr` to `lr * lr_final_fraction` over the
+    schedule's updates (the whole run, or `schedule_agent_steps`), then held."""
     iters = cfg.n_iters if not cfg.schedule_agent_steps else max(
         1, cfg.schedule_agent_steps // cfg.steps_per_iter)
-    n_updates = iters * cfg.epochs * cfg.minibatches  # then held at the final rate
-    lr = optax.linear_schedule(cfg.lr, cfg.lr * cfg.lr_final_fraction, n_updates)
+    n_updates = iters * cfg.epochs * cfg.minibatches
+    return optax.linear_schedule(cfg.lr, cfg.lr * cfg.lr_final_fraction, n_updates)
+
+
+def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
-                       optax.adam(lr, eps=cfg.adam_eps))
+                       optax.adam(lr_schedule(cfg), eps=cfg.adam_eps))
 
 
 def n_snapshot_slots(cfg: TrainConfig) -> int:
