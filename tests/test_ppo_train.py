@@ -221,3 +221,22 @@ def test_schedule_agent_steps_ends_the_schedules_and_holds_them():
                                cfg.lr * cfg.lr_final_fraction, rtol=1e-6)
     with pytest.raises(Exception, match="schedule_agent_steps"):
         dataclasses.replace(cfg, schedule_agent_steps=cfg.total_agent_steps + 1)
+
+
+def test_cli_resumes_a_run_older_than_feature_major(tmp_path):
+    """`lae train-policy --out RUN --resume` on a run made before `feature_major` existed
+    resumes it with the module forward that it used, not with today's default."""
+    from train.cli import main
+
+    train(TINY, tmp_path, progress=False, stop_after=1)
+    cfg_path = tmp_path / "config.json"
+    d = json.loads(cfg_path.read_text())
+    del d["feature_major"]
+    cfg_path.write_text(json.dumps(d))
+    m_path = checkpoint_dirs(tmp_path)[-1] / "manifest.json"
+    m = json.loads(m_path.read_text())
+    del m["config"]["feature_major"]
+    m_path.write_text(json.dumps(m))
+    assert main(["train-policy", "--out", str(tmp_path), "--resume", "--no-progress"]) == 0
+    assert json.loads(cfg_path.read_text())["feature_major"] is False
+    assert read_manifest(tmp_path)["kind"] == "policy"

@@ -138,7 +138,7 @@ def run_train_policy(args) -> int:
         return 0
     cfg = build_config(args)
     if args.resume and (args.out / "config.json").is_file() and not (args.config or args.set):
-        cfg = TrainConfig.from_file(args.out / "config.json")  # resume what was started
+        cfg = TrainConfig.from_run_file(args.out / "config.json")  # resume what was started
     import jax
 
     from lae_jax.policy import init_policy, param_count

@@ -201,6 +201,15 @@ class TrainConfig:
     def from_file(cls, path: str | Path) -> TrainConfig:
         return cls.from_dict(json.loads(Path(path).read_text()))
 
+    @classmethod
+    def from_run_file(cls, path: str | Path) -> TrainConfig:
+        """A run's own `config.json`: a field it lacks (the run predates the field) takes what
+        such a run used (`absent_values`), e.g. the module forward for `feature_major`."""
+        d = json.loads(Path(path).read_text())
+        for name, value in cls.absent_values().items():
+            d.setdefault(name, value)
+        return cls.from_dict(d)
+
 
 def with_overrides(cfg: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
     """Apply dotted overrides such as {'lr': 3e-4, 'env.n_drones': 1, 'replay.enabled': False}."""
