@@ -68,7 +68,7 @@ class TrainConfig:
     # the reference architecture on raw observations.
     obs_norm: bool = False
     # PPO's actor and critic evaluated feature-major (`lae_jax.policy.train_action_mean`): the
-    # same function as the modules, 1.4x the training throughput. Runs made before it existed
+    # same function as the modules, 1.53x the training throughput. Runs made before it existed
     # (absent from their manifest: False) used the modules, and resume with them bitwise.
     feature_major: bool = True
     # PPO.
