@@ -55,7 +55,8 @@ class TrainConfig:
     n_worlds: int = 256  # parallel worlds B; agents per step = B * n_drones
     rollout_len: int = 64  # policy steps per world per PPO update
     iters_per_chunk: int = 8  # PPO updates per jitted chunk (one host round trip)
-    total_agent_steps: int = 440_000_000  # 52 min alone on the 2-core CPU
+    # 440M: 58.1 min with 3 epochs on a shared CPU (session 8), 63.4 min alone on a slower one.
+    total_agent_steps: int = 440_000_000
     # The length of the schedules: the learning-rate decay, the collision-penalty ramp and the
     # replay start are fractions of it, and hold their final values beyond it. 0: the whole
     # run. A run longer than its schedule continues at the final learning rate.
@@ -84,7 +85,9 @@ class TrainConfig:
     vf_coef: float = 0.5
     ent_coef: float = 0.0
     max_grad_norm: float = 5.0
-    epochs: int = 2
+    # 3, not 2: at 440M steps held-out success 0.855 against 0.835, collision rate 0.045 against
+    # 0.099 (README, variant table), for 1.43x the time per iteration (bench/ppo_throughput.py).
+    epochs: int = 3
     minibatches: int = 16
     # Collision-penalty ramp: 0 -> 1 linearly over this fraction of training (reference 0.3).
     penalty_ramp_fraction: float = 0.3
