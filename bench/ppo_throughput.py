@@ -1,6 +1,6 @@
 """Agent-steps per second of the PPO chunk: rollout alone, and rollout + update.
 
-    .venv/bin/python bench/ppo_throughput.py [--worlds 256] [--rollout 64] [--epochs 2]
+    .venv/bin/python bench/ppo_throughput.py [--worlds 256] [--rollout 64] [--epochs 3]
         [--minibatches 16] [--reps 3] [--set env.progress_geodesic=true ...]
 
 Prints one JSON line. Timings exclude compilation (the first call) and vary with the load on
