@@ -240,3 +240,36 @@ def test_cli_resumes_a_run_older_than_feature_major(tmp_path):
     assert main(["train-policy", "--out", str(tmp_path), "--resume", "--no-progress"]) == 0
     assert json.loads(cfg_path.read_text())["feature_major"] is False
     assert read_manifest(tmp_path)["kind"] == "policy"
+
+
+def test_init_from_starts_from_a_finished_policy(tmp_path):
+    """`init_from` starts a run from a finished policy's actor and critic (log-std included):
+    its first chunk is the chunk a run holding those parameters makes, the manifest records
+    where it started, and a policy of another network shape fails naming the field."""
+    from train.loop import load_init_params
+
+    train(TINY, tmp_path / "src", progress=False)
+    warm = dataclasses.replace(TINY, init_from=str(tmp_path / "src"), seed=3,
+                               total_agent_steps=TINY.steps_per_chunk)
+    init = load_init_params(warm)
+    assert params_fingerprint(init) == read_manifest(tmp_path / "src")["params_fingerprint"]
+    from train.cli import main
+
+    (tmp_path / "tiny.json").write_text(TINY.to_json())
+    main(["train-policy", "--out", str(tmp_path / "warm"), "--config", str(tmp_path / "tiny.json"),
+          "--init-from", str(tmp_path / "src"), "--seed", "3", "--total-steps",
+          str(TINY.steps_per_chunk), "--no-progress"])
+    assert TrainConfig.from_file(tmp_path / "warm" / "config.json") == warm
+    expected, _ = ppo.chunk_fn(warm)(ppo.init_train_state(warm, params=init))
+    got = read_manifest(tmp_path / "warm")
+    assert got["params_fingerprint"] == params_fingerprint(
+        jax.device_get(ppo.deployable_params(expected, warm)))
+    assert got["init_params_fingerprint"] == params_fingerprint(init)
+    cold, _ = ppo.chunk_fn(warm)(ppo.init_train_state(dataclasses.replace(warm, init_from="")))
+    assert params_fingerprint(jax.device_get(cold.params)) != params_fingerprint(
+        jax.device_get(expected.params))
+    other = dataclasses.replace(warm, policy=PolicyConfig(width=12))
+    with pytest.raises(ArtifactError, match="policy.width"):
+        train(other, tmp_path / "other", progress=False)
+    with pytest.raises(ValueError, match="init_from"):
+        dataclasses.replace(warm, obs_norm=True)

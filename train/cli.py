@@ -79,6 +79,9 @@ def add_policy_commands(sub) -> None:
     p.add_argument("--total-steps", type=float, help="agent-steps to train (total_agent_steps)")
     p.add_argument("--worlds", type=int, help="parallel worlds (n_worlds)")
     p.add_argument("--no-replay", action="store_true", help="disable the collision replay")
+    p.add_argument("--init-from", type=Path, default=None, metavar="POLICY_DIR",
+                   help="start from this finished policy's actor and critic instead of a fresh "
+                        "initialisation (config field 'init_from'; a fine-tuning probe)")
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     p.add_argument("--finalise", action="store_true",
                    help="write params/manifest from the last checkpoint of a stopped run")
@@ -124,6 +127,8 @@ def build_config(args):
         over["n_worlds"] = args.worlds
     if args.no_replay:
         over["replay.enabled"] = False
+    if getattr(args, "init_from", None) is not None:
+        over["init_from"] = str(args.init_from)
     return with_overrides(cfg, over)
 
 

@@ -52,6 +52,12 @@ class TrainConfig:
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
     replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
     seed: int = 0
+    # Warm start: a finished policy run directory (`lae train-policy` output, `RUN/selected`, or
+    # `lae_jax/assets/policy`) whose actor and critic, log-std included, replace the fresh
+    # initialisation; "" = from scratch. A probe of how a change moves a trained policy (the
+    # README's fine-tuning probes), not how a shipped policy is trained: those start from
+    # scratch. The manifest records the fingerprint of the parameters it started from.
+    init_from: str = ""
     n_worlds: int = 256  # parallel worlds B; agents per step = B * n_drones
     rollout_len: int = 64  # policy steps per world per PPO update
     iters_per_chunk: int = 8  # PPO updates per jitted chunk (one host round trip)
@@ -150,6 +156,9 @@ class TrainConfig:
         if not 0 <= self.schedule_agent_steps <= self.total_agent_steps:
             fail("schedule_agent_steps", f"must lie in [0, total_agent_steps = "
                  f"{self.total_agent_steps}], got {self.schedule_agent_steps}")
+        if self.init_from and self.obs_norm:
+            fail("init_from", "a finished policy acts on raw observations; it cannot start a "
+                 "run with obs_norm=true")
         if (self.agents * self.rollout_len) % self.minibatches:
             fail("minibatches", f"must divide the {self.agents * self.rollout_len} samples")
         if not 0.0 <= self.replay.prob <= 1.0:

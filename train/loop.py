@@ -17,7 +17,7 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from lae_jax.artifacts import ArtifactError, save_params, write_manifest
+from lae_jax.artifacts import ArtifactError, params_fingerprint, save_params, write_manifest
 from train import checkpoint as ck
 from train import ppo
 from train.config import TrainConfig
@@ -54,6 +54,20 @@ def validate(cfg: TrainConfig, actor_params) -> dict:
                                        "fraction_configs_with_collision", "mean_final_distance")}
 
 
+def load_init_params(cfg: TrainConfig) -> dict:
+    """{'actor', 'critic'} of the finished policy run `cfg.init_from`, checked against the
+    run's network config (a mismatch names the field)."""
+    from lae_jax.artifacts import check_manifest, load_params, read_manifest
+    from lae_jax.policy import init_policy
+
+    src = Path(cfg.init_from)
+    check_manifest(read_manifest(src), KIND, {"policy": cfg.policy.to_dict()})
+    params = load_params(src, like=init_policy(jax.random.PRNGKey(0), cfg.policy))
+    if "critic" not in params:
+        raise ArtifactError(f"{src}: no critic parameters to start a run from")
+    return params
+
+
 def _read_rows(path: Path, upto_chunk: int) -> list[dict]:
     if not path.is_file():
         return []
@@ -68,8 +82,13 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
     run_dir = Path(run_dir)
     cfg_path, log_path = run_dir / "config.json", run_dir / "metrics.jsonl"
     cfg_dict = cfg.to_dict()
-    ts = ppo.init_train_state(cfg)
     start, host, rows = 0, {"elapsed_s": 0.0, "time_to_val_success_0.8_s": None}, []
+    if cfg.init_from and not resume:
+        init = load_init_params(cfg)
+        host["init_params_fingerprint"] = params_fingerprint(init)
+        ts = ppo.init_train_state(cfg, params=init)
+    else:
+        ts = ppo.init_train_state(cfg)
     if resume:
         ckpts = ck.checkpoint_dirs(run_dir)
         if not ckpts:
@@ -130,7 +149,8 @@ def finalise(cfg: TrainConfig, run_dir: Path, params, row: dict, host: dict) -> 
         sps = [r["steps_per_s"] for r in rows[1:]] or [rows[0]["steps_per_s"]]
         metrics["median_steps_per_s"] = float(np.median(sps))  # the first chunk compiles
     write_manifest(run_dir, KIND, cfg.to_dict(), metrics,
-                   {"agent_steps": row.get("agent_steps"), "training_wall_s": row.get("wall_s")})
+                   {"agent_steps": row.get("agent_steps"), "training_wall_s": row.get("wall_s"),
+                    "init_params_fingerprint": host.get("init_params_fingerprint")})
     try:
         from train.curves import plot_learning_curve
 
