@@ -113,12 +113,37 @@ def diagnose(policy=None, configs: int = 200, seed_start: int | None = None) -> 
     last_3s = speed[-int(round(3.0 / cfg.policy_dt)):].mean(0)
     col_gap = (np.linalg.norm(pos[-1][:, :, None, :2] - columns[:, None, :, :], axis=-1).min(-1)
                - cfg.obstacle_radius - cfg.vehicle.arm)  # body-to-column-surface gap at the end
+    # Columns in the way: how many collision discs (column radius + arm) the straight horizontal
+    # segment from the start to the goal crosses, and the reaching rate by that count; and, for
+    # the drones that miss, whether a column stands on the line from where they end to the goal.
+    blocked0 = columns_on_segment(pos[0, ..., :2], goal[..., :2], columns,
+                                  cfg.obstacle_radius + cfg.vehicle.arm)
+    out["reached_by_columns_in_the_way"] = [
+        {"columns": k, "drones": int(sel.sum()), "reached": float(reached[sel].mean())}
+        for k in (0, 1, 2) if (sel := (blocked0 == k if k < 2 else blocked0 >= 2)).any()]
+    blocked_end = columns_on_segment(pos[-1, ..., :2], goal[..., :2], columns,
+                                     cfg.obstacle_radius + cfg.vehicle.arm)
+    out["missed_goal_column_in_the_way_at_end"] = (
+        float((blocked_end[~reached] >= 1).mean()) if (~reached).any() else None)
     out["missed_goal_end"] = {
         k: [float(x) for x in np.percentile(v[~reached], (10, 50, 90))] if (~reached).any()
         else None
         for k, v in (("final_distance", final), ("mean_speed_last_3s", last_3s),
                      ("column_gap", col_gap), ("progress", g0 - final))}
     return out
+
+
+def columns_on_segment(p: np.ndarray, g: np.ndarray, columns: np.ndarray,
+                       radius: float) -> np.ndarray:
+    """p, g (B, N, 2), columns (B, M, 2) -> (B, N) how many discs of `radius` around the column
+    axes the straight segment p -> g passes through."""
+    d = g - p
+    length = np.linalg.norm(d, axis=-1, keepdims=True)
+    u = d / np.maximum(length, 1e-9)
+    w = columns[:, None, :, :] - p[:, :, None, :]  # (B, N, M, 2)
+    s = np.clip(np.einsum("bnmk,bnk->bnm", w, u), 0.0, length)
+    closest = p[:, :, None, :] + s[..., None] * u[:, :, None, :]
+    return (np.linalg.norm(columns[:, None] - closest, axis=-1) < radius).sum(-1)
 
 
 DISTANCE_BINS = ((0, 2), (2, 4), (4, 5), (5, 6), (6, 7), (7, 8), (8, 15))
@@ -157,6 +182,12 @@ def main(argv=None) -> int:
         if c["drones"]:
             print(f"  {who.replace('_', ' ')} ({c['drones']} drones): touched the floor "
                   f"{c['floor']:.2f}, a wall {c['wall']:.2f}")
+    print("  reached by the columns on the straight line from the start to the goal: " + ", ".join(
+        f"{b['columns']}{'+' if b['columns'] == 2 else ''}: {b['reached']:.3f} ({b['drones']})"
+        for b in out["reached_by_columns_in_the_way"]))
+    if out["missed_goal_column_in_the_way_at_end"] is not None:
+        print("  drones that miss their goal with a column on the line from where they end to "
+              f"the goal: {out['missed_goal_column_in_the_way_at_end']:.2f}")
     e = out["missed_goal_end"]
     if e is not None and e["final_distance"] is not None:
         names = {"final_distance": "final distance to the goal (m)",

@@ -1,0 +1,28 @@
+"""`bench/policy_diagnostics.py`'s geometry: columns on the straight line to the goal."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+_PATH = Path(__file__).resolve().parent.parent / "bench" / "policy_diagnostics.py"
+_spec = importlib.util.spec_from_file_location("policy_diagnostics", _PATH)
+diag = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(diag)
+
+
+def test_columns_on_segment_counts_the_discs_the_segment_crosses():
+    columns = np.array([[[0.0, 0.0], [2.0, 0.3], [1.0, 2.0]]])  # (B=1, M=3, 2)
+    p = np.array([[[-1.0, 0.0], [-1.0, 0.0], [-1.0, 0.0], [0.0, -1.0]]])  # (B=1, N=4, 2)
+    g = np.array([[[3.0, 0.0], [-1.0, 2.0], [-0.5, 0.0], [0.0, 3.0]]])
+    got = diag.columns_on_segment(p, g, columns, radius=0.346)
+    # through (0, 0) and within 0.3 of (2, 0.3); clear; stops before the first disc; through
+    # (0, 0) only, since (1, 2) is 1 m off the line x = 0.
+    np.testing.assert_array_equal(got, [[2, 0, 0, 1]])
+    # a segment that ends inside a disc counts it; one that passes 0.35 m off does not
+    np.testing.assert_array_equal(
+        diag.columns_on_segment(np.array([[[-1.0, 0.2]]]), np.array([[[0.0, 0.2]]]),
+                                columns[:, :1], 0.346), [[1]])
+    np.testing.assert_array_equal(
+        diag.columns_on_segment(np.array([[[-1.0, 0.35]]]), np.array([[[1.0, 0.35]]]),
+                                columns[:, :1], 0.346), [[0]])
