@@ -62,10 +62,8 @@ def load_init_params(cfg: TrainConfig) -> dict:
 
     src = Path(cfg.init_from)
     check_manifest(read_manifest(src), KIND, {"policy": cfg.policy.to_dict()})
-    params = load_params(src, like=init_policy(jax.random.PRNGKey(0), cfg.policy))
-    if "critic" not in params:
-        raise ArtifactError(f"{src}: no critic parameters to start a run from")
-    return params
+    # `like` holds the critic too: a directory without one fails here, naming the parameter.
+    return load_params(src, like=init_policy(jax.random.PRNGKey(0), cfg.policy))
 
 
 def _read_rows(path: Path, upto_chunk: int) -> list[dict]:
