@@ -116,13 +116,12 @@ def diagnose(policy=None, configs: int = 200, seed_start: int | None = None) -> 
     # Columns in the way: how many collision discs (column radius + arm) the straight horizontal
     # segment from the start to the goal crosses, and the reaching rate by that count; and, for
     # the drones that miss, whether a column stands on the line from where they end to the goal.
-    blocked0 = columns_on_segment(pos[0, ..., :2], goal[..., :2], columns,
-                                  cfg.obstacle_radius + cfg.vehicle.arm)
+    contact = cfg.obstacle_radius + cfg.vehicle.arm
+    blocked0 = columns_on_segment(pos[0, ..., :2], goal[..., :2], columns, contact)
     out["reached_by_columns_in_the_way"] = [
         {"columns": k, "drones": int(sel.sum()), "reached": float(reached[sel].mean())}
         for k in (0, 1, 2) if (sel := (blocked0 == k if k < 2 else blocked0 >= 2)).any()]
-    blocked_end = columns_on_segment(pos[-1, ..., :2], goal[..., :2], columns,
-                                     cfg.obstacle_radius + cfg.vehicle.arm)
+    blocked_end = columns_on_segment(pos[-1, ..., :2], goal[..., :2], columns, contact)
     out["missed_goal_column_in_the_way_at_end"] = (
         float((blocked_end[~reached] >= 1).mean()) if (~reached).any() else None)
     out["missed_goal_end"] = {
