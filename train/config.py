@@ -32,6 +32,19 @@ class ReplayConfig:
     prob: float = 0.75  # a new episode starts from a stored event with this probability
     max_replays: int = 10  # an event is dropped after this many replays
     start_fraction: float = 0.1  # replay only after this fraction of training ("once they fly")
+    # Stall replay (ours, off by default): a second buffer of worlds in which a drone stopped
+    # short of its goal. At a snapshot boundary after the grace period, a drone of a fresh
+    # episode is stalled when it is more than `stall_margin` m beyond its goal radius and moved
+    # less than `stall_move` m since the last snapshot; the world's snapshot from
+    # `stall_lookback` steps before is stored (one per `min_gap` steps per episode). A restart
+    # that the collision replay leaves fresh draws from this buffer with probability
+    # `stall_prob`, so the collision replay keeps its share. The shipped policy's misses are
+    # drones that stop in front of a column (README, "Fine-tuning probes").
+    stall_prob: float = 0.0
+    stall_capacity: int = 64
+    stall_margin: float = 0.5
+    stall_move: float = 0.1
+    stall_lookback: int = 100
 
 
 def training_env() -> EnvConfig:
@@ -167,6 +180,15 @@ class TrainConfig:
             fail("replay.lookback", "must be a multiple of replay.snapshot_every")
         if self.replay.capacity < 1:
             fail("replay.capacity", "must be >= 1")
+        if not 0.0 <= self.replay.stall_prob <= 1.0:
+            fail("replay.stall_prob", "must lie in [0, 1]")
+        if self.replay.stall_prob > 0.0:
+            if self.replay.stall_capacity < 1:
+                fail("replay.stall_capacity", "must be >= 1")
+            lb = self.replay.stall_lookback
+            if lb % self.replay.snapshot_every or not 0 <= lb <= self.replay.lookback:
+                fail("replay.stall_lookback", "must be a multiple of replay.snapshot_every "
+                     "between 0 and replay.lookback")
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             fail("gamma", "gamma in (0, 1], gae_lambda in [0, 1]")
 

@@ -36,6 +36,10 @@ def _chunk_row(stats: dict, cfg: TrainConfig) -> dict:
                                            "penalty_scale")}
     row["replay_size"] = float(s["replay_size"][-1])
     row["replayed_starts"] = float(s["replayed_starts"].sum())
+    if "stall_starts" in s:
+        row["stall_size"] = float(s["stall_size"][-1])
+        row["stall_starts"] = float(s["stall_starts"].sum())
+        row["stalls_inserted"] = float(s["stalls_inserted"][-1])
     row["episodes"] = eps
     if drones > 0:
         row.update(train_success=float(s["success"].sum()) / drones,

@@ -50,6 +50,9 @@ class TrainState:
     # Running observation statistics (`TrainConfig.obs_norm`), None when off: then the state
     # has exactly the leaves of a run made before the option existed, and its checkpoints load.
     obs_stats: obs_norm.ObsStats | None = None
+    # The stall replay (`ReplayConfig.stall_prob` > 0), None when off, for the same reason.
+    stall_buffer: rb.ReplayBuffer | None = None
+    last_stall: jax.Array | None = None  # (B,) int32 step of this episode's last stored stall
 
 
 # ---- pure PPO pieces (tested against numpy) -----------------------------------------------
@@ -166,6 +169,7 @@ def init_train_state(cfg: TrainConfig, params: dict | None = None) -> TrainState
     s = n_snapshot_slots(cfg)
     snapshots = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (s,) + x.shape), worlds)
     example = jax.tree_util.tree_map(lambda x: x[0], worlds)
+    stall = cfg.replay.stall_prob > 0.0
     return TrainState(
         params=params,
         opt_state=make_optimizer(cfg).init(params),
@@ -178,6 +182,8 @@ def init_train_state(cfg: TrainConfig, params: dict | None = None) -> TrainState
         key=key,
         iteration=jnp.int32(0),
         obs_stats=obs_norm.init(cfg.policy.obs_dim) if cfg.obs_norm else None,
+        stall_buffer=rb.init(example, cfg.replay.stall_capacity) if stall else None,
+        last_stall=jnp.full((cfg.n_worlds,), -(10**6), jnp.int32) if stall else None,
     )
 
 
@@ -223,7 +229,20 @@ def _boundary(cfg: TrainConfig, ts: TrainState, nxt: State, key, penalty, replay
     # Restarts.
     fresh = fresh_worlds(cfg, k_fresh)
     want = done & replay_on & (jax.random.uniform(k_u, done.shape) < rc.prob)
-    buffer, picked, _, hit = rb.sample(ts.buffer, k_pick, want, rc.max_replays)
+    stall_on = rc.stall_prob > 0.0
+    if stall_on:
+        ts = _insert_stalls(cfg, ts, nxt, replay_on)
+        # Keys of their own, so that the draws above are those of a run without stalls.
+        k_share, k_spick = jax.random.split(jax.random.fold_in(key, 1))
+        to_stall = jax.random.uniform(k_share, done.shape) < rc.stall_prob
+        buffer, picked, _, hit = rb.sample(ts.buffer, k_pick, want, rc.max_replays)
+        want_s = done & replay_on & ~hit & to_stall  # from the fresh starts only
+        stall_buffer, s_picked, _, s_hit = rb.sample(ts.stall_buffer, k_spick, want_s,
+                                                     rc.max_replays)
+        picked = _where_world(s_hit, s_picked, picked)
+        hit_c, hit = hit, hit | s_hit
+    else:
+        buffer, picked, _, hit = rb.sample(ts.buffer, k_pick, want, rc.max_replays)
     dyn_keys = jax.random.split(k_dyn, cfg.n_worlds)
     picked = picked.replace(
         done=jnp.zeros_like(picked.done),
@@ -246,8 +265,41 @@ def _boundary(cfg: TrainConfig, ts: TrainState, nxt: State, key, penalty, replay
         counted=jnp.where(done, ~hit, ts.counted),
         ep_return=jnp.where(done[:, None], 0.0, ts.ep_return),
     )
-    ep["replayed_starts"] = jnp.sum(hit.astype(jnp.float32))
+    if stall_on:
+        ts = ts.replace(stall_buffer=stall_buffer,
+                        last_stall=jnp.where(done, -(10**6), ts.last_stall))
+        ep["replayed_starts"] = jnp.sum(hit_c.astype(jnp.float32))
+        ep["stall_starts"] = jnp.sum(s_hit.astype(jnp.float32))
+    else:
+        ep["replayed_starts"] = jnp.sum(hit.astype(jnp.float32))
     return ts, v_term * done[:, None], ep
+
+
+def _insert_stalls(cfg: TrainConfig, ts: TrainState, nxt: State, replay_on) -> TrainState:
+    """On a snapshot boundary: store the snapshot from `stall_lookback` steps before for each
+    fresh episode with a stalled drone (`ReplayConfig`; one per `min_gap` steps per episode)."""
+    rc = cfg.replay
+    every, s = rc.snapshot_every, n_snapshot_slots(cfg)
+    w = nxt.pipeline_state
+    t = w.step  # (B,)
+    cur = t[0] // every  # every world writes the same slot (see `_boundary`)
+    prev_pos = ts.snapshots.pipeline_state.pos[(cur - 1) % s]  # (B, N, 3) `every` steps ago
+    dist = jnp.linalg.norm(w.pos - w.goal, axis=-1)
+    moved = jnp.linalg.norm(w.pos - prev_pos, axis=-1)
+    stalled = (dist > w.goal_radius[:, None] + rc.stall_margin) & (moved < rc.stall_move)
+    mask = (replay_on & ts.counted & jnp.any(stalled, axis=-1) & (t > cfg.env.grace_steps)
+            & (t - ts.last_stall >= rc.min_gap))
+
+    def do(ts):
+        if rc.stall_lookback == 0:
+            old = nxt
+        else:
+            slot = (cur - rc.stall_lookback // every) % s
+            old = jax.tree_util.tree_map(lambda h: h[slot], ts.snapshots)
+        return ts.replace(stall_buffer=rb.insert(ts.stall_buffer, old, mask),
+                          last_stall=jnp.where(mask, t, ts.last_stall))
+
+    return jax.lax.cond(jnp.any(mask), do, lambda ts: ts, ts)
 
 
 def _insert_collisions(cfg: TrainConfig, ts: TrainState, nxt: State, replay_on) -> TrainState:
@@ -290,6 +342,8 @@ def collect(cfg: TrainConfig, ts: TrainState):
         ts = _insert_collisions(cfg, ts, nxt, replay_on)
         zeros_ep = {k: jnp.float32(0.0) for k in ("episodes", "success", "collided", "collisions",
                                                   "final_distance", "return", "replayed_starts")}
+        if cfg.replay.stall_prob > 0.0:
+            zeros_ep["stall_starts"] = jnp.float32(0.0)
         on_boundary = nxt.pipeline_state.step[0] % every == 0
         ts, v_term, ep = jax.lax.cond(
             on_boundary,
@@ -314,6 +368,9 @@ def collect(cfg: TrainConfig, ts: TrainState):
     ep["mean_reward"] = jnp.mean(batch["reward"])
     ep["penalty_scale"] = penalty
     ep["replay_size"] = ts.buffer.size().astype(jnp.float32)
+    if ts.stall_buffer is not None:
+        ep["stall_size"] = ts.stall_buffer.size().astype(jnp.float32)
+        ep["stalls_inserted"] = ts.stall_buffer.inserted.astype(jnp.float32)
     return ts, batch, ep
 
 
