@@ -83,6 +83,11 @@ class TrainConfig:
     # Initial std of the Gaussian actor, exp(init_log_std) = 0.37 (the reference: 1.0). Set on the
     # actor's `log_std` after `init_policy`, so the network config stays the default one.
     init_log_std: float = -1.0
+    # Exploration noise held for this many policy steps (1: a fresh draw every step, as PPO
+    # usually does). The motors filter their command with a 0.15 s lag, so a 10 ms draw moves a
+    # drone little; a held draw is a push it can feel. The log-density of each step is that of
+    # the same Gaussian either way; the deployed action is the mean.
+    noise_hold: int = 1
     # Running per-feature observation normalisation inside training, folded into the encoders'
     # first layers whenever a policy leaves the run (`train.obs_norm`): the deployed network is
     # the reference architecture on raw observations.
@@ -169,6 +174,8 @@ class TrainConfig:
         if not 0 <= self.schedule_agent_steps <= self.total_agent_steps:
             fail("schedule_agent_steps", f"must lie in [0, total_agent_steps = "
                  f"{self.total_agent_steps}], got {self.schedule_agent_steps}")
+        if self.noise_hold < 1 or self.replay.snapshot_every % self.noise_hold:
+            fail("noise_hold", "must be >= 1 and divide replay.snapshot_every")
         if self.init_from and self.obs_norm:
             fail("init_from", "a finished policy acts on raw observations; it cannot start a "
                  "run with obs_norm=true")

@@ -53,6 +53,8 @@ class TrainState:
     # The stall replay (`ReplayConfig.stall_prob` > 0), None when off, for the same reason.
     stall_buffer: rb.ReplayBuffer | None = None
     last_stall: jax.Array | None = None  # (B,) int32 step of this episode's last stored stall
+    # The held exploration noise (`TrainConfig.noise_hold` > 1), None when off.
+    noise: jax.Array | None = None  # (B, N, A) standard normal draws
 
 
 # ---- pure PPO pieces (tested against numpy) -----------------------------------------------
@@ -184,6 +186,8 @@ def init_train_state(cfg: TrainConfig, params: dict | None = None) -> TrainState
         obs_stats=obs_norm.init(cfg.policy.obs_dim) if cfg.obs_norm else None,
         stall_buffer=rb.init(example, cfg.replay.stall_capacity) if stall else None,
         last_stall=jnp.full((cfg.n_worlds,), -(10**6), jnp.int32) if stall else None,
+        noise=(jnp.zeros((cfg.n_worlds, cfg.env.n_drones, cfg.policy.action_dim), jnp.float32)
+               if cfg.noise_hold > 1 else None),
     )
 
 
@@ -335,7 +339,14 @@ def collect(cfg: TrainConfig, ts: TrainState):
         obs = ts.env.obs  # (B, N, O)
         mean = action_mean(cfg, params["actor"], obs_norm.normalise(ts.obs_stats, obs))
         log_std = params["actor"]["log_std"]
-        action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
+        eps = jax.random.normal(k_act, mean.shape)
+        if cfg.noise_hold > 1:
+            # A fresh draw on multiples of noise_hold of each world's own step (restarts happen
+            # on multiples of snapshot_every, which noise_hold divides), else the held one.
+            fresh = ts.env.pipeline_state.step % cfg.noise_hold == 0
+            eps = jnp.where(fresh[:, None, None], eps, ts.noise)
+            ts = ts.replace(noise=eps)
+        action = mean + jnp.exp(log_std) * eps
         logp = gaussian_logp(action, mean, log_std)
         nxt = jax.vmap(lambda s, a: _env.step(cfg.env, s, a))(ts.env, action)
         ts = ts.replace(key=key, ep_return=ts.ep_return + nxt.reward)
