@@ -26,3 +26,35 @@ def test_columns_on_segment_counts_the_discs_the_segment_crosses():
     np.testing.assert_array_equal(
         diag.columns_on_segment(np.array([[[-1.0, 0.35]]]), np.array([[[1.0, 0.35]]]),
                                 columns[:, :1], 0.346), [[0]])
+
+
+_FPATH = Path(__file__).resolve().parent.parent / "bench" / "probe_frontier.py"
+_fspec = importlib.util.spec_from_file_location("probe_frontier", _FPATH)
+frontier = importlib.util.module_from_spec(_fspec)
+_fspec.loader.exec_module(frontier)
+
+
+def test_probe_frontier_reads_the_eval_json_and_refuses_other_files(tmp_path, capsys):
+    import json
+
+    import pytest
+
+    a = tmp_path / "a.json"
+    a.write_text("progress ...\n" + json.dumps({"success_rate": 0.8, "reached_goal_rate": 0.9,
+                                                "collision_rate": 0.05, "worlds": 5}) + "\n")
+    b = tmp_path / "b.json"
+    b.write_text(json.dumps({"success_rate": 0.7, "reached_goal_rate": 0.95,
+                             "collision_rate": 0.2}))
+    out = tmp_path / "f.png"
+    assert frontier.main([f"probe a={a}", f"b={b}", "--out", str(out)]) == 0
+    assert out.stat().st_size > 0
+    printed = capsys.readouterr().out
+    assert "probe a    0.800    0.900" in printed and "0.200" in printed
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"success_rate": 0.8}\n')
+    with pytest.raises(SystemExit, match="no JSON line"):
+        frontier.main([f"x={bad}", "--out", str(out)])
+    with pytest.raises(SystemExit, match="given twice"):
+        frontier.main([f"a={a}", f"a={b}", "--out", str(out)])
+    with pytest.raises(SystemExit, match="existing file"):
+        frontier.main([f"a={tmp_path / 'none.json'}", "--out", str(out)])
