@@ -16,7 +16,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from train.curves import plot_validation_comparison, validation_rows  # noqa: E402
+from train.curves import (  # noqa: E402
+    labelled_paths,
+    plot_validation_comparison,
+    validation_rows,
+)
 
 
 def main(argv=None) -> int:
@@ -27,13 +31,7 @@ def main(argv=None) -> int:
     p.add_argument("--tail", type=int, default=10, help="validations averaged in the summary")
     p.add_argument("--title", default="")
     a = p.parse_args(argv)
-    runs = {}
-    for arg in a.runs:
-        label, sep, path = arg.rpartition("=")
-        if not sep or not label or not Path(path).exists():
-            raise SystemExit(f"compare_runs: expected LABEL=RUN_DIR with an existing run, "
-                             f"got {arg!r}")
-        runs[label] = Path(path)
+    runs = labelled_paths(a.runs, "compare_runs", what="run")
     try:
         curves = {label: validation_rows(path) for label, path in runs.items()}
     except ValueError as e:

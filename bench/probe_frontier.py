@@ -14,7 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from train.curves import labelled_paths  # noqa: E402
 
 KEYS = ("success_rate", "reached_goal_rate", "collision_rate")
 
@@ -77,18 +82,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, required=True, help="figure file to write")
     p.add_argument("--title", default="")
     a = p.parse_args(argv)
-    points = {}
-    for arg in a.evals:
-        label, sep, path = arg.rpartition("=")
-        if not sep or not label or not Path(path).is_file():
-            raise SystemExit(f"probe_frontier: expected LABEL=FILE with an existing file, "
-                             f"got {arg!r}")
-        if label in points:
-            raise SystemExit(f"probe_frontier: label {label!r} given twice")
-        try:
-            points[label] = read_eval(Path(path))
-        except ValueError as e:
-            raise SystemExit(f"probe_frontier: {e}") from None
+    try:
+        points = {label: read_eval(path)
+                  for label, path in labelled_paths(a.evals, "probe_frontier").items()}
+    except ValueError as e:
+        raise SystemExit(f"probe_frontier: {e}") from None
     width = max(len(k) for k in points)
     print(f"{'':{width}}  success  reached  collision rate")
     for label, q in points.items():

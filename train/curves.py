@@ -53,6 +53,24 @@ def plot_learning_curve(jsonl, png, title: str | None = None,
     return png
 
 
+def labelled_paths(items, tool: str, what: str = "file") -> dict[str, Path]:
+    """Command-line `LABEL=PATH` items -> {label: path}, in order. Exits with a message naming
+    `tool` for an item without a label, a path that is not an existing `what` ("file" or
+    "run", a directory) or a label given twice."""
+    out: dict[str, Path] = {}
+    for item in items:
+        label, sep, path = item.rpartition("=")
+        p = Path(path)
+        ok = p.is_file() if what == "file" else p.is_dir()
+        if not sep or not label or not ok:
+            raise SystemExit(f"{tool}: expected LABEL=PATH with an existing {what}, "
+                             f"got {item!r}")
+        if label in out:
+            raise SystemExit(f"{tool}: label {label!r} given twice")
+        out[label] = p
+    return out
+
+
 def validation_rows(path) -> list[dict]:
     """The validation rows of a run directory's (or a file's) metrics.jsonl; at least one."""
     path = Path(path)
