@@ -149,9 +149,14 @@ def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
 
     run = tmp_path / "run"
     train(TINY, run, progress=False)
-    m = select_checkpoint(run, n_configs=6, progress=False)
+    m = select_checkpoint(run, n_configs=6, progress=False, trim_configs=2)
     table = m["selection"]["candidates"]
     assert [r["chunk"] for r in table] == [1, 2, 3, 4]
+    # Every candidate is trimmed on the top of the validation range, the selected one's recorded.
+    assert all(len(r["trim_offset"]) == 3 for r in table)
+    assert m["trim"]["seed_start"] == TINY.validation_seed_start + TINY.validation_seeds - 2
+    assert m["trim"]["offset"] == [r for r in table if r["chunk"] == m["selected_chunk"]][0][
+        "trim_offset"]
     best = max(r["success_rate"] for r in table)
     chosen = [r for r in table if r["chunk"] == m["selected_chunk"]][0]
     assert chosen["success_rate"] == best
@@ -164,6 +169,8 @@ def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
     assert (run / "selected" / "selection.png").is_file()
     with pytest.raises(ArtifactError, match="configs"):
         select_checkpoint(run, n_configs=0, progress=False)
+    with pytest.raises(ArtifactError, match="trim-configs"):
+        select_checkpoint(run, n_configs=2, progress=False, trim_configs=-1)
     with pytest.raises(ArtifactError, match="run directory"):
         select_checkpoint(run, n_configs=2, out=run, progress=False)
     # A time budget keeps only the checkpoints written within it.
@@ -173,7 +180,8 @@ def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
     walls = [checkpoint_wall_s(rows, c) for c in (1, 2, 3, 4)]
     assert walls == sorted(walls) and None not in walls
     m2 = select_checkpoint(run, n_configs=2, out=tmp_path / "budget", progress=False,
-                           max_wall_s=walls[1])
+                           max_wall_s=walls[1], trim_configs=0)
+    assert m2["trim"] is None and "trim_offset" not in m2["selection"]["candidates"][0]
     assert [r["chunk"] for r in m2["selection"]["candidates"]] == [1, 2]
     assert m2["selection"]["max_wall_s"] == walls[1]
     with pytest.raises(ArtifactError, match="no retained checkpoint within"):

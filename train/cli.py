@@ -4,6 +4,7 @@
     lae train-policy --out runs/policy --resume           # continue a killed run, bitwise
     lae eval-policy [--policy RUN_DIR] [--configs N] [--seed-start S] [--json]
     lae select-policy RUN_DIR [--configs 1000] [--out RUN_DIR/selected] [--max-minutes M]
+                      [--trim-configs 200]
 """
 
 from __future__ import annotations
@@ -110,6 +111,9 @@ def add_policy_commands(sub) -> None:
     s.add_argument("--out", type=Path, default=None, help="output run (default RUN/selected)")
     s.add_argument("--max-minutes", type=float, default=None,
                    help="only checkpoints written within this much training wall time")
+    s.add_argument("--trim-configs", type=int, default=200,
+                   help="validation worlds (the top of the range) on which each checkpoint's "
+                        "hover offset is measured and trimmed before scoring; 0 = no trim")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=run_select_policy)
 
@@ -164,14 +168,16 @@ def run_select_policy(args) -> int:
     from train.select import select_checkpoint
 
     m = select_checkpoint(args.run, args.configs, args.out, progress=not args.no_progress,
-                          max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes)
+                          max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes,
+                          trim_configs=args.trim_configs)
     print(f"lae select-policy: {len(m['selection']['candidates'])} checkpoints of {args.run} "
           f"on {args.configs} validation configurations")
     for r in m["selection"]["candidates"]:
         mark = "  <- selected" if r["chunk"] == m["selected_chunk"] else ""
         print(f"  chunk {r['chunk']:5d} ({r['agent_steps'] / 1e6:6.1f}M steps): success "
               f"{r['success_rate']:.3f}, reached {r['reached_goal_rate']:.3f}, collision rate "
-              f"{r['collision_rate']:.3f}{mark}")
+              f"{r['collision_rate']:.3f}"
+              + (f", trim {tuple(r['trim_offset'])} m" if "trim_offset" in r else "") + mark)
     print(f"wrote {args.out or Path(args.run) / 'selected'}")
     return 0
 

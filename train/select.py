@@ -9,7 +9,10 @@ range at the top of POLICY_TRAIN (never a training world, and disjoint from POLI
 held-out range that `lae eval-policy` reports on), and writes the one with the highest success
 rate (ties: the later) to `--out` as a finished policy run: params/, manifest.json (with the
 selection table), config.json, metrics.jsonl, learning_curve.png (the whole run, the selected
-checkpoint marked) and selection.png. `--max-minutes M` leaves out the checkpoints written after
+checkpoint marked) and selection.png. Each checkpoint is hover-trimmed first (`train.trim`: its
+resting offset from the goal, measured on the top `--trim-configs` worlds of the validation
+range, is folded into its goal input) and scored trimmed; `--trim-configs 0` scores and ships
+the checkpoints as trained. `--max-minutes M` leaves out the checkpoints written after
 M minutes of training (their wall time from metrics.jsonl), so a run that overshoots a time
 budget on a slow machine still ships a policy trained within it.
 """
@@ -27,6 +30,7 @@ from tqdm.auto import tqdm
 from lae_jax.artifacts import ArtifactError, read_manifest, save_params, write_manifest
 from train import checkpoint as ck
 from train import ppo
+from train import trim as _trim
 from train.config import TrainConfig
 from train.eval_policy import evaluate_policy
 from train.loop import _read_rows
@@ -43,16 +47,22 @@ def checkpoint_wall_s(rows: list[dict], chunk: int) -> float | None:
 
 
 def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool = True,
-                      max_wall_s: float | None = None) -> dict:
+                      max_wall_s: float | None = None,
+                      trim_configs: int = _trim.TRIM_CONFIGS) -> dict:
     """Evaluate the retained checkpoints of `run_dir` and write the best to `out` (default
     `run_dir/selected`). Returns the new manifest. `max_wall_s`: consider only checkpoints
-    written within this much training wall time (a time budget for the shipped policy)."""
+    written within this much training wall time (a time budget for the shipped policy).
+    `trim_configs`: worlds (the top of the validation range) on which each checkpoint's hover
+    offset is measured and trimmed before it is scored; 0 = no trim."""
     run_dir = Path(run_dir)
     out = Path(out) if out is not None else run_dir / "selected"
     cfg = TrainConfig.from_file(run_dir / "config.json")
     if not 1 <= n_configs <= cfg.validation_seeds:
         raise ArtifactError(f"--configs must lie in [1, {cfg.validation_seeds}] (the reserved "
                             f"validation range), got {n_configs}")
+    if not 0 <= trim_configs <= cfg.validation_seeds - n_configs:
+        raise ArtifactError(f"--trim-configs must lie in [0, {cfg.validation_seeds - n_configs}] "
+                            f"(the validation range less the --configs scored), got {trim_configs}")
     ckpts = ck.checkpoint_dirs(run_dir)
     if not ckpts:
         raise ArtifactError(f"{run_dir}: no complete checkpoint to select from")
@@ -74,19 +84,26 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
                                 f"{timed[ckpts[0]]:.0f} s)")
         ckpts = within
     seeds = cfg.validation_seed_start + np.arange(n_configs)
+    trim_seeds = (_trim.trim_seeds(cfg.validation_seed_start, cfg.validation_seeds, trim_configs)
+                  if trim_configs else None)
     like = ppo.init_train_state(cfg)
-    table, best, best_state = [], None, None
+    table, best, best_state, best_trim = [], None, None, None
     t0 = time.perf_counter()
     for path in tqdm(ckpts, desc="checkpoints", disable=not progress, dynamic_ncols=True):
         ts, host = ck.restore(path, like, cfg.to_dict(), TrainConfig.absent_values())
         deploy = jax.device_get(ppo.deployable_params(ts, cfg))
+        trim_info = None
+        if trim_seeds is not None:
+            deploy, trim_info = _trim.trim(deploy, cfg.env, trim_seeds, cfg.policy)
         m = evaluate_policy(deploy["actor"], cfg.env, seeds, cfg.policy)
         row = {"chunk": int(host["chunk"]),
                "agent_steps": int(host["chunk"]) * cfg.steps_per_chunk,
                **{k: float(m[k]) for k in KEYS}}
+        if trim_info is not None:
+            row["trim_offset"] = trim_info["offset"]
         table.append(row)
         if best is None or row["success_rate"] >= best["success_rate"]:
-            best, best_state = row, deploy
+            best, best_state, best_trim = row, deploy, trim_info
     seconds = time.perf_counter() - t0
 
     if out.exists():
@@ -110,8 +127,9 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
         "run_wall_s": rows[-1]["wall_s"] if rows else None,
         "selected_from": str(run_dir),
         "selected_chunk": best["chunk"],
+        "trim": best_trim,
         "selection": {"configs": n_configs, "seed_start": int(seeds[0]),
-                      "max_wall_s": max_wall_s,
+                      "max_wall_s": max_wall_s, "trim_configs": trim_configs,
                       "metric": "success_rate", "seconds": round(seconds, 1),
                       "candidates": table},
     }
