@@ -58,3 +58,44 @@ def test_probe_frontier_reads_the_eval_json_and_refuses_other_files(tmp_path, ca
         frontier.main([f"a={a}", f"a={b}", "--out", str(out)])
     with pytest.raises(SystemExit, match="existing file"):
         frontier.main([f"a={tmp_path / 'none.json'}", "--out", str(out)])
+
+
+_TPATH = Path(__file__).resolve().parent.parent / "bench" / "trim_effect.py"
+_tspec = importlib.util.spec_from_file_location("trim_effect", _TPATH)
+trim_effect = importlib.util.module_from_spec(_tspec)
+_tspec.loader.exec_module(trim_effect)
+
+
+def test_trim_effect_pairs_two_selections_and_refuses_mismatches(tmp_path, capsys):
+    import pytest
+
+    from lae_jax.artifacts import write_manifest
+
+    def selection(d, trimmed, chunks=(5, 10), configs=500):
+        rows = [{"chunk": c, "agent_steps": c * 1_000_000, "success_rate": 0.5 + 0.01 * c
+                 + (0.2 if trimmed else 0.0),
+                 **({"trim_offset": [0.3, -0.4, 0.0]} if trimmed else {})} for c in chunks]
+        write_manifest(d, "policy", {}, {}, {
+            "trim": {"offset": [0.3, -0.4, 0.0]} if trimmed else None,
+            "selection": {"configs": configs, "seed_start": 1999000000,
+                          "trim_configs": 200 if trimmed else 0, "candidates": rows}})
+        return d
+
+    raw, tr = selection(tmp_path / "raw", False), selection(tmp_path / "tr", True)
+    rows = trim_effect.read_pair(raw, tr)
+    assert [r["chunk"] for r in rows] == [5, 10]
+    assert rows[1]["raw"] == pytest.approx(0.6) and rows[1]["trimmed"] == pytest.approx(0.8)
+    assert rows[0]["offset"] == pytest.approx(0.5)
+    out = tmp_path / "f.png"
+    assert trim_effect.main([str(raw), str(tr), "--out", str(out)]) == 0
+    assert out.stat().st_size > 0 and "0.600    0.800" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="trimmed; make it"):
+        trim_effect.main([str(tr), str(tr), "--out", str(out)])
+    with pytest.raises(SystemExit, match="not trimmed"):
+        trim_effect.main([str(raw), str(raw), "--out", str(out)])
+    other = selection(tmp_path / "o", True, chunks=(5, 15))
+    with pytest.raises(SystemExit, match="different checkpoints"):
+        trim_effect.main([str(raw), str(other), "--out", str(out)])
+    fewer = selection(tmp_path / "f", True, configs=100)
+    with pytest.raises(SystemExit, match="configs"):
+        trim_effect.main([str(raw), str(fewer), "--out", str(out)])
