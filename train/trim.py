@@ -2,10 +2,10 @@
 
 A PPO policy of this stack does not hover on its goal: deterministic and stochastic alike, its
 drones come to rest a few decimetres from it, and the offset is one vector in the world frame,
-the same whatever the direction the drones came from (for checkpoint 440 of the shipped run,
-(-0.46, +0.13, +0.11) m, about the mean, 0.14 m of spread; along the approach direction it
-averages -0.05 m). Its size wanders from checkpoint to checkpoint (0.2 m to 0.5 m in the
-shipped run's last 12), and against o_random's 0.5 m goal radius that is what made validation
+the same whatever the direction the drones came from (for checkpoint 440 of the README's
+390M+90M run, (-0.41, +0.13, +0.11) m, with 0.14 m of scatter about it; along the approach
+direction it averages -0.05 m). Its size wanders from checkpoint to checkpoint (0.2 m to 0.5 m
+in that run's last 12), and against o_random's 0.5 m goal radius that is what made validation
 success swing between 0.57 and 0.85 between neighbouring checkpoints. It is a trim error, as on
 a real vehicle: the network's equilibrium, not its steering.
 
@@ -15,7 +15,7 @@ the last `tail_s` of a deterministic episode; the trimmed network reads (p - g) 
 read p - g, so at the goal it sees what it saw at its old resting point. That is folded into the
 self encoders' biases (b += c W[rel_goal rows], actor and critic alike), so the trimmed policy
 is the same network, at no cost at run time, and the C export needs nothing new. One pass
-leaves a residual of under 2 cm on the checkpoints measured (README).
+left a residual of 2-3 cm on the checkpoints measured (README).
 
 The offset is measured on `TRIM_CONFIGS` worlds at the top of the reserved validation range,
 disjoint from the worlds `lae select-policy` scores on (the bottom of that range), from
