@@ -94,9 +94,7 @@ def apply_trim(params: dict, offset, env_cfg: EnvConfig | None = None) -> dict:
     nets = [out[k] for k in ("actor", "critic") if k in out] or [out]
     for net in nets:
         enc = net["trunk"]["self_encoder"]
-        enc["bias"] = (np.asarray(enc["bias"], np.float32)
-                       + offset @ np.asarray(enc["kernel"], np.float32)[rows]).astype(
-                           np.asarray(enc["bias"]).dtype)
+        enc["bias"] = enc["bias"] + (offset @ enc["kernel"][rows]).astype(enc["bias"].dtype)
     return out
 
 
