@@ -134,11 +134,12 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
                       "candidates": table},
     }
     manifest = write_manifest(out, "policy", cfg.to_dict(), metrics, extra)
-    _figures(out, table, best)
+    _figures(out, table, best, n_configs, trimmed=trim_configs > 0)
     return manifest
 
 
-def _figures(out: Path, table: list[dict], best: dict) -> None:
+def _figures(out: Path, table: list[dict], best: dict, n_configs: int,
+             trimmed: bool) -> None:
     """selection.png (the candidates) and learning_curve.png (the selected one marked). A
     figure never loses the selection: failures are printed."""
     try:
@@ -152,7 +153,9 @@ def _figures(out: Path, table: list[dict], best: dict) -> None:
         ax.plot(x, [r["reached_goal_rate"] for r in table], "^-", label="goal reached")
         ax.axvline(best["agent_steps"] / 1e6, color="k", lw=0.8, ls="--")
         ax.set_xlabel("agent-steps (M)")
-        ax.set_title(f"checkpoint selection over {len(table)} checkpoints", fontsize=9)
+        how = ", each hover-trimmed" if trimmed else ""
+        ax.set_title(f"checkpoint selection: {len(table)} checkpoints{how}, "
+                     f"{n_configs} validation configurations", fontsize=9)
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         fig.savefig(out / "selection.png", dpi=110)
