@@ -1,7 +1,14 @@
 """The quadrotor swarm world: Crazyflie dynamics, SDF columns, collisions, scenarios.
 
-Pure JAX, Brax-shaped, and free of any knowledge of policies or training.
+Pure JAX, Brax-shaped, and free of any knowledge of policies or training. Importing it pins
+XLA's CPU numerics so that results are the same on every x86-64 CPU (`envs.numerics`).
 """
+
+from envs import numerics
+
+numerics.pin()  # before anything compiles: XLA reads its flags when the backend starts
+
+# ruff: noqa: E402
 
 from envs.config import SCENARIOS, ConfigError, EnvConfig, VehicleParams
 from envs.controller import ControllerGains, controller_act_fn, geometric_controller
