@@ -93,6 +93,7 @@ class GRULCWM(nn.Module):
 
 class TransformerLCWM(nn.Module):
     cfg: LCWMConfig
+    batch_invariant: bool = True  # training: portable GEMMs (lae_jax.invariant.dense_factory)
 
     @nn.compact
     def __call__(self, history: jax.Array) -> jax.Array:
@@ -101,18 +102,22 @@ class TransformerLCWM(nn.Module):
         n = history.shape[-2]
         if n > c.max_len:
             raise ValueError(f"history of {n} latents exceeds max_len {c.max_len}")
+        dense = invariant.dense_factory(self.batch_invariant)
+        proj = (invariant.general_dot_general if self.batch_invariant
+                else invariant.train_dot_general)
         pos = self.param("positions", nn.initializers.normal(0.02), (c.max_len, c.hidden))
-        x = nn.Dense(c.hidden, name="embed")(history) + pos[:n]
+        x = dense(c.hidden, name="embed")(history) + pos[:n]
         y = nn.LayerNorm(name="norm_attn")(x)
-        x = x + nn.MultiHeadDotProductAttention(num_heads=c.heads, name="attention")(y, y)
+        x = x + nn.MultiHeadDotProductAttention(num_heads=c.heads, qkv_dot_general=proj,
+                                                out_dot_general=proj, name="attention")(y, y)
         y = nn.LayerNorm(name="norm_mlp")(x)
-        y = nn.Dense(c.hidden, name="mlp_out")(nn.relu(nn.Dense(c.mlp, name="mlp_in")(y)))
+        y = dense(c.hidden, name="mlp_out")(nn.relu(dense(c.mlp, name="mlp_in")(y)))
         x = x + y
-        return nn.Dense(c.d, name="head")(nn.LayerNorm(name="norm_out")(x[..., -1, :]))
+        return dense(c.d, name="head")(nn.LayerNorm(name="norm_out")(x[..., -1, :]))
 
 
 def _module(cfg: LCWMConfig, batch_invariant: bool = True) -> nn.Module:
-    return GRULCWM(cfg, batch_invariant) if cfg.kind == "gru" else TransformerLCWM(cfg)
+    return (GRULCWM if cfg.kind == "gru" else TransformerLCWM)(cfg, batch_invariant)
 
 
 def init_lcwm(key: jax.Array, kind: str = "gru", d: int = 30, history_n: int = 3,

@@ -224,8 +224,8 @@ def value(critic_params, obs, cfg: PolicyConfig = PolicyConfig()) -> jax.Array:
 # bounds the difference); the gradient of the PPO loss on 8,192 samples is ~2.4x faster on the
 # 2-core CPU (bench/ppo_throughput.py). Not batch-invariant: inference keeps the modules.
 def _dense_fm(p: dict, x: jax.Array) -> jax.Array:
-    """Feature-major Dense: x (in, M) -> (out, M)."""
-    y = p["kernel"].T @ x
+    """Feature-major Dense: x (in, M) -> (out, M), its gradient portable (lae_jax.invariant)."""
+    y = invariant.linear_fm(p["kernel"], x)
     return y + p["bias"][:, None] if "bias" in p else y
 
 

@@ -26,7 +26,7 @@ from train.eval_policy import evaluate_policy
 KIND = "policy"
 
 
-def _chunk_row(stats: dict, cfg: TrainConfig) -> dict:
+def chunk_row(stats: dict, cfg: TrainConfig) -> dict:
     """Per-chunk scalars from the stacked per-iteration stats (iters_per_chunk,)."""
     s = {k: np.asarray(v) for k, v in stats.items()}
     eps = float(s["episodes"].sum())
@@ -117,7 +117,7 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
         dt = time.perf_counter() - t0
         row = {"chunk": chunk, "agent_steps": (chunk + 1) * cfg.steps_per_chunk,
                "chunk_s": dt, "steps_per_s": cfg.steps_per_chunk / dt}
-        row.update(_chunk_row(stats, cfg))
+        row.update(chunk_row(stats, cfg))
         last = chunk == cfg.n_chunks - 1
         if (chunk + 1) % cfg.eval_every == 0 or last:
             row.update(validate(cfg, ppo.deployable_params(ts, cfg)["actor"]))
