@@ -286,3 +286,14 @@ def test_select_command_writes_a_readable_file(run_dirs, tmp_path, capsys):
 def test_command_defaults_agree_with_the_library():
     assert (eval_cli.DEFAULT_BATCH, eval_cli.DEFAULT_COUNT) == (ev.DEFAULT_BATCH,
                                                                 ev.DEFAULT_COUNT)
+
+
+def test_selection_mismatch_warning_names_the_count_and_cause(monkeypatch):
+    assert ev.selection_warning({"base_matches_selection": True}) is None
+    assert ev.selection_warning({}) is None  # nothing was recorded
+    block = {"base_matches_selection": False, "base_configs_differing_from_selection": 3, "n": 9}
+    old = ev.selection_warning(block, None)
+    assert "3 of 9" in old and "without the portable numerics" in old
+    assert "another EnvConfig" in ev.selection_warning(block, {"portable": True})
+    monkeypatch.setattr(ev.numerics, "info", lambda: {"portable": False})
+    assert "does not run the portable numerics" in ev.selection_warning(block, {"portable": True})

@@ -8,6 +8,7 @@ eval_configs.json), each checked against the policy it belongs to.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -41,6 +42,9 @@ def run_demo(configs: int | None = None, out: Path = Path("out"), as_json: bool 
     result = ev.report_json(report)
     result["seconds_total"] = round(time.perf_counter() - t0, 1)
     (out / "demo_report.json").write_text(json.dumps(result, indent=1) + "\n")
+    warning = ev.selection_warning(report["stats"], sel.get("numerics"))
+    if warning:
+        print(f"lae demo: {warning}", file=sys.stderr)
     if as_json:
         print(json.dumps(result))
     else:

@@ -58,6 +58,7 @@ def shipped_configs_path() -> Path:
 
 def write_configs(path, selection, policy_fingerprint: str, env_cfg) -> dict:
     """Write a `train.evaluate.Selection` as the JSON above (atomically); returns the dict."""
+    from envs import numerics
     from lae_jax.artifacts import git_commit
 
     doc = {
@@ -69,6 +70,7 @@ def write_configs(path, selection, policy_fingerprint: str, env_cfg) -> dict:
         "policy_fingerprint": policy_fingerprint,
         "env": dataclasses.replace(env_cfg, stochastic=False).to_dict(),
         "base_collisions": [int(c) for c in selection.base_collisions],
+        "numerics": numerics.info(),  # envs.numerics: portable results match every x86-64 CPU
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "git_commit": git_commit(),
     }
@@ -285,9 +287,9 @@ def run_evaluate(args) -> int:
         print(json.dumps(result))
     else:
         print(format_report(result))
-    if report["stats"].get("base_matches_selection") is False:
-        print("lae evaluate: note: the base replay's per-configuration collisions differ from "
-              "those recorded at selection (another platform or EnvConfig?)", file=sys.stderr)
+    warning = ev.selection_warning(report["stats"], doc.get("numerics"))
+    if warning:
+        print(f"lae evaluate: {warning}", file=sys.stderr)
     return 0
 
 

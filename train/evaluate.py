@@ -39,7 +39,7 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
-from envs import EnvConfig
+from envs import EnvConfig, numerics
 from envs import env as _env
 from envs.runner import rollout
 from lae_jax import editor as ed
@@ -326,8 +326,33 @@ def _compare(base: dict, edited: dict, expected_base_collisions=None) -> dict:
               "LAE never edited differ from the base run (a nondeterminism bug)", file=sys.stderr)
     if expected_base_collisions is not None:
         exp = np.asarray(expected_base_collisions, np.int64)
-        out["base_matches_selection"] = bool(exp.shape == b.shape and np.all(exp == b))
+        differ = int(np.sum(exp != b)) if exp.shape == b.shape else int(b.size)
+        out["base_matches_selection"] = differ == 0
+        out["base_configs_differing_from_selection"] = differ
     return out
+
+
+def selection_warning(stats_block: dict, selection_numerics: dict | None = None) -> str | None:
+    """The warning to print when the base replay does not give the per-configuration
+    collisions recorded at selection, naming how many differ and the likely cause; None if
+    they all match (or nothing was recorded)."""
+    if stats_block.get("base_matches_selection", True):
+        return None
+    n = stats_block.get("base_configs_differing_from_selection", "some")
+    now = numerics.info()
+    if not now["portable"]:
+        why = ("this process does not run the portable numerics (LAE_NUMERICS=native, or an "
+               "XLA_FLAGS entry overrides them), so results depend on this CPU")
+    elif not (selection_numerics or {}).get("portable", False):
+        why = ("the configurations were selected without the portable numerics (envs.numerics), "
+               "on a CPU of their own; reselect them (`lae select`) for figures that every "
+               "x86-64 CPU reproduces")
+    else:
+        why = ("the selection was made with another EnvConfig, policy or package versions, or "
+               "on a CPU without AVX2 and FMA")
+    return (f"WARNING: {n} of {stats_block.get('n', '?')} configurations give another base "
+            f"collision count than was recorded when they were selected: {why}. The results "
+            "shown are this machine's, not the recorded ones.")
 
 
 def evaluate_lae(actor_params, editor_params: dict, editor_cfg: ed.EditorConfig,
@@ -368,7 +393,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: ed.EditorConfig,
     report = {"configs": int(seeds.size), "steps": steps, "n_drones": det.n_drones,
               "devices": tb["devices"], "base": _block(base),
               "edited": {**_block(edited), **_edit_block(edited, steps)},
-              "stats": _compare(base, edited, expected_base_collisions)}
+              "stats": _compare(base, edited, expected_base_collisions),
+              "numerics": numerics.info()}
     report["timing"] = {"seconds_base": tb["run_s"], "seconds_edited": te["run_s"],
                         "compile_s": tb["compile_s"] + te["compile_s"],
                         "edit_overhead_ratio": te["run_s"] / tb["run_s"],
