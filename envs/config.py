@@ -94,14 +94,6 @@ class EnvConfig:
     # al. (1999) with potential -k |p - g| (which leaves the optimal policy unchanged) plus an
     # extra distance cost (1 - gamma) k |p - g|; the metrics do not see it.
     progress_reward: float = 0.0
-    # Geodesic progress (our addition, False = the Euclidean distance above): the progress term
-    # measures the distance to the goal as the path length around the columns, keeping
-    # `progress_clearance` (m) beyond the drone's body from every column surface
-    # (`envs.geodesic`). The Euclidean term pays for flying straight at a column that stands
-    # between a drone and its goal, the situation of most column collisions. Tried in two runs
-    # (README): both lost reaching late in training, and head-on contacts stayed; off by default.
-    progress_geodesic: bool = False
-    progress_clearance: float = 0.1
     # Goal bonus (our addition, 0 = off): + goal_bonus per step while within the scenario's goal
     # radius, the region the success metric counts; it pays for holding the goal, not for
     # passing through it.
@@ -110,7 +102,7 @@ class EnvConfig:
     # same in every scenario. The flat bonus above has no slope inside or outside its radius;
     # with it alone, 15% of o_random drones learnt to stop 0.5-0.9 m from their own goal, just
     # outside the 0.5 m radius of `o_random` (the shared goal's radius is 1 m, and the policy
-    # cannot see the scenario; `bench/policy_diagnostics.py`). This pays for every cm closer.
+    # cannot see the scenario). This pays for every cm closer.
     goal_precision: float = 0.0
     goal_precision_radius: float = 1.0
     # Obstacle proximity penalty (our addition, 0 = off; ramped like the collision penalties):
@@ -120,11 +112,6 @@ class EnvConfig:
     # the -5.
     obstacle_proximity_penalty: float = 0.0
     obstacle_proximity_zone: float = 0.15
-    # A zone that grows with the horizontal speed: zone + obstacle_proximity_time * |v_xy| (s;
-    # 0 = a fixed zone). A drone at 1.5 m/s needs about 0.3 m to brake; the fixed 0.15 m zone
-    # warns it too late (the first column contacts of a policy trained with it happened at a
-    # median 1.6 m/s). Tried once with 0.3 s (README): no better at 88M steps; off by default.
-    obstacle_proximity_time: float = 0.0
     # Room contacts (our addition, 0 = off; ramped like the collision penalties): -room_penalty
     # per new floor contact and per new wall or ceiling contact. The reference charges only
     # 0.005 per step on the floor and nothing for a wall, and the metrics count neither; but a
@@ -210,12 +197,8 @@ class EnvConfig:
             fail("room_penalty", "must be >= 0 (it is subtracted)")
         if self.obstacle_proximity_zone <= 0:
             fail("obstacle_proximity_zone", "must be > 0 m")
-        if self.obstacle_proximity_time < 0:
-            fail("obstacle_proximity_time", "must be >= 0 s")
         if self.goal_precision_radius <= 0:
             fail("goal_precision_radius", "must be > 0 m")
-        if self.progress_clearance < 0:
-            fail("progress_clearance", "must be >= 0 m")
         if self.reward_clip <= 0:
             fail("reward_clip", "must be > 0")
 

@@ -15,12 +15,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from envs import reward as _reward
 from envs.collisions import N_UNIFORMS, resolve
 from envs.config import ConfigError, EnvConfig
 from envs.dynamics import orthonormalise, physics_substep
 from envs.observation import observe
 from envs.ops import all_last, hash_uniform, norm3, sum_last
-from envs.reward import reward as _reward
 from envs.sdf import sdf
 from envs.state import COLLISION_KINDS, DRONE, OBSTACLE, State, WorldState
 from envs.world import make_world
@@ -41,7 +41,8 @@ def reset(config: EnvConfig, seed, noise_seed=0) -> State:
         obs=obs,
         reward=jnp.zeros((n,), jnp.float32),
         done=zero,
-        metrics=_step_metrics(config, world.events, world.step, jnp.zeros((n,), bool)),
+        metrics={**_step_metrics(config, world.events, world.step, jnp.zeros((n,), bool)),
+                 **{f"reward/{k}": zero for k in _reward.active_terms(config)}},
         info={},
     )
 
@@ -112,13 +113,14 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         collisions=w.collisions + (events & counted).astype(jnp.int32),
         nonfinite_actions=w.nonfinite_actions + bad.astype(jnp.int32),
     )
-    gap = speed = None
-    if config.obstacle_proximity_penalty:  # body-to-column-surface gap, < 0 in contact
+    gap = None
+    if _reward.needs_obstacle_gap(config):  # body-to-column-surface gap, < 0 in contact
         gap = sdf(pos[:, :2], w.obstacles, config) - config.vehicle.arm
-        if config.obstacle_proximity_time:
-            speed = jnp.sqrt(vel[:, 0] ** 2 + vel[:, 1] ** 2)
-    r = _reward(config, pos, w.goal, rot, omega, action, contact, events, dist, w.penalty_scale,
-                w.pos, w.goal_radius, gap, speed, w.obstacles)
+    x = _reward.RewardInputs(pos=pos, prev_pos=w.pos, goal=w.goal, goal_radius=w.goal_radius,
+                             rot=rot, omega=omega, action=action, contact=contact, events=events,
+                             dist=dist, obstacle_gap=gap, penalty_scale=w.penalty_scale)
+    r = _reward.reward(config, x)
+    terms = _reward.reward_terms(config, x)
     obs = observe(config, world, k_obs if config.stochastic else None)
     done = (world.step >= config.episode_steps).astype(jnp.float32)
     return state.replace(
@@ -126,7 +128,8 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         obs=obs,
         reward=r,
         done=done,
-        metrics=_step_metrics(config, events, world.step, bad),
+        metrics={**_step_metrics(config, events, world.step, bad),
+                 **{f"reward/{k}": sum_last(v) for k, v in terms.items()}},
     )
 
 

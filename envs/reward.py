@@ -1,86 +1,139 @@
-"""Per-drone reward of one policy step (reference, Huang et al. 2024).
+"""Per-drone reward of one policy step, as named terms (reference: Huang et al. 2024; the
+shaping terms are ours, for training only, and off in `EnvConfig()`).
 
-    r = -0.005 (|p - g| + 0.05 |a| + [on floor] - R[2,2] + 0.1 |w|)
-        - 5 s (new drone-drone collision) - 5 s (new drone-obstacle collision)
-        - 0.04 s sum_j (1 - d_ij / 0.184) over neighbours closer than 0.184 m
-        + k (|p_prev - g| - |p - g|)      (progress shaping, ours: k = `progress_reward`, 0 = off;
-                                            with `progress_geodesic`, |.| is the path length
-                                            around the columns, `envs.geodesic`)
-        + b [|p - g| <= goal radius]       (goal bonus, ours: b = `goal_bonus`, 0 = off)
-        + q (1 - |p - g| / rho)^+          (goal precision, ours: q = `goal_precision`, rho =
-                                            `goal_precision_radius`, 0 = off)
-        - c s (1 - gap / zone)^+          (column proximity, ours: c = `obstacle_proximity_penalty`,
-                                            zone = `obstacle_proximity_zone` +
-                                            `obstacle_proximity_time` |v_xy|)
-        - h s (new floor contact + new wall/ceiling contact)
-                                           (room contacts, ours: h = `room_penalty`, 0 = off)
-    clipped to +-`reward_clip` (10, the reference's), where s in [0, 1] is the collision-penalty
-    ramp (`WorldState.penalty_scale`), which the trainer raises linearly over the first
-    `penalty_ramp_fraction` of training (the reference: the first 3e8 agent steps).
+    reference         -0.005 (|p - g| + 0.05 |a| + [on floor] - R[2,2] + 0.1 |w|)
+    collision         -5 s (new drone-drone + new drone-column collisions)
+    proximity         -0.04 s sum_j (1 - d_ij / 0.184) over neighbours closer than 0.184 m
+    room              -h s (new floor contact + new wall/ceiling contact)     h = room_penalty
+    column_proximity  -c s (1 - gap / zone)^+                  c = obstacle_proximity_penalty
+    progress          +k (|p_prev - g| - |p - g|)                           k = progress_reward
+    goal_bonus        +b [|p - g| <= goal radius]                               b = goal_bonus
+    goal_precision    +q (1 - |p - g| / rho)^+     q = goal_precision, rho = goal_precision_radius
+
+s in [0, 1] is the collision-penalty ramp (`WorldState.penalty_scale`), which the trainer raises
+over the first `penalty_ramp_fraction` of training (the reference: the first 3e8 agent-steps).
+`reward` is the sum, clipped to +-`reward_clip` (10, the reference's): the ramped penalties are
+added first and scaled by s once, as the reference does, so the terms of `reward_terms` add up
+to it to rounding. A term whose weight is 0 is not computed. `envs.env.step` puts each term's
+sum over the drones in `State.metrics` as `reward/NAME`.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from envs.collisions import proximity_penalty
 from envs.config import EnvConfig
-from envs.geodesic import path_length
 from envs.ops import norm3, sum_last
 from envs.state import DRONE, FLOOR, OBSTACLE, WALL
 
 
-def reward(
-    config: EnvConfig,
-    pos: jax.Array,
-    goal: jax.Array,
-    rot: jax.Array,
-    omega: jax.Array,
-    action: jax.Array,
-    contact: jax.Array,
-    events: jax.Array,
-    dist: jax.Array,
-    penalty_scale: jax.Array,
-    prev_pos: jax.Array | None = None,
-    goal_radius: jax.Array | None = None,
-    obstacle_gap: jax.Array | None = None,
-    speed: jax.Array | None = None,
-    obstacles: jax.Array | None = None,
-) -> jax.Array:
-    to_goal = norm3(pos - goal)
-    shaping = (
-        to_goal
-        + 0.05 * jnp.sqrt(sum_last(action * action))
-        + contact[:, FLOOR].astype(jnp.float32)
-        - rot[:, 2, 2]
-        + 0.1 * norm3(omega)
-    )
-    collisions = events[:, DRONE].astype(jnp.float32) + events[:, OBSTACLE].astype(jnp.float32)
-    penalty = config.collision_penalty * collisions + config.proximity_penalty * proximity_penalty(
-        config, dist
-    )
-    if config.room_penalty:
-        room = events[:, FLOOR].astype(jnp.float32) + events[:, WALL].astype(jnp.float32)
-        penalty = penalty + config.room_penalty * room
-    if config.obstacle_proximity_penalty and obstacle_gap is not None:
-        zone = config.obstacle_proximity_zone
-        if config.obstacle_proximity_time and speed is not None:
-            zone = zone + config.obstacle_proximity_time * speed
-        near = jnp.clip(1.0 - obstacle_gap / zone, 0.0, 1.0)
-        penalty = penalty + config.obstacle_proximity_penalty * near
-    r = -0.005 * shaping - penalty_scale * penalty
-    if config.progress_reward and prev_pos is not None:
-        if config.progress_geodesic:
-            if obstacles is None:
-                raise ValueError("progress_geodesic needs the world's obstacles")
-            before = path_length(config, prev_pos, goal, obstacles)
-            r = r + config.progress_reward * (before - path_length(config, pos, goal, obstacles))
-        else:
-            r = r + config.progress_reward * (norm3(prev_pos - goal) - to_goal)
-    if config.goal_bonus and goal_radius is not None:
-        r = r + config.goal_bonus * (to_goal <= goal_radius).astype(jnp.float32)
-    if config.goal_precision:
-        r = r + config.goal_precision * jnp.clip(
-            1.0 - to_goal / config.goal_precision_radius, 0.0, 1.0)
+class RewardInputs(NamedTuple):
+    """What the terms read, for the N drones of one world after the step."""
+
+    pos: jax.Array  # (N, 3) m
+    prev_pos: jax.Array  # (N, 3) m, before the step
+    goal: jax.Array  # (N, 3) m
+    goal_radius: jax.Array  # () m, the scenario's
+    rot: jax.Array  # (N, 3, 3) body to world
+    omega: jax.Array  # (N, 3) rad/s
+    action: jax.Array  # (N, 4) in [-1, 1]
+    contact: jax.Array  # (N, 4) bool, touching now, by kind
+    events: jax.Array  # (N, 4) bool, new contacts, by kind
+    dist: jax.Array  # (N, N) m between drones
+    obstacle_gap: jax.Array | None  # (N,) m body to nearest column surface (None: not needed)
+    penalty_scale: jax.Array  # () the ramp s
+
+
+# ---- the terms: (config, inputs) -> (N,) -------------------------------------------------
+def reference(config: EnvConfig, x: RewardInputs) -> jax.Array:
+    return -0.005 * (norm3(x.pos - x.goal)
+                     + 0.05 * jnp.sqrt(sum_last(x.action * x.action))
+                     + x.contact[:, FLOOR].astype(jnp.float32)
+                     - x.rot[:, 2, 2]
+                     + 0.1 * norm3(x.omega))
+
+
+# Ramped penalties: these return the penalty before the ramp (>= 0); the reward is -s times it.
+def collision(config: EnvConfig, x: RewardInputs) -> jax.Array:
+    hits = x.events[:, DRONE].astype(jnp.float32) + x.events[:, OBSTACLE].astype(jnp.float32)
+    return config.collision_penalty * hits
+
+
+def proximity(config: EnvConfig, x: RewardInputs) -> jax.Array:
+    return config.proximity_penalty * proximity_penalty(config, x.dist)
+
+
+def room(config: EnvConfig, x: RewardInputs) -> jax.Array:
+    hits = x.events[:, FLOOR].astype(jnp.float32) + x.events[:, WALL].astype(jnp.float32)
+    return config.room_penalty * hits
+
+
+def column_proximity(config: EnvConfig, x: RewardInputs) -> jax.Array:
+    near = jnp.clip(1.0 - x.obstacle_gap / config.obstacle_proximity_zone, 0.0, 1.0)
+    return config.obstacle_proximity_penalty * near
+
+
+def progress(config: EnvConfig, x: RewardInputs) -> jax.Array:
+    return config.progress_reward * (norm3(x.prev_pos - x.goal) - norm3(x.pos - x.goal))
+
+
+def goal_bonus(config: EnvConfig, x: RewardInputs) -> jax.Array:
+    inside = norm3(x.pos - x.goal) <= x.goal_radius
+    return config.goal_bonus * inside.astype(jnp.float32)
+
+
+def goal_precision(config: EnvConfig, x: RewardInputs) -> jax.Array:
+    closeness = 1.0 - norm3(x.pos - x.goal) / config.goal_precision_radius
+    return config.goal_precision * jnp.clip(closeness, 0.0, 1.0)
+
+
+# (name, term, weight field or None = always on), in the order they are added.
+RAMPED = (("collision", collision, None), ("proximity", proximity, None),
+          ("room", room, "room_penalty"),
+          ("column_proximity", column_proximity, "obstacle_proximity_penalty"))
+SHAPING = (("progress", progress, "progress_reward"), ("goal_bonus", goal_bonus, "goal_bonus"),
+           ("goal_precision", goal_precision, "goal_precision"))
+NAMES = ("reference",) + tuple(n for n, _, _ in RAMPED + SHAPING)
+
+
+def _on(config: EnvConfig, weight: str | None) -> bool:
+    return weight is None or bool(getattr(config, weight))
+
+
+def needs_obstacle_gap(config: EnvConfig) -> bool:
+    return bool(config.obstacle_proximity_penalty)
+
+
+def active_terms(config: EnvConfig) -> tuple[str, ...]:
+    """The names of the terms that are on under `config`, in the order they are added."""
+    return ("reference",) + tuple(n for n, _, w in RAMPED + SHAPING if _on(config, w))
+
+
+def reward_terms(config: EnvConfig, x: RewardInputs) -> dict[str, jax.Array]:
+    """{name: (N,) reward of that term} for the terms that are on, ramp applied."""
+    out = {"reference": reference(config, x)}
+    for name, fn, weight in RAMPED:
+        if _on(config, weight):
+            out[name] = -x.penalty_scale * fn(config, x)
+    for name, fn, weight in SHAPING:
+        if _on(config, weight):
+            out[name] = fn(config, x)
+    return out
+
+
+def reward(config: EnvConfig, x: RewardInputs) -> jax.Array:
+    """(N,) the clipped sum of the terms."""
+    penalty = None
+    for _, fn, weight in RAMPED:
+        if _on(config, weight):
+            p = fn(config, x)
+            penalty = p if penalty is None else penalty + p
+    r = reference(config, x) - x.penalty_scale * penalty
+    for _, fn, weight in SHAPING:
+        if _on(config, weight):
+            r = r + fn(config, x)
     return jnp.clip(r, -config.reward_clip, config.reward_clip)

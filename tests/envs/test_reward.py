@@ -1,4 +1,4 @@
-"""The per-step reward: the reference terms, the penalty ramp, and our progress shaping."""
+"""The per-step reward as named terms: the reference terms, the penalty ramp, our shaping."""
 
 import dataclasses
 
@@ -9,24 +9,27 @@ import pytest
 
 from envs import EnvConfig
 from envs.env import step as env_step
-from envs.reward import reward
+from envs.reward import RewardInputs, active_terms, reward, reward_terms
 from envs.runner import make_worlds
 from envs.state import DRONE, FLOOR, OBSTACLE, WALL
 
 CFG = EnvConfig(n_drones=2, obstacle_density=0.0)
 
 
-def _call(cfg, pos, prev_pos=None, events=None, penalty=1.0, dist=None, radius=None, gap=None,
-          speed=None):
+def _inputs(pos, prev_pos=None, events=None, penalty=1.0, dist=None, radius=None, gap=None):
     n = pos.shape[0]
-    rot = jnp.broadcast_to(jnp.eye(3), (n, 3, 3))
-    zeros = jnp.zeros((n, 3))
-    action = jnp.zeros((n, 4))
-    contact = jnp.zeros((n, 4), bool)
-    events = jnp.zeros((n, 4), bool) if events is None else events
-    dist = jnp.full((n, n), jnp.inf) if dist is None else dist
-    return np.asarray(reward(cfg, pos, jnp.zeros((n, 3)), rot, zeros, action, contact, events,
-                             dist, jnp.float32(penalty), prev_pos, radius, gap, speed))
+    return RewardInputs(
+        pos=pos, prev_pos=pos if prev_pos is None else prev_pos, goal=jnp.zeros((n, 3)),
+        goal_radius=jnp.float32(0.5) if radius is None else radius,
+        rot=jnp.broadcast_to(jnp.eye(3), (n, 3, 3)), omega=jnp.zeros((n, 3)),
+        action=jnp.zeros((n, 4)), contact=jnp.zeros((n, 4), bool),
+        events=jnp.zeros((n, 4), bool) if events is None else events,
+        dist=jnp.full((n, n), jnp.inf) if dist is None else dist, obstacle_gap=gap,
+        penalty_scale=jnp.float32(penalty))
+
+
+def _call(cfg, pos, prev_pos=None, **kw):
+    return np.asarray(reward(cfg, _inputs(pos, prev_pos, **kw)))
 
 
 def test_reference_terms_distance_uprightness_and_collisions():
@@ -84,17 +87,6 @@ def test_column_proximity_penalty_ramps_in_below_the_zone():
     np.testing.assert_array_equal(_call(cfg, pos, gap=gap, penalty=0.0), base)  # ramp s = 0
 
 
-def test_column_proximity_zone_grows_with_speed():
-    pos = jnp.zeros((3, 3))
-    gap = jnp.full((3,), 0.15)  # at the edge of the fixed zone
-    speed = jnp.asarray([0.0, 0.5, 1.5])  # zone 0.15, 0.30, 0.60 m with 0.3 s
-    cfg = dataclasses.replace(CFG, n_drones=3, obstacle_proximity_penalty=0.1,
-                              obstacle_proximity_time=0.3)
-    diff = (_call(cfg, pos, gap=gap, speed=speed)
-            - _call(dataclasses.replace(cfg, obstacle_proximity_penalty=0.0), pos, gap=gap))
-    np.testing.assert_allclose(diff, [0.0, -0.1 * 0.5, -0.1 * 0.75], rtol=1e-5, atol=1e-8)
-
-
 def test_env_step_applies_progress_to_the_motion_of_the_step():
     cfg = dataclasses.replace(CFG, progress_reward=1.0)
     w = make_worlds(cfg, [5])
@@ -109,3 +101,22 @@ def test_env_step_applies_progress_to_the_motion_of_the_step():
     # 0.01 s at about 2 m/s: about 0.02 m gained by each drone
     np.testing.assert_allclose(np.asarray(shaped - plain), 0.02, rtol=0.05)
 
+
+def test_the_terms_add_up_to_the_reward_and_are_in_the_step_metrics():
+    from train.config import training_env
+
+    cfg = dataclasses.replace(training_env(), n_drones=3, obstacle_density=0.0)
+    pos = jnp.asarray([[0.3, 0.0, 0.0], [3.0, 4.0, 0.0], [1.0, 0.0, 0.2]])
+    ev = jnp.zeros((3, 4), bool).at[0, DRONE].set(True).at[2, FLOOR].set(True)
+    x = _inputs(pos, pos + 0.1, events=ev, penalty=0.5, gap=jnp.asarray([0.3, 0.05, -0.01]))
+    terms = reward_terms(cfg, x)
+    assert tuple(terms) == active_terms(cfg) and len(terms) == 8  # every term is on
+    np.testing.assert_allclose(sum(terms.values()), reward(cfg, x), rtol=1e-6, atol=1e-7)
+    assert float(terms["collision"][0]) == -0.5 * 20.0  # ramp s = 0.5 of -20
+    assert active_terms(EnvConfig()) == ("reference", "collision", "proximity")
+    w = make_worlds(cfg, [5])
+    s = jax.tree_util.tree_map(lambda v: v[0], w)
+    nxt = env_step(cfg, s, jnp.zeros((3, 4)))
+    got = sum(float(nxt.metrics[f"reward/{k}"]) for k in active_terms(cfg))
+    np.testing.assert_allclose(got, float(jnp.sum(nxt.reward)), rtol=1e-5)
+    assert set(s.metrics) == set(nxt.metrics)  # reset and step carry the same metrics
