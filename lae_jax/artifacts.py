@@ -126,38 +126,31 @@ def read_manifest(run_dir) -> dict:
     return manifest
 
 
-def _diff(expected: Any, got: Any, prefix: str, absent: Any = None) -> list[str]:
-    """Dotted names of the fields where `got` differs from `expected` (only expected keys). A
-    key missing from `got` passes where `absent` (same nesting) holds the expected value."""
+def _diff(expected: Any, got: Any, prefix: str) -> list[str]:
+    """Dotted names of the fields where `got` differs from `expected` (only expected keys)."""
     if isinstance(expected, dict):
         if not isinstance(got, dict):
             return [prefix or "config"]
-        absent = absent if isinstance(absent, dict) else {}
         out = []
         for k in sorted(expected):
             name = f"{prefix}.{k}" if prefix else str(k)
             if k not in got:
-                if not (k in absent and not isinstance(expected[k], dict)
-                        and absent[k] == expected[k]):
-                    out.append(f"{name} (missing)")
+                out.append(f"{name} (missing)")
             else:
-                out += _diff(expected[k], got[k], name, absent.get(k))
+                out += _diff(expected[k], got[k], name)
         return out
     return [] if expected == got else [prefix]
 
 
-def check_manifest(manifest: dict, kind: str, expected_config: dict,
-                   absent: dict | None = None) -> None:
+def check_manifest(manifest: dict, kind: str, expected_config: dict) -> None:
     """Raise `ArtifactError` naming the first mismatching field (kind, or a dotted config field
     with both values) if `manifest` is not a `kind` artifact made with `expected_config`. Only
-    the fields of `expected_config` are compared. `absent` (nested like the config) gives the
-    value a field stands for in artifacts written before it existed: such an artifact matches
-    where the expected value equals it (e.g. a reward term added later, off by default)."""
+    the fields of `expected_config` are compared."""
     if manifest.get("kind") != kind:
         raise ArtifactError(f"artifact kind: expected '{kind}', got '{manifest.get('kind')}'")
     expected = _jsonable(expected_config)
     got = manifest.get("config", {})
-    bad = _diff(expected, got, "", _jsonable(absent) if absent else None)
+    bad = _diff(expected, got, "")
     if bad:
         name = bad[0].removesuffix(" (missing)")
         e, g = expected, got

@@ -59,13 +59,11 @@ def save(run_dir, chunk: int, ts: Any, host: dict, config: dict, metrics: dict,
     return path
 
 
-def restore(path, like: Any, expected_config: dict,
-            absent: dict | None = None) -> tuple[Any, dict]:
+def restore(path, like: Any, expected_config: dict) -> tuple[Any, dict]:
     """Restore checkpoint `path` into the structure of `like` (a TrainState of the same config).
-    Raises ArtifactError naming the mismatching config field or leaf. `absent`: see
-    `check_manifest` (what fields newer than the checkpoint stand for)."""
+    Raises ArtifactError naming the mismatching config field or leaf."""
     path = Path(path).resolve()
-    check_manifest(read_manifest(path), KIND, expected_config, absent)
+    check_manifest(read_manifest(path), KIND, expected_config)
     leaves, treedef = jax.tree_util.tree_flatten(like)
     target = {f"{i:05d}": jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype)
               for i, x in enumerate(leaves)}

@@ -1,7 +1,7 @@
 """Frozen, hashable configuration of a PPO training run (static under `jit`).
 
 A run is (TrainConfig, seed): same config and seed give a bitwise-identical run on one machine.
-The defaults are the hyper-parameters of the shipped policy (see README, "The base policy").
+The defaults are the hyper-parameters of the shipped policy (docs/training.md).
 """
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ import json
 from pathlib import Path
 from typing import Any
 
-from envs.config import EnvConfig
+from envs.config import ConfigError, EnvConfig
 from lae_jax.policy import PolicyConfig
 from lae_jax.seeds import POLICY_TRAIN
 
 
-class TrainConfigError(ValueError):
+class TrainConfigError(ConfigError):
     """An invalid training configuration; the message names the field."""
 
 
@@ -32,19 +32,6 @@ class ReplayConfig:
     prob: float = 0.75  # a new episode starts from a stored event with this probability
     max_replays: int = 10  # an event is dropped after this many replays
     start_fraction: float = 0.1  # replay only after this fraction of training ("once they fly")
-    # Stall replay (ours, off by default): a second buffer of worlds in which a drone stopped
-    # short of its goal. At a snapshot boundary after the grace period, a drone of a fresh
-    # episode is stalled when it is more than `stall_margin` m beyond its goal radius and moved
-    # less than `stall_move` m since the last snapshot; the world's snapshot from
-    # `stall_lookback` steps before is stored (one per `min_gap` steps per episode). A restart
-    # that the collision replay leaves fresh draws from this buffer with probability
-    # `stall_prob`, so the collision replay keeps its share. The shipped policy's misses are
-    # drones that stop in front of a column (README, "Fine-tuning probes").
-    stall_prob: float = 0.0
-    stall_capacity: int = 64
-    stall_margin: float = 0.5
-    stall_move: float = 0.1
-    stall_lookback: int = 100
 
 
 def training_env() -> EnvConfig:
@@ -68,13 +55,13 @@ class TrainConfig:
     # Warm start: a finished policy run directory (`lae train-policy` output, `RUN/selected`, or
     # `lae_jax/assets/policy`) whose actor and critic, log-std included, replace the fresh
     # initialisation; "" = from scratch. A probe of how a change moves a trained policy (the
-    # README's fine-tuning probes), not how a shipped policy is trained: those start from
-    # scratch. The manifest records the fingerprint of the parameters it started from.
+    # fine-tuning probes of docs/training-log.md), not how a shipped policy is trained: those
+    # start from scratch. The manifest records the fingerprint of the parameters it started from.
     init_from: str = ""
     n_worlds: int = 256  # parallel worlds B; agents per step = B * n_drones
     rollout_len: int = 64  # policy steps per world per PPO update
     iters_per_chunk: int = 8  # PPO updates per jitted chunk (one host round trip)
-    # 440M: 58.1 min with 3 epochs on a shared CPU (session 8), 63.4 min alone on a slower one.
+    # 440M: 47.1 min for the shipped run (docs/training.md).
     total_agent_steps: int = 440_000_000
     # The length of the schedules: the learning-rate decay, the collision-penalty ramp and the
     # replay start are fractions of it, and hold their final values beyond it. 0: the whole
@@ -83,19 +70,6 @@ class TrainConfig:
     # Initial std of the Gaussian actor, exp(init_log_std) = 0.37 (the reference: 1.0). Set on the
     # actor's `log_std` after `init_policy`, so the network config stays the default one.
     init_log_std: float = -1.0
-    # Exploration noise held for this many policy steps (1: a fresh draw every step, as PPO
-    # usually does). The motors filter their command with a 0.15 s lag, so a 10 ms draw moves a
-    # drone little; a held draw is a push it can feel. The log-density of each step is that of
-    # the same Gaussian either way; the deployed action is the mean.
-    noise_hold: int = 1
-    # Running per-feature observation normalisation inside training, folded into the encoders'
-    # first layers whenever a policy leaves the run (`train.obs_norm`): the deployed network is
-    # the reference architecture on raw observations.
-    obs_norm: bool = False
-    # PPO's actor and critic evaluated feature-major (`lae_jax.policy.train_action_mean`): the
-    # same function as the modules, 1.53x the training throughput. Runs made before it existed
-    # (absent from their manifest: False) used the modules, and resume with them bitwise.
-    feature_major: bool = True
     # PPO.
     lr: float = 1e-3
     lr_final_fraction: float = 0.1  # linear decay of the learning rate to this fraction
@@ -110,7 +84,8 @@ class TrainConfig:
     ent_coef: float = 0.0
     max_grad_norm: float = 5.0
     # 3, not 2: at 440M steps held-out success 0.855 against 0.835, collision rate 0.045 against
-    # 0.099 (README, variant table), for 1.43x the time per iteration (bench/ppo_throughput.py).
+    # 0.099 (docs/training-log.md, variant table), for 1.43x the time per iteration
+    # (bench/ppo_throughput.py).
     epochs: int = 3
     minibatches: int = 16
     # Collision-penalty ramp: 0 -> 1 linearly over this fraction of training (reference 0.3).
@@ -174,11 +149,6 @@ class TrainConfig:
         if not 0 <= self.schedule_agent_steps <= self.total_agent_steps:
             fail("schedule_agent_steps", f"must lie in [0, total_agent_steps = "
                  f"{self.total_agent_steps}], got {self.schedule_agent_steps}")
-        if self.noise_hold < 1 or self.replay.snapshot_every % self.noise_hold:
-            fail("noise_hold", "must be >= 1 and divide replay.snapshot_every")
-        if self.init_from and self.obs_norm:
-            fail("init_from", "a finished policy acts on raw observations; it cannot start a "
-                 "run with obs_norm=true")
         if (self.agents * self.rollout_len) % self.minibatches:
             fail("minibatches", f"must divide the {self.agents * self.rollout_len} samples")
         if not 0.0 <= self.replay.prob <= 1.0:
@@ -187,38 +157,12 @@ class TrainConfig:
             fail("replay.lookback", "must be a multiple of replay.snapshot_every")
         if self.replay.capacity < 1:
             fail("replay.capacity", "must be >= 1")
-        if not 0.0 <= self.replay.stall_prob <= 1.0:
-            fail("replay.stall_prob", "must lie in [0, 1]")
-        if self.replay.stall_prob > 0.0:
-            if self.replay.stall_capacity < 1:
-                fail("replay.stall_capacity", "must be >= 1")
-            lb = self.replay.stall_lookback
-            if lb % self.replay.snapshot_every or not 0 <= lb <= self.replay.lookback:
-                fail("replay.stall_lookback", "must be a multiple of replay.snapshot_every "
-                     "between 0 and replay.lookback")
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             fail("gamma", "gamma in (0, 1], gae_lambda in [0, 1]")
 
     # ---- (de)serialisation ----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-    @staticmethod
-    def absent_values() -> dict[str, Any]:
-        """What a field missing from an older run's manifest stands for: the class defaults of
-        the nested configs, which keep new terms off (`EnvConfig()`, not `training_env()`), so
-        that a run made before a field existed still resumes, and fails if the field is set."""
-        out: dict[str, Any] = {}
-        for f in dataclasses.fields(TrainConfig):
-            if f.name == "env":
-                out[f.name] = EnvConfig().to_dict()
-            elif f.name == "feature_major":
-                out[f.name] = False
-            elif f.default is not dataclasses.MISSING:
-                out[f.name] = f.default
-            elif isinstance(f.default_factory, type):
-                out[f.name] = dataclasses.asdict(f.default_factory())
-        return out
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
@@ -229,40 +173,22 @@ class TrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - known
         if unknown:
-            raise TrainConfigError(f"TrainConfig: unknown field(s) {sorted(unknown)}")
+            raise TrainConfigError(f"TrainConfig: unknown field(s) {sorted(unknown)} (a run "
+                                   "made by an older lae-jax? docs/training-log.md says which "
+                                   "fields were removed)")
         if "env" in d:
             d["env"] = EnvConfig.from_dict(d["env"]) if isinstance(d["env"], dict) else d["env"]
-        if "policy" in d and isinstance(d["policy"], dict):
-            d["policy"] = PolicyConfig(**d["policy"])
-        if "replay" in d and isinstance(d["replay"], dict):
-            d["replay"] = ReplayConfig(**d["replay"])
+        for name, sub in (("policy", PolicyConfig), ("replay", ReplayConfig)):
+            if name in d and isinstance(d[name], dict):
+                try:
+                    d[name] = sub(**d[name])
+                except TypeError as e:
+                    raise TrainConfigError(f"TrainConfig.{name}: {e}") from e
         return cls(**d)
 
     @classmethod
     def from_file(cls, path: str | Path) -> TrainConfig:
-        return cls.from_dict(json.loads(Path(path).read_text()))
-
-    @classmethod
-    def from_run_file(cls, path: str | Path) -> TrainConfig:
-        """A run's own `config.json`: a field it lacks (the run predates the field) takes what
-        such a run used (`absent_values`), e.g. the module forward for `feature_major`."""
-        d = json.loads(Path(path).read_text())
-        for name, value in cls.absent_values().items():
-            d.setdefault(name, value)
-        return cls.from_dict(d)
-
-
-def with_overrides(cfg: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
-    """Apply dotted overrides such as {'lr': 3e-4, 'env.n_drones': 1, 'replay.enabled': False}."""
-    d = cfg.to_dict()
-    for key, val in overrides.items():
-        node = d
-        parts = key.split(".")
-        for p in parts[:-1]:
-            if p not in node or not isinstance(node[p], dict):
-                raise TrainConfigError(f"unknown config field '{key}'")
-            node = node[p]
-        if parts[-1] not in node:
-            raise TrainConfigError(f"unknown config field '{key}'")
-        node[parts[-1]] = val
-    return TrainConfig.from_dict(d)
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except json.JSONDecodeError as e:
+            raise TrainConfigError(f"{path}: not valid JSON ({e})") from e

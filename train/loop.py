@@ -36,10 +36,6 @@ def chunk_row(stats: dict, cfg: TrainConfig) -> dict:
                                            "penalty_scale")}
     row["replay_size"] = float(s["replay_size"][-1])
     row["replayed_starts"] = float(s["replayed_starts"].sum())
-    if "stall_starts" in s:
-        row["stall_size"] = float(s["stall_size"][-1])
-        row["stall_starts"] = float(s["stall_starts"].sum())
-        row["stalls_inserted"] = float(s["stalls_inserted"][-1])
     row["episodes"] = eps
     if drones > 0:
         row.update(train_success=float(s["success"].sum()) / drones,
@@ -70,7 +66,7 @@ def load_init_params(cfg: TrainConfig) -> dict:
     return load_params(src, like=init_policy(jax.random.PRNGKey(0), cfg.policy))
 
 
-def _read_rows(path: Path, upto_chunk: int) -> list[dict]:
+def read_rows(path: Path, upto_chunk: int) -> list[dict]:
     if not path.is_file():
         return []
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
@@ -95,9 +91,9 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
         ckpts = ck.checkpoint_dirs(run_dir)
         if not ckpts:
             raise ArtifactError(f"{run_dir}: nothing to resume (no complete checkpoint)")
-        ts, host = ck.restore(ckpts[-1], ts, cfg_dict, TrainConfig.absent_values())
+        ts, host = ck.restore(ckpts[-1], ts, cfg_dict)
         start = host["chunk"]
-        rows = _read_rows(log_path, start - 1)
+        rows = read_rows(log_path, start - 1)
     elif ck.checkpoint_dirs(run_dir) or (run_dir / "manifest.json").exists():
         raise ArtifactError(f"{run_dir} already holds a run: pass --resume or use a new dir")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -120,7 +116,7 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
         row.update(chunk_row(stats, cfg))
         last = chunk == cfg.n_chunks - 1
         if (chunk + 1) % cfg.eval_every == 0 or last:
-            row.update(validate(cfg, ppo.deployable_params(ts, cfg)["actor"]))
+            row.update(validate(cfg, ts.params["actor"]))
         elapsed += time.perf_counter() - t0
         row["wall_s"] = elapsed
         if (host["time_to_val_success_0.8_s"] is None
@@ -138,7 +134,7 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
     bar.close()
     if stop_after is not None and n_chunks < cfg.n_chunks:
         return row
-    return finalise(cfg, run_dir, ppo.deployable_params(ts, cfg), row, host)
+    return finalise(cfg, run_dir, ts.params, row, host)
 
 
 def finalise(cfg: TrainConfig, run_dir: Path, params, row: dict, host: dict) -> dict:
@@ -146,7 +142,7 @@ def finalise(cfg: TrainConfig, run_dir: Path, params, row: dict, host: dict) -> 
     metrics = dict(row)
     metrics["time_to_val_success_0.8_s"] = host.get("time_to_val_success_0.8_s")
     metrics["agent_steps_to_val_success_0.8"] = host.get("agent_steps_to_val_success_0.8")
-    rows = _read_rows(run_dir / "metrics.jsonl", row.get("chunk", 0))
+    rows = read_rows(run_dir / "metrics.jsonl", row.get("chunk", 0))
     if rows:
         sps = [r["steps_per_s"] for r in rows[1:]] or [rows[0]["steps_per_s"]]
         metrics["median_steps_per_s"] = float(np.median(sps))  # the first chunk compiles
@@ -171,11 +167,11 @@ def finalise_from_checkpoint(run_dir, note: str | None = None) -> dict:
     if not ckpts:
         raise ArtifactError(f"{run_dir}: no complete checkpoint to finalise from")
     ts, host = ck.restore(ckpts[-1], ppo.init_train_state(cfg), cfg.to_dict())
-    rows = _read_rows(run_dir / "metrics.jsonl", host["chunk"] - 1)
+    rows = read_rows(run_dir / "metrics.jsonl", host["chunk"] - 1)
     (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     row = dict(rows[-1])
     if "val_success_rate" not in row:  # validate the parameters actually shipped
-        row.update(validate(cfg, ppo.deployable_params(ts, cfg)["actor"]))
+        row.update(validate(cfg, ts.params["actor"]))
     row["stopped_early"] = True
     row["stopped_note"] = note or f"stopped after chunk {host['chunk']} of {cfg.n_chunks}"
-    return finalise(cfg, run_dir, ppo.deployable_params(ts, cfg), row, host)
+    return finalise(cfg, run_dir, ts.params, row, host)

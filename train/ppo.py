@@ -27,8 +27,6 @@ from flax import struct
 from envs import env as _env
 from envs.state import DRONE, OBSTACLE, State
 from lae_jax import policy as _policy
-from lae_jax.policy import Actor, Critic
-from train import obs_norm
 from train import replay as rb
 from train.config import TrainConfig
 
@@ -47,14 +45,6 @@ class TrainState:
     buffer: rb.ReplayBuffer
     key: jax.Array  # (2,) uint32
     iteration: jax.Array  # () int32 PPO iterations done
-    # Running observation statistics (`TrainConfig.obs_norm`), None when off: then the state
-    # has exactly the leaves of a run made before the option existed, and its checkpoints load.
-    obs_stats: obs_norm.ObsStats | None = None
-    # The stall replay (`ReplayConfig.stall_prob` > 0), None when off, for the same reason.
-    stall_buffer: rb.ReplayBuffer | None = None
-    last_stall: jax.Array | None = None  # (B,) int32 step of this episode's last stored stall
-    # The held exploration noise (`TrainConfig.noise_hold` > 1), None when off.
-    noise: jax.Array | None = None  # (B, N, A) standard normal draws
 
 
 # ---- pure PPO pieces (tested against numpy) -----------------------------------------------
@@ -104,18 +94,14 @@ def ppo_loss(new_logp, old_logp, adv, new_v, old_v, ret, entropy, cfg: TrainConf
 
 
 def action_mean(cfg: TrainConfig, actor_params, obs) -> jax.Array:
-    """The actor's mean on training inputs (already normalised): (..., O) -> (..., A)."""
-    if cfg.feature_major:
-        return _policy.train_action_mean(actor_params, obs, cfg.policy)
-    # GEMM modules: training needs no batch invariance, and their gradient is ~6x faster.
-    return Actor(cfg.policy, batch_invariant=False).apply({"params": actor_params}, obs)
+    """The actor's mean on training inputs: (..., O) -> (..., A), computed feature-major
+    (`lae_jax.policy.train_action_mean`: the same function as `Actor` to rounding)."""
+    return _policy.train_action_mean(actor_params, obs, cfg.policy)
 
 
 def value(cfg: TrainConfig, critic_params, obs) -> jax.Array:
-    """The critic on training inputs (already normalised): (..., O) -> (...)."""
-    if cfg.feature_major:
-        return _policy.train_value(critic_params, obs, cfg.policy)
-    return Critic(cfg.policy, batch_invariant=False).apply({"params": critic_params}, obs)
+    """The critic on training inputs: (..., O) -> (...)."""
+    return _policy.train_value(critic_params, obs, cfg.policy)
 
 
 # ---- set-up -------------------------------------------------------------------------------
@@ -171,7 +157,6 @@ def init_train_state(cfg: TrainConfig, params: dict | None = None) -> TrainState
     s = n_snapshot_slots(cfg)
     snapshots = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (s,) + x.shape), worlds)
     example = jax.tree_util.tree_map(lambda x: x[0], worlds)
-    stall = cfg.replay.stall_prob > 0.0
     return TrainState(
         params=params,
         opt_state=make_optimizer(cfg).init(params),
@@ -183,19 +168,7 @@ def init_train_state(cfg: TrainConfig, params: dict | None = None) -> TrainState
         buffer=rb.init(example, cfg.replay.capacity),
         key=key,
         iteration=jnp.int32(0),
-        obs_stats=obs_norm.init(cfg.policy.obs_dim) if cfg.obs_norm else None,
-        stall_buffer=rb.init(example, cfg.replay.stall_capacity) if stall else None,
-        last_stall=jnp.full((cfg.n_worlds,), -(10**6), jnp.int32) if stall else None,
-        noise=(jnp.zeros((cfg.n_worlds, cfg.env.n_drones, cfg.policy.action_dim), jnp.float32)
-               if cfg.noise_hold > 1 else None),
     )
-
-
-def deployable_params(ts: TrainState, cfg: TrainConfig) -> dict:
-    """{'actor', 'critic'} on raw observations: the training parameters with the observation
-    normaliser folded in (unchanged when `cfg.obs_norm` is off). What every policy written
-    from a run holds."""
-    return obs_norm.fold_all(ts.params, ts.obs_stats, cfg.policy)
 
 
 # ---- the rollout --------------------------------------------------------------------------
@@ -217,7 +190,7 @@ def _boundary(cfg: TrainConfig, ts: TrainState, nxt: State, key, penalty, replay
     every, s = rc.snapshot_every, n_snapshot_slots(cfg)
     done = nxt.done > 0.5
     k_fresh, k_pick, k_u, k_dyn = jax.random.split(key, 4)
-    v_term = value(cfg, critic_p, obs_norm.normalise(ts.obs_stats, nxt.obs))  # (B, N)
+    v_term = value(cfg, critic_p, nxt.obs)  # (B, N)
     # Episode metrics of the worlds that finish now (fresh episodes only).
     em = _env.episode_metrics(cfg.env, nxt.pipeline_state)
     ended = done & ts.counted
@@ -233,20 +206,7 @@ def _boundary(cfg: TrainConfig, ts: TrainState, nxt: State, key, penalty, replay
     # Restarts.
     fresh = fresh_worlds(cfg, k_fresh)
     want = done & replay_on & (jax.random.uniform(k_u, done.shape) < rc.prob)
-    stall_on = rc.stall_prob > 0.0
-    if stall_on:
-        ts = _insert_stalls(cfg, ts, nxt, replay_on)
-        # Keys of their own, so that the draws above are those of a run without stalls.
-        k_share, k_spick = jax.random.split(jax.random.fold_in(key, 1))
-        to_stall = jax.random.uniform(k_share, done.shape) < rc.stall_prob
-        buffer, picked, _, hit = rb.sample(ts.buffer, k_pick, want, rc.max_replays)
-        want_s = done & replay_on & ~hit & to_stall  # from the fresh starts only
-        stall_buffer, s_picked, _, s_hit = rb.sample(ts.stall_buffer, k_spick, want_s,
-                                                     rc.max_replays)
-        picked = _where_world(s_hit, s_picked, picked)
-        hit_c, hit = hit, hit | s_hit
-    else:
-        buffer, picked, _, hit = rb.sample(ts.buffer, k_pick, want, rc.max_replays)
+    buffer, picked, _, hit = rb.sample(ts.buffer, k_pick, want, rc.max_replays)
     dyn_keys = jax.random.split(k_dyn, cfg.n_worlds)
     picked = picked.replace(
         done=jnp.zeros_like(picked.done),
@@ -269,41 +229,8 @@ def _boundary(cfg: TrainConfig, ts: TrainState, nxt: State, key, penalty, replay
         counted=jnp.where(done, ~hit, ts.counted),
         ep_return=jnp.where(done[:, None], 0.0, ts.ep_return),
     )
-    if stall_on:
-        ts = ts.replace(stall_buffer=stall_buffer,
-                        last_stall=jnp.where(done, -(10**6), ts.last_stall))
-        ep["replayed_starts"] = jnp.sum(hit_c.astype(jnp.float32))
-        ep["stall_starts"] = jnp.sum(s_hit.astype(jnp.float32))
-    else:
-        ep["replayed_starts"] = jnp.sum(hit.astype(jnp.float32))
+    ep["replayed_starts"] = jnp.sum(hit.astype(jnp.float32))
     return ts, v_term * done[:, None], ep
-
-
-def _insert_stalls(cfg: TrainConfig, ts: TrainState, nxt: State, replay_on) -> TrainState:
-    """On a snapshot boundary: store the snapshot from `stall_lookback` steps before for each
-    fresh episode with a stalled drone (`ReplayConfig`; one per `min_gap` steps per episode)."""
-    rc = cfg.replay
-    every, s = rc.snapshot_every, n_snapshot_slots(cfg)
-    w = nxt.pipeline_state
-    t = w.step  # (B,)
-    cur = t[0] // every  # every world writes the same slot (see `_boundary`)
-    prev_pos = ts.snapshots.pipeline_state.pos[(cur - 1) % s]  # (B, N, 3) `every` steps ago
-    dist = jnp.linalg.norm(w.pos - w.goal, axis=-1)
-    moved = jnp.linalg.norm(w.pos - prev_pos, axis=-1)
-    stalled = (dist > w.goal_radius[:, None] + rc.stall_margin) & (moved < rc.stall_move)
-    mask = (replay_on & ts.counted & jnp.any(stalled, axis=-1) & (t > cfg.env.grace_steps)
-            & (t - ts.last_stall >= rc.min_gap))
-
-    def do(ts):
-        if rc.stall_lookback == 0:
-            old = nxt
-        else:
-            slot = (cur - rc.stall_lookback // every) % s
-            old = jax.tree_util.tree_map(lambda h: h[slot], ts.snapshots)
-        return ts.replace(stall_buffer=rb.insert(ts.stall_buffer, old, mask),
-                          last_stall=jnp.where(mask, t, ts.last_stall))
-
-    return jax.lax.cond(jnp.any(mask), do, lambda ts: ts, ts)
 
 
 def _insert_collisions(cfg: TrainConfig, ts: TrainState, nxt: State, replay_on) -> TrainState:
@@ -337,15 +264,9 @@ def collect(cfg: TrainConfig, ts: TrainState):
     def body(ts: TrainState, _):
         key, k_act, k_b = jax.random.split(ts.key, 3)
         obs = ts.env.obs  # (B, N, O)
-        mean = action_mean(cfg, params["actor"], obs_norm.normalise(ts.obs_stats, obs))
+        mean = action_mean(cfg, params["actor"], obs)
         log_std = params["actor"]["log_std"]
         eps = jax.random.normal(k_act, mean.shape)
-        if cfg.noise_hold > 1:
-            # A fresh draw on multiples of noise_hold of each world's own step (restarts happen
-            # on multiples of snapshot_every, which noise_hold divides), else the held one.
-            fresh = ts.env.pipeline_state.step % cfg.noise_hold == 0
-            eps = jnp.where(fresh[:, None, None], eps, ts.noise)
-            ts = ts.replace(noise=eps)
         action = mean + jnp.exp(log_std) * eps
         logp = gaussian_logp(action, mean, log_std)
         nxt = jax.vmap(lambda s, a: _env.step(cfg.env, s, a))(ts.env, action)
@@ -353,8 +274,6 @@ def collect(cfg: TrainConfig, ts: TrainState):
         ts = _insert_collisions(cfg, ts, nxt, replay_on)
         zeros_ep = {k: jnp.float32(0.0) for k in ("episodes", "success", "collided", "collisions",
                                                   "final_distance", "return", "replayed_starts")}
-        if cfg.replay.stall_prob > 0.0:
-            zeros_ep["stall_starts"] = jnp.float32(0.0)
         on_boundary = nxt.pipeline_state.step[0] % every == 0
         ts, v_term, ep = jax.lax.cond(
             on_boundary,
@@ -367,9 +286,8 @@ def collect(cfg: TrainConfig, ts: TrainState):
         return ts, (out, ep)
 
     ts, (batch, ep) = jax.lax.scan(body, ts, None, length=cfg.rollout_len)
-    stats = ts.obs_stats
-    values = value(cfg, params["critic"], obs_norm.normalise(stats, batch["obs"]))
-    last = value(cfg, params["critic"], obs_norm.normalise(stats, ts.env.obs))
+    values = value(cfg, params["critic"], batch["obs"])
+    last = value(cfg, params["critic"], ts.env.obs)
     next_values = jnp.concatenate([values[1:], last[None]], 0)
     next_values = jnp.where(batch["done"] > 0.5, batch["v_term"], next_values)
     adv, ret = gae(batch["reward"], values, next_values, batch["done"], cfg.gamma,
@@ -379,15 +297,12 @@ def collect(cfg: TrainConfig, ts: TrainState):
     ep["mean_reward"] = jnp.mean(batch["reward"])
     ep["penalty_scale"] = penalty
     ep["replay_size"] = ts.buffer.size().astype(jnp.float32)
-    if ts.stall_buffer is not None:
-        ep["stall_size"] = ts.stall_buffer.size().astype(jnp.float32)
-        ep["stalls_inserted"] = ts.stall_buffer.inserted.astype(jnp.float32)
     return ts, batch, ep
 
 
 # ---- the update ---------------------------------------------------------------------------
-def _loss_fn(params, mb, cfg: TrainConfig, stats=None):
-    obs = obs_norm.normalise(stats, mb["obs"])
+def _loss_fn(params, mb, cfg: TrainConfig):
+    obs = mb["obs"]
     mean = action_mean(cfg, params["actor"], obs)
     log_std = params["actor"]["log_std"]
     new_logp = gaussian_logp(mb["action"], mean, log_std)
@@ -396,10 +311,9 @@ def _loss_fn(params, mb, cfg: TrainConfig, stats=None):
     return ppo_loss(new_logp, mb["logp"], mb["adv"], new_v, mb["value"], mb["ret"], entropy, cfg)
 
 
-def update(cfg: TrainConfig, params, opt_state, batch, key, stats=None):
-    """`epochs` x `minibatches` Adam steps on the flattened batch, the networks seeing the
-    observations normalised by `stats` (the rollout's). Returns (params, opt_state, mean of
-    the loss diagnostics)."""
+def update(cfg: TrainConfig, params, opt_state, batch, key):
+    """`epochs` x `minibatches` Adam steps on the flattened batch. Returns (params, opt_state,
+    mean of the loss diagnostics)."""
     keys = ("obs", "action", "logp", "adv", "value", "ret")
     flat = {k: batch[k].reshape((-1,) + batch[k].shape[3:]) for k in keys}
     n = flat["logp"].shape[0]
@@ -414,7 +328,7 @@ def update(cfg: TrainConfig, params, opt_state, batch, key, stats=None):
 
         def step(carry, mb):
             params, opt_state = carry
-            grads, aux = grad_fn(params, mb, cfg, stats)
+            grads, aux = grad_fn(params, mb, cfg)
             upd, opt_state = opt.update(grads, opt_state, params)
             aux["grad_norm"] = optax.tree.norm(grads)
             return (optax.apply_updates(params, upd), opt_state), aux
@@ -430,12 +344,10 @@ def iteration(cfg: TrainConfig, ts: TrainState, _=None):
     """One PPO iteration: rollout, advantages, update. Returns (state, per-iteration stats)."""
     ts, batch, stats = collect(cfg, ts)
     key, k_upd = jax.random.split(ts.key)
-    params, opt_state, aux = update(cfg, ts.params, ts.opt_state, batch, k_upd, ts.obs_stats)
+    params, opt_state, aux = update(cfg, ts.params, ts.opt_state, batch, k_upd)
     stats.update(aux)
     stats["std"] = jnp.mean(jnp.exp(params["actor"]["log_std"]))
-    # The statistics move after the update, so a rollout and its update share them.
-    obs_stats = None if ts.obs_stats is None else obs_norm.merge(ts.obs_stats, batch["obs"])
-    return ts.replace(params=params, opt_state=opt_state, key=key, obs_stats=obs_stats,
+    return ts.replace(params=params, opt_state=opt_state, key=key,
                       iteration=ts.iteration + 1), stats
 
 

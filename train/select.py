@@ -33,7 +33,7 @@ from train import ppo
 from train import trim as _trim
 from train.config import TrainConfig
 from train.eval_policy import evaluate_policy
-from train.loop import _read_rows
+from train.loop import read_rows
 
 KEYS = ("success_rate", "reached_goal_rate", "collision_rate", "collisions_per_episode",
         "fraction_configs_with_collision", "mean_final_distance")
@@ -68,7 +68,7 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
         raise ArtifactError(f"{run_dir}: no complete checkpoint to select from")
     if out.resolve() == run_dir.resolve() or out.resolve() in ckpts[0].resolve().parents:
         raise ArtifactError(f"--out {out}: must not be the run directory itself")
-    rows = _read_rows(run_dir / "metrics.jsonl", upto_chunk=10**9)  # every row
+    rows = read_rows(run_dir / "metrics.jsonl", upto_chunk=10**9)  # every row
     if max_wall_s is not None:
         if not max_wall_s > 0:
             raise ArtifactError(f"max_wall_s must be > 0, got {max_wall_s}")
@@ -90,8 +90,8 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
     table, best, best_state, best_trim = [], None, None, None
     t0 = time.perf_counter()
     for path in tqdm(ckpts, desc="checkpoints", disable=not progress, dynamic_ncols=True):
-        ts, host = ck.restore(path, like, cfg.to_dict(), TrainConfig.absent_values())
-        deploy = jax.device_get(ppo.deployable_params(ts, cfg))
+        ts, host = ck.restore(path, like, cfg.to_dict())
+        deploy = jax.device_get(ts.params)
         trim_info = None
         if trim_seeds is not None:
             deploy, trim_info = _trim.trim(deploy, cfg.env, trim_seeds, cfg.policy)

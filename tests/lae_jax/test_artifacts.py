@@ -53,10 +53,6 @@ def test_manifest_fields_and_check(tmp_path, params):
         A.check_manifest(m, "classifier", cfg)
     with pytest.raises(A.ArtifactError, match="missing_field"):
         A.check_manifest(m, "policy", {"missing_field": 1})
-    # A field newer than the artifact matches only the value it stands for when absent.
-    A.check_manifest(m, "policy", {"missing_field": 1}, absent={"missing_field": 1})
-    with pytest.raises(A.ArtifactError, match="missing_field"):
-        A.check_manifest(m, "policy", {"missing_field": 2}, absent={"missing_field": 1})
 
 
 def test_load_with_wrong_template_names_the_parameter(tmp_path, params):

@@ -118,7 +118,7 @@ def test_short_training_improves_return_on_easy_world():
 
 
 def test_eval_policy_cli_json_on_a_trained_run(tmp_path, capsys):
-    from train.cli import main
+    from lae_cli import main
     from train.eval_policy import JSON_KEYS
 
     train(TINY, tmp_path / "run", progress=False)
@@ -143,7 +143,7 @@ def test_finalise_a_stopped_run(tmp_path):
 
 
 def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
-    from train.cli import load_policy
+    from lae_jax.policy_artifact import load_policy
     from train.eval_policy import evaluate_policy
     from train.select import select_checkpoint
 
@@ -189,26 +189,6 @@ def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
                           max_wall_s=walls[0] / 2)
 
 
-def test_feature_major_training_matches_the_modules():
-    """Training with the feature-major forward (the default) follows the module forward's run
-    to rounding: the same parameters after a chunk, and both moved away from the start."""
-    start = ppo.init_train_state(TINY).params
-    runs = {}
-    for fm in (False, True):
-        cfg = dataclasses.replace(TINY, feature_major=fm)
-        ts, stats = ppo.chunk_fn(cfg)(ppo.init_train_state(cfg))
-        runs[fm] = (jax.device_get(ts.params), jax.device_get(stats))
-    for a, b in zip(jax.tree_util.tree_leaves(runs[False][0]),
-                    jax.tree_util.tree_leaves(runs[True][0]), strict=True):
-        np.testing.assert_allclose(b, a, rtol=0, atol=1e-5)
-    moved = max(float(np.abs(a - s).max()) for a, s in zip(
-        jax.tree_util.tree_leaves(runs[True][0]),
-        jax.tree_util.tree_leaves(jax.device_get(start)), strict=True))
-    assert moved > 1e-3
-    np.testing.assert_allclose(runs[True][1]["value_loss"], runs[False][1]["value_loss"],
-                               rtol=1e-4)
-
-
 def test_schedule_agent_steps_ends_the_schedules_and_holds_them():
     cfg = dataclasses.replace(TrainConfig(), total_agent_steps=640_000_000,
                               schedule_agent_steps=440_000_000)
@@ -231,23 +211,19 @@ def test_schedule_agent_steps_ends_the_schedules_and_holds_them():
         dataclasses.replace(cfg, schedule_agent_steps=cfg.total_agent_steps + 1)
 
 
-def test_cli_resumes_a_run_older_than_feature_major(tmp_path):
-    """`lae train-policy --out RUN --resume` on a run made before `feature_major` existed
-    resumes it with the module forward that it used, not with today's default."""
-    from train.cli import main
+def test_resuming_a_run_with_a_removed_field_is_one_clear_line(tmp_path, capsys):
+    """A run made by an older lae-jax, whose config holds a field since removed, is refused
+    naming the field (no compatibility shims are kept)."""
+    from lae_cli import main
 
     train(TINY, tmp_path, progress=False, stop_after=1)
     cfg_path = tmp_path / "config.json"
     d = json.loads(cfg_path.read_text())
-    del d["feature_major"]
+    d["obs_norm"] = False
     cfg_path.write_text(json.dumps(d))
-    m_path = checkpoint_dirs(tmp_path)[-1] / "manifest.json"
-    m = json.loads(m_path.read_text())
-    del m["config"]["feature_major"]
-    m_path.write_text(json.dumps(m))
-    assert main(["train-policy", "--out", str(tmp_path), "--resume", "--no-progress"]) == 0
-    assert json.loads(cfg_path.read_text())["feature_major"] is False
-    assert read_manifest(tmp_path)["kind"] == "policy"
+    assert main(["train-policy", "--out", str(tmp_path), "--resume", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "obs_norm" in err and "Traceback" not in err
 
 
 def test_init_from_starts_from_a_finished_policy(tmp_path):
@@ -261,7 +237,7 @@ def test_init_from_starts_from_a_finished_policy(tmp_path):
                                total_agent_steps=TINY.steps_per_chunk)
     init = load_init_params(warm)
     assert params_fingerprint(init) == read_manifest(tmp_path / "src")["params_fingerprint"]
-    from train.cli import main
+    from lae_cli import main
 
     (tmp_path / "tiny.json").write_text(TINY.to_json())
     main(["train-policy", "--out", str(tmp_path / "warm"), "--config", str(tmp_path / "tiny.json"),
@@ -271,7 +247,7 @@ def test_init_from_starts_from_a_finished_policy(tmp_path):
     expected, _ = ppo.chunk_fn(warm)(ppo.init_train_state(warm, params=init))
     got = read_manifest(tmp_path / "warm")
     assert got["params_fingerprint"] == params_fingerprint(
-        jax.device_get(ppo.deployable_params(expected, warm)))
+        jax.device_get(expected.params))
     assert got["init_params_fingerprint"] == params_fingerprint(init)
     cold, _ = ppo.chunk_fn(warm)(ppo.init_train_state(dataclasses.replace(warm, init_from="")))
     assert params_fingerprint(jax.device_get(cold.params)) != params_fingerprint(
@@ -279,5 +255,3 @@ def test_init_from_starts_from_a_finished_policy(tmp_path):
     other = dataclasses.replace(warm, policy=PolicyConfig(width=12))
     with pytest.raises(ArtifactError, match="policy.width"):
         train(other, tmp_path / "other", progress=False)
-    with pytest.raises(ValueError, match="init_from"):
-        dataclasses.replace(warm, obs_norm=True)
