@@ -18,14 +18,11 @@ import json
 import re
 import shutil
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from export.c_binding import C_RUNTIME, read_config_macros  # noqa: E402
+from export.c_binding import C_RUNTIME, read_config_macros
+from export.c_export import export_c
 
 MODES = ("edit", "mixed", "base")
 CLOCK_HZ = 168e6
@@ -41,8 +38,7 @@ def make(target: str, gen: Path, build: Path, **extra) -> str:
 
 
 def export_random(gen: Path, seed: int) -> None:
-    subprocess.run([sys.executable, "-m", "export.cli", "--random-seed", str(seed),
-                    "--out", str(gen)], cwd=ROOT, check=True, capture_output=True, text=True)
+    export_c(gen, random_seed=seed)  # what `lae export --random-seed SEED --out GEN` writes
 
 
 def host_timing(gen: Path, build: Path, steps: int, repeats: int = 5) -> dict[str, float]:

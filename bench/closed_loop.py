@@ -21,10 +21,10 @@ from envs import EnvConfig
 from export.bundle import load_bundle
 from export.c_binding import compiler, runtime_for
 from export.closed_loop import compare_closed_loop
-from lae_jax.editor_artifact import shipped_editor_dir
-from train import eval_cli
+from lae_jax.assets import shipped
+from lae_jax.eval_configs import read_configs
+from lae_jax.policy_artifact import load_policy
 from train import evaluate as ev
-from train.cli import load_policy, shipped_policy_dir
 
 
 def main(argv=None) -> int:
@@ -35,9 +35,9 @@ def main(argv=None) -> int:
     if compiler() is None:
         raise SystemExit("bench/closed_loop.py: no C compiler (cc, gcc or clang) on PATH")
     actor, _, _ = load_policy(None)
-    seeds = eval_cli.read_configs(None, policy_fingerprint=ev.policy_fingerprint(actor))["seeds"]
+    seeds = read_configs(None, policy_fingerprint=ev.policy_fingerprint(actor))["seeds"]
     seeds = np.asarray(seeds[: a.configs])
-    bundle = load_bundle(shipped_policy_dir(), shipped_editor_dir())
+    bundle = load_bundle(shipped("policy"), shipped("editor"))
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         lib = runtime_for(bundle, tmp)

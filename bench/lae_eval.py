@@ -21,23 +21,20 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from envs import EnvConfig  # noqa: E402
-from lae_jax import classifier as clf  # noqa: E402
-from lae_jax import editor as ed  # noqa: E402
-from lae_jax import lcwm  # noqa: E402
-from lae_jax import policy as pol  # noqa: E402
-from lae_jax.seeds import LAE_EVAL  # noqa: E402
-from train import evaluate as ev  # noqa: E402
+from envs import EnvConfig
+from lae_jax import classifier as clf
+from lae_jax import editor as ed
+from lae_jax import lcwm
+from lae_jax import policy as pol
+from lae_jax.seeds import LAE_EVAL
+from train import evaluate as ev
 
 
 def _artifacts(args):
@@ -45,7 +42,7 @@ def _artifacts(args):
     from lae_jax.artifacts import ArtifactError
 
     try:
-        from train.cli import load_policy
+        from lae_jax.policy_artifact import load_policy
 
         actor, _, _ = load_policy(args.policy)
         fp = ev.policy_fingerprint(actor)
@@ -56,7 +53,7 @@ def _artifacts(args):
         actor, fp = pol.init_policy(jax.random.PRNGKey(0))["actor"], None
         src = {"policy": f"random ({type(e).__name__}: no shipped policy)"}
     try:
-        from train.eval_cli import load_checked_editor
+        from lae_jax.editor_artifact import load_checked_editor
 
         eparams, ecfg, _ = load_checked_editor(args.editor, fp)
         src["editor"] = str(args.editor or "shipped")
@@ -69,7 +66,7 @@ def _artifacts(args):
         src["editor"] = "random"
     seeds = None
     try:
-        from train.eval_cli import read_configs
+        from lae_jax.eval_configs import read_configs
 
         doc = read_configs(args.seeds, policy_fingerprint=fp)
         seeds = doc["seeds"]

@@ -1,7 +1,7 @@
 """Agent-steps per second of the PPO chunk: rollout alone, and rollout + update.
 
     .venv/bin/python bench/ppo_throughput.py [--worlds 256] [--rollout 64] [--epochs 3]
-        [--minibatches 16] [--reps 3] [--set env.progress_geodesic=true ...]
+        [--minibatches 16] [--reps 3] [--set env.stochastic=true ...]
 
 Prints one JSON line. Timings exclude compilation (the first call) and vary with the load on
 the machine: run it alone.
@@ -17,9 +17,9 @@ import time
 
 import jax
 
+from lae_jax import overrides
 from train import ppo
-from train.cli import parse_overrides
-from train.config import TrainConfig, with_overrides
+from train.config import TrainConfig
 
 
 def main() -> None:
@@ -32,7 +32,7 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="a config override as for `lae train-policy --set` (repeatable)")
     a = p.parse_args()
-    cfg = with_overrides(TrainConfig(), parse_overrides(a.set))
+    cfg = overrides.apply(TrainConfig(), overrides.parse(a.set))
     cfg = dataclasses.replace(cfg, n_worlds=a.worlds, rollout_len=a.rollout, iters_per_chunk=1,
                               epochs=a.epochs, minibatches=a.minibatches)
     ts = ppo.init_train_state(cfg)

@@ -12,23 +12,18 @@ meaningless on another policy's latents, so loading checks that fingerprint.
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 import jax
 
 from lae_jax import artifacts
 from lae_jax.artifacts import ArtifactError
+from lae_jax.assets import shipped
 from lae_jax.classifier import ClassifierConfig, init_classifier
 from lae_jax.editor import EditorConfig
 from lae_jax.lcwm import LCWMConfig, init_lcwm
 
 KIND = "lae_editor"
-
-
-def shipped_editor_dir() -> Path:
-    """The default editor every command uses: lae_jax/assets/editor."""
-    return Path(str(resources.files("lae_jax") / "assets" / "editor"))
 
 
 def save_editor(run_dir, params: dict, editor_cfg: EditorConfig, clf_cfg: ClassifierConfig,
@@ -57,7 +52,7 @@ def load_editor(run_dir=None, policy_fingerprint: str | None = None,
     """(params, EditorConfig, manifest). With `policy_fingerprint`, an editor fitted on another
     policy raises `ArtifactError`. `editor_overrides` (e.g. threshold=0.7, enabled=False)
     replace fields of the saved EditorConfig."""
-    run_dir = Path(run_dir) if run_dir is not None else shipped_editor_dir()
+    run_dir = Path(run_dir) if run_dir is not None else shipped("editor")
     if not (run_dir / artifacts.MANIFEST).is_file():
         raise ArtifactError(f"{run_dir}: no editor artifact here (missing manifest.json); "
                             "fit one with `lae pipeline` or pass --editor DIR")
@@ -81,4 +76,23 @@ def load_editor(run_dir=None, policy_fingerprint: str | None = None,
         "lcwm": init_lcwm(key, lcwm_cfg.kind, lcwm_cfg.d, cfg["dataset"]["history_n"], **sizes),
     }
     params = artifacts.load_params(run_dir, like=like)
+    return params, editor_cfg, manifest
+
+
+def load_checked_editor(editor_dir, policy_fingerprint: str, **overrides):
+    """`load_editor` plus the dataset settings an editor must satisfy: horizon H >= lookahead
+    m (a forecast cannot reach past the labelled window) and the history n the LCWM was fitted
+    with equal to the editor's. Raises `ArtifactError` naming the problem."""
+    params, editor_cfg, manifest = load_editor(editor_dir, policy_fingerprint, **overrides)
+    where = editor_dir if editor_dir is not None else shipped("editor")
+    ds = manifest["config"].get("dataset", {})
+    h, m, n = ds.get("horizon_h"), ds.get("lookahead_m"), ds.get("history_n")
+    if h is None or m is None or n is None:
+        raise ArtifactError(f"{where}: editor manifest lacks horizon_h/lookahead_m/history_n")
+    if h < m:
+        raise ArtifactError(f"{where}: horizon H = {h} < lookahead m = {m}: the LCWM would be "
+                            "trained to forecast past the unsafe window; refit with H >= m")
+    if n != editor_cfg.history_n:
+        raise ArtifactError(f"{where}: the LCWM was fitted on histories of n = {n} latents but "
+                            f"the editor is set to n = {editor_cfg.history_n}")
     return params, editor_cfg, manifest

@@ -220,7 +220,7 @@ def value(critic_params, obs, cfg: PolicyConfig = PolicyConfig()) -> jax.Array:
 #     p_q = softmax(q.k_n, q.k_o)[n] = sigmoid(q.(k_n - k_o) / sqrt(w)),
 #     k_n - k_o = (e_n - e_o) W_k,
 #     attended(q) = p_q v_n + (1 - p_q) v_o = v_o + p_q (e_n - e_o) W_v.
-# Same parameters, same function as `Actor` / `Critic` up to rounding (tests/test_policy.py
+# Same parameters, same function as `Actor` / `Critic` up to rounding (tests/lae_jax/test_policy.py
 # bounds the difference); the gradient of the PPO loss on 8,192 samples is ~2.4x faster on the
 # 2-core CPU (bench/ppo_throughput.py). Not batch-invariant: inference keeps the modules.
 def _dense_fm(p: dict, x: jax.Array) -> jax.Array:

@@ -10,6 +10,7 @@ summarised with `envs.summarise`.
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -62,3 +63,28 @@ def evaluate_policy(actor_params, env_cfg: EnvConfig, seeds,
     collisions_per_episode, fraction_configs_with_collision, mean_final_distance, ...)."""
     per_drone = evaluate_per_drone(actor_params, env_cfg, seeds, policy_cfg, batch)
     return summarise(per_drone)
+
+
+def trajectory_figure(actor, pcfg, env_cfg, seeds, path) -> None:
+    """Top-down trajectories of a few configurations, side by side, saved to `path`."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from envs import make_worlds, rollout
+    from envs.plots import draw_top_down, world_trace
+
+    worlds = make_worlds(env_cfg, np.asarray(seeds, np.uint32))
+    res = rollout(env_cfg, deterministic_act_fn(pcfg), actor, worlds, env_cfg.episode_steps,
+                  record=True)
+    fig = Figure(figsize=(5.2 * len(seeds), 5.2), layout="constrained")
+    for b, seed in enumerate(seeds):
+        ax = fig.add_subplot(1, len(seeds), b + 1)
+        tr = world_trace(res, b, worlds)
+        draw_top_down(ax, env_cfg, tr)
+        n = int(tr.events[env_cfg.grace_steps:, :, :2].sum())
+        ok = int(np.asarray(res.metrics["success"][b]).sum())
+        ax.set_title(f"configuration {seed}: {ok}/{env_cfg.n_drones} succeed, {n} collisions",
+                     fontsize=9)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)

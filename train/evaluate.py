@@ -20,7 +20,7 @@ Edit rate = edited drone-steps / all drone-steps (flagged rate likewise); per-dr
 are kept in `report['per_drone']`.
 
 Determinism: a world's result depends only on its seed, the noise seed and the parameters,
-not on the chunk it ran in or on the device count (tests/test_sharding.py). A configuration
+not on the chunk it ran in or on the device count (tests/train/test_sharding.py). A configuration
 in which no drone was ever edited is replayed bitwise as the base run; `evaluate_lae` checks
 this on every such configuration and reports it (`stats.never_edited_identical`).
 """
@@ -46,7 +46,7 @@ from lae_jax import editor as ed
 from lae_jax import lcwm, stats
 from lae_jax import policy as pol
 from lae_jax.artifacts import params_fingerprint
-from lae_jax.seeds import LAE_EVAL
+from lae_jax.seeds import LAE_EVAL, check_eval_seeds
 from train import sharding as sh
 
 DEFAULT_BATCH = 512
@@ -62,32 +62,14 @@ def policy_fingerprint(actor_params) -> str:
     return params_fingerprint(jax.device_get(actor_params))
 
 
-def check_eval_seeds(seeds) -> np.ndarray:
-    """Seeds as an int64 (B,) array; raise unless every one lies in LAE_EVAL, once each."""
-    s = np.asarray(seeds)
-    if s.ndim != 1 or s.size == 0 or not np.issubdtype(s.dtype, np.integer):
-        raise ValueError(f"seeds: expected a non-empty 1-D sequence of integers, got "
-                         f"{s.dtype} {s.shape}")
-    s = s.astype(np.int64)
-    lo, hi = LAE_EVAL
-    bad = s[(s < lo) | (s >= hi)]
-    if bad.size:
-        raise ValueError(f"seeds: {bad.size} lie outside the evaluation range LAE_EVAL "
-                         f"[{lo}, {hi}) (first: {int(bad[0])}); evaluation configurations "
-                         "must not overlap training or collection seeds")
-    if np.unique(s).size != s.size:
-        raise ValueError("seeds: a configuration appears more than once")
-    return s
-
-
 # ---- one chunk of worlds: one program per mode --------------------------------------------
-def _base_act(actor, obs):
+def base_act(actor, obs):
     actions, _, _ = pol.forward(actor, obs)
     return actor, actions, None
 
 
 @functools.lru_cache(maxsize=16)
-def _edit_act(editor_cfg: ed.EditorConfig):
+def edit_act(editor_cfg: ed.EditorConfig):
     """act_fn whose carry is (actor, editor params, EditorState, flagged (B, N), edited (B, N))
     with the per-drone step counts accumulated in the scan."""
 
@@ -111,11 +93,11 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: ed.EditorConfig | None, steps
         worlds = jax.vmap(lambda s: _env.reset(env_cfg, s, noise))(seeds)
         zeros = jnp.zeros((seeds.shape[0], env_cfg.n_drones), jnp.int32)
         if editor_cfg is None:
-            res = rollout(env_cfg, _base_act, actor, worlds, steps)
+            res = rollout(env_cfg, base_act, actor, worlds, steps)
             flagged = edited = zeros
         else:
             state = ed.init_state(zeros.shape, editor_cfg)
-            res = rollout(env_cfg, _edit_act(editor_cfg), (actor, eparams, state, zeros, zeros),
+            res = rollout(env_cfg, edit_act(editor_cfg), (actor, eparams, state, zeros, zeros),
                           worlds, steps)
             flagged, edited = res.carry[3], res.carry[4]
         w = res.state.pipeline_state

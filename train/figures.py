@@ -90,7 +90,7 @@ def replay_traces(env_cfg: EnvConfig, actor, editor_params, editor_cfg, seed: in
     per-drone metrics, LAE per-drone metrics, LAE edited steps (T, N) bool)."""
     steps = env_cfg.episode_steps if steps is None else steps
     worlds = make_worlds(env_cfg, [seed])
-    base = rollout(env_cfg, ev._base_act, actor, worlds, steps, record=True)
+    base = rollout(env_cfg, ev.base_act, actor, worlds, steps, record=True)
     zeros = jnp.zeros((1, env_cfg.n_drones), jnp.int32)
     carry = (actor, editor_params, ed.init_state((1, env_cfg.n_drones), editor_cfg), zeros,
              zeros)
@@ -101,7 +101,7 @@ def replay_traces(env_cfg: EnvConfig, actor, editor_params, editor_cfg, seed: in
 
 
 def _recording_edit_act(editor_cfg):
-    inner = ev._edit_act(editor_cfg)
+    inner = ev.edit_act(editor_cfg)
 
     def act(carry, obs):
         carry2, actions, _ = inner(carry, obs)

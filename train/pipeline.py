@@ -20,10 +20,11 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from envs import EnvConfig
+from envs import ConfigError, EnvConfig
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import save_editor
+from lae_jax.eval_configs import write_configs
 from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
 from train.collect import CollectConfig, collect, load_dataset
@@ -53,7 +54,7 @@ class PipelineConfig:
                       lookahead_m=self.lookahead_m)  # validates H, n, m (H >= m)
         EditorConfig(site=self.site, history_n=self.history_n, threshold=self.threshold)
         if self.collect_configs < 2 or self.eval_configs < 1:
-            raise ValueError("PipelineConfig: need >= 2 collection and >= 1 evaluation configs")
+            raise ConfigError("PipelineConfig: need >= 2 collection and >= 1 evaluation configs")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -87,8 +88,8 @@ def _drop_history(rep: dict) -> dict:
 def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
                  progress: bool = True) -> dict:
     """Run the five stages; returns the JSON report (also written to out_dir/report.json)."""
+    from lae_jax.policy_artifact import load_policy
     from train import evaluate as ev
-    from train.cli import load_policy
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -121,7 +122,7 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     stage("select")
     selection = ev.select(actor, env_cfg, cfg.eval_seed_start, cfg.eval_configs,
                           batch=cfg.batch, progress=progress)
-    write_eval_configs(out / "eval_configs.json", selection, fingerprint, env_cfg)
+    write_configs(out / "eval_configs.json", selection, fingerprint, env_cfg)
     stages.update()
 
     stage("evaluate")
@@ -154,25 +155,18 @@ def ship(out_dir, assets_dir=None) -> Path:
     `lae evaluate` and `lae demo`. Returns the assets directory."""
     import shutil
 
-    from lae_jax.editor_artifact import shipped_editor_dir
+    from lae_jax.assets import assets_dir as shipped_assets
 
     out = Path(out_dir)
     for need in ("editor/manifest.json", "eval_configs.json", "report.json"):
         if not (out / need).exists():
             raise FileNotFoundError(f"{out}: no {need}; run the whole pipeline first")
-    assets = Path(assets_dir) if assets_dir is not None else shipped_editor_dir().parent
+    assets = Path(assets_dir) if assets_dir is not None else shipped_assets()
     if (assets / "editor").exists():
         shutil.rmtree(assets / "editor")
     shutil.copytree(out / "editor", assets / "editor")
     shutil.copy2(out / "eval_configs.json", assets / "eval_configs.json")
     return assets
-
-
-def write_eval_configs(path, selection, fingerprint: str, env_cfg: EnvConfig) -> None:
-    """The evaluation-configuration file `lae evaluate` reads (see train.eval_cli)."""
-    from train import eval_cli
-
-    eval_cli.write_configs(path, selection, fingerprint, env_cfg)
 
 
 def write_figures(out: Path, report: dict, env_cfg, actor, editor_params, editor_cfg) -> None:

@@ -1,6 +1,6 @@
 """Copy a finished policy run into the package as the shipped default (lae_jax/assets/policy).
 
-    python -m train.ship runs/policy_main [--eval-json eval.json]
+    lae ship-policy runs/policy_main/selected [--eval-json eval.json]
 
 Copies params/, metrics.jsonl, learning_curve.png, config.json (and selection.png from a `lae
 select-policy` output), and writes a fresh manifest (kind "policy") that keeps the training run's
@@ -10,21 +10,21 @@ evaluation (`lae eval-policy --json` output) when given.
 
 from __future__ import annotations
 
-import argparse
-import json
 import shutil
 from pathlib import Path
 
-from lae_jax.artifacts import PARAMS_DIR, read_manifest, write_manifest
-from train.cli import SHIPPED_POLICY
+from lae_jax.artifacts import PARAMS_DIR, ArtifactError, read_manifest, write_manifest
+from lae_jax.assets import shipped
 
 
-def ship_policy(run_dir, dest=SHIPPED_POLICY, eval_metrics: dict | None = None,
+def ship_policy(run_dir, dest=None, eval_metrics: dict | None = None,
                 extra: dict | None = None) -> dict:
-    run_dir, dest = Path(run_dir), Path(dest)
+    """Copy `run_dir` to `dest` (default: the shipped policy); returns the new manifest."""
+    run_dir = Path(run_dir)
+    dest = Path(dest) if dest is not None else shipped("policy")
     src = read_manifest(run_dir)
     if src["kind"] != "policy":
-        raise ValueError(f"{run_dir}: not a finished policy run (kind {src['kind']!r})")
+        raise ArtifactError(f"{run_dir}: not a finished policy run (kind {src['kind']!r})")
     if dest.exists():
         shutil.rmtree(dest)
     dest.mkdir(parents=True)
@@ -46,21 +46,3 @@ def ship_policy(run_dir, dest=SHIPPED_POLICY, eval_metrics: dict | None = None,
         info["eval"] = eval_metrics
     info.update(extra or {})
     return write_manifest(dest, "policy", src["config"], src["metrics"], info)
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m train.ship")
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--eval-json", type=Path, help="output of `lae eval-policy --json`")
-    p.add_argument("--extra-json", type=Path, help="more manifest fields (e.g. the ablation)")
-    p.add_argument("--dest", type=Path, default=SHIPPED_POLICY)
-    a = p.parse_args(argv)
-    ev = json.loads(a.eval_json.read_text()) if a.eval_json else None
-    extra = json.loads(a.extra_json.read_text()) if a.extra_json else None
-    m = ship_policy(a.run_dir, a.dest, ev, extra)
-    print(f"shipped {a.run_dir} -> {a.dest} (params {m['params_fingerprint'][:12]})")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

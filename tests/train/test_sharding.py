@@ -13,7 +13,7 @@ import pytest
 
 from train import sharding as sh
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 # Selection and evaluation on a random policy, 6 worlds in chunks of 4 (the last one padded):
 # on 2 devices each chunk is 2 + 2 worlds.

@@ -4,19 +4,19 @@ import json
 
 import numpy as np
 
-from lae_jax.cli import main
+from lae_cli import main
 
 
 def test_shipped_artifacts_are_bound_to_the_shipped_policy():
     from lae_jax.editor_artifact import load_editor
-    from train import eval_cli
+    from lae_jax.eval_configs import read_configs
+    from lae_jax.policy_artifact import load_policy
     from train import evaluate as ev
-    from train.cli import load_policy
 
     actor, _, manifest = load_policy(None)
     fp = ev.policy_fingerprint(actor)
     _, editor_cfg, emanifest = load_editor(None, policy_fingerprint=fp)
-    sel = eval_cli.read_configs(None, policy_fingerprint=fp)
+    sel = read_configs(None, policy_fingerprint=fp)
     assert sel["count"] == len(sel["seeds"]) >= 2600
     assert np.all(np.diff(sel["seeds"]) > 0)
     assert min(sel["base_collisions"]) >= 1  # every shipped configuration collides

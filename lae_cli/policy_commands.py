@@ -1,84 +1,35 @@
-"""`lae train-policy` and `lae eval-policy`; `lae_jax/cli.py` calls `add_policy_commands`.
+"""`lae train-policy`, `lae select-policy`, `lae eval-policy` and `lae ship-policy`.
 
     lae train-policy --out runs/policy [--config cfg.json] [--set lr=3e-4 --set env.n_drones=1]
     lae train-policy --out runs/policy --resume           # continue a killed run, bitwise
-    lae eval-policy [--policy RUN_DIR] [--configs N] [--seed-start S] [--json]
     lae select-policy RUN_DIR [--configs 1000] [--out RUN_DIR/selected] [--max-minutes M]
                       [--trim-configs 200]
+    lae eval-policy [--policy RUN_DIR] [--configs N] [--seed-start S] [--json]
+    lae ship-policy RUN_DIR [--eval-json FILE]            # install as lae_jax/assets/policy
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
+from envs.config import ConfigError
+from lae_cli import config_flags
 from lae_jax.seeds import POLICY_EVAL, range_of
+from train.config import TrainConfig
 
-SHIPPED_POLICY = Path(__file__).resolve().parent.parent / "lae_jax" / "assets" / "policy"
-
-
-def shipped_policy_dir() -> Path:
-    """The default policy every command uses: lae_jax/assets/policy."""
-    from importlib import resources
-
-    try:
-        return Path(str(resources.files("lae_jax") / "assets" / "policy"))
-    except (ModuleNotFoundError, TypeError):
-        return SHIPPED_POLICY
+TRAIN_FLAGS = {"--seed": "seed", "--total-steps": "total_agent_steps", "--worlds": "n_worlds"}
 
 
-def load_policy(run_dir=None):
-    """(actor params, PolicyConfig, manifest) of a policy run directory (default: shipped).
-    The parameters are checked against the network config recorded in the manifest."""
-    from lae_jax.artifacts import ArtifactError, check_manifest, load_params, read_manifest
-    from lae_jax.policy import PolicyConfig, init_policy
-
-    run_dir = Path(run_dir) if run_dir is not None else shipped_policy_dir()
-    manifest = read_manifest(run_dir)
-    pcfg_dict = manifest["config"].get("policy")
-    if pcfg_dict is None:
-        raise ArtifactError(f"{run_dir}: manifest config has no 'policy' (network) section")
-    pcfg = PolicyConfig(**pcfg_dict)
-    check_manifest(manifest, "policy", {"policy": pcfg.to_dict()})
-    import jax
-
-    like = init_policy(jax.random.PRNGKey(0), pcfg)
-    params = load_params(run_dir, like=like)
-    return params["actor"], pcfg, manifest
-
-
-def _parse_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def parse_overrides(items: list[str]) -> dict:
-    """`--set FIELD=VALUE` items -> {dotted field: value}, values parsed as JSON where they
-    are JSON (numbers, true/false, lists), else kept as strings."""
-    over = {}
-    for item in items:
-        if "=" not in item:
-            raise SystemExit(f"--set {item}: expected FIELD=VALUE")
-        k, v = item.split("=", 1)
-        over[k.strip()] = _parse_value(v.strip())
-    return over
-
-
-def add_policy_commands(sub) -> None:
+def add(sub) -> None:
     """Add `train-policy`, `eval-policy` and `select-policy` to an argparse subparsers object."""
     p = sub.add_parser("train-policy", help="train the base policy with independent PPO (CPU)")
     p.add_argument("--out", type=Path, required=True, help="run directory to write")
     p.add_argument("--config", type=Path, help="TrainConfig JSON (fields not given: defaults)")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a config field, dotted, e.g. --set env.n_drones=1 "
-                        "--set replay.enabled=false (repeatable)")
-    p.add_argument("--seed", type=int, help="run seed (config field 'seed')")
-    p.add_argument("--total-steps", type=float, help="agent-steps to train (total_agent_steps)")
-    p.add_argument("--worlds", type=int, help="parallel worlds (n_worlds)")
+    config_flags.add(p, TrainConfig, TRAIN_FLAGS,
+                     helps={"--seed": "run seed", "--total-steps": "agent-steps to train",
+                            "--worlds": "parallel worlds"})
     p.add_argument("--no-replay", action="store_true", help="disable the collision replay")
     p.add_argument("--init-from", type=Path, default=None, metavar="POLICY_DIR",
                    help="start from this finished policy's actor and critic instead of a fresh "
@@ -117,27 +68,34 @@ def add_policy_commands(sub) -> None:
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=run_select_policy)
 
+    h = sub.add_parser("ship-policy",
+                       help="install a finished policy run as the package default "
+                            "(lae_jax/assets/policy); refit the editor after it (lae pipeline "
+                            "--ship)")
+    h.add_argument("run", type=Path, help="finished policy run (e.g. RUN/selected)")
+    h.add_argument("--eval-json", type=Path, help="output of `lae eval-policy --json`, kept in "
+                   "the manifest")
+    h.add_argument("--extra-json", type=Path, help="more manifest fields, as a JSON object")
+    h.add_argument("--dest", type=Path, default=None,
+                   help="install here instead (default: lae_jax/assets/policy)")
+    h.set_defaults(func=run_ship_policy)
+
 
 def build_config(args):
-    from train.config import TrainConfig, with_overrides
+    """The run's TrainConfig: --config FILE (or the defaults), then the flags and --set."""
+    from lae_jax import overrides
 
     cfg = TrainConfig.from_file(args.config) if args.config else TrainConfig()
-    over = parse_overrides(args.set)
-    if args.seed is not None:
-        over["seed"] = args.seed
-    if args.total_steps is not None:
-        over["total_agent_steps"] = int(args.total_steps)
-    if args.worlds is not None:
-        over["n_worlds"] = args.worlds
+    cfg = config_flags.build(TrainConfig, args, TRAIN_FLAGS, base=cfg)
+    extra = {}
     if args.no_replay:
-        over["replay.enabled"] = False
-    if getattr(args, "init_from", None) is not None:
-        over["init_from"] = str(args.init_from)
-    return with_overrides(cfg, over)
+        extra["replay.enabled"] = False
+    if args.init_from is not None:
+        extra["init_from"] = str(args.init_from)
+    return overrides.apply(cfg, extra)
 
 
 def run_train_policy(args) -> int:
-    from train.config import TrainConfig
     from train.loop import finalise_from_checkpoint, train
 
     if args.finalise:
@@ -147,7 +105,7 @@ def run_train_policy(args) -> int:
         return 0
     cfg = build_config(args)
     if args.resume and (args.out / "config.json").is_file() and not (args.config or args.set):
-        cfg = TrainConfig.from_run_file(args.out / "config.json")  # resume what was started
+        cfg = TrainConfig.from_file(args.out / "config.json")  # resume what was started
     import jax
 
     from lae_jax.policy import init_policy, param_count
@@ -182,38 +140,15 @@ def run_select_policy(args) -> int:
     return 0
 
 
-def _trajectory_figure(actor, pcfg, env_cfg, seeds, path: Path) -> None:
-    import numpy as np
-    from matplotlib.figure import Figure
-
-    from envs import make_worlds, rollout
-    from envs.plots import draw_top_down, world_trace
-    from train.eval_policy import deterministic_act_fn
-
-    worlds = make_worlds(env_cfg, np.asarray(seeds, np.uint32))
-    res = rollout(env_cfg, deterministic_act_fn(pcfg), actor, worlds, env_cfg.episode_steps,
-                  record=True)
-    fig = Figure(figsize=(5.2 * len(seeds), 5.2), layout="constrained")
-    for b, seed in enumerate(seeds):
-        ax = fig.add_subplot(1, len(seeds), b + 1)
-        tr = world_trace(res, b, worlds)
-        draw_top_down(ax, env_cfg, tr)
-        n = int(tr.events[env_cfg.grace_steps:, :, :2].sum())
-        ok = int(np.asarray(res.metrics["success"][b]).sum())
-        ax.set_title(f"configuration {seed}: {ok}/{env_cfg.n_drones} succeed, {n} collisions",
-                     fontsize=9)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-
-
 def run_eval_policy(args) -> int:
     import dataclasses
 
     from envs import EnvConfig
-    from train.eval_policy import JSON_KEYS, evaluate_policy
+    from lae_jax.policy_artifact import load_policy
+    from train.eval_policy import JSON_KEYS, evaluate_policy, trajectory_figure
 
     if args.configs < 1:
-        raise SystemExit("lae eval-policy: --configs must be >= 1")
+        raise ConfigError("--configs must be >= 1")
     actor, pcfg, manifest = load_policy(args.policy)
     env_cfg = EnvConfig.from_dict(manifest["config"]["env"])
     env_cfg = dataclasses.replace(env_cfg, stochastic=False)  # deterministic evaluation
@@ -230,7 +165,7 @@ def run_eval_policy(args) -> int:
     m["policy"] = str(args.policy or "shipped")
     fig = str(args.figure) if str(args.figure) not in ("", ".") else ""
     if fig:
-        _trajectory_figure(actor, pcfg, env_cfg, seeds[: args.figure_configs], Path(fig))
+        trajectory_figure(actor, pcfg, env_cfg, seeds[: args.figure_configs], Path(fig))
         m["figure"] = fig
     if args.json:
         print(json.dumps({k: m[k] for k in JSON_KEYS} | {k: m[k] for k in m if k not in
@@ -244,12 +179,19 @@ def run_eval_policy(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:  # standalone use: python -m train.cli ...
-    parser = argparse.ArgumentParser(prog="lae")
-    add_policy_commands(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+def run_ship_policy(args) -> int:
+    from lae_jax.assets import shipped
+    from train.ship import ship_policy
 
+    def read(path):
+        if path is None:
+            return None
+        try:
+            return json.loads(Path(path).read_text())
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"{path}: not valid JSON ({e})") from e
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+    dest = args.dest or shipped("policy")
+    m = ship_policy(args.run, dest, read(args.eval_json), read(args.extra_json))
+    print(f"lae ship-policy: {args.run} -> {dest} (fingerprint {m.get('params_fingerprint')})")
+    return 0

@@ -1,24 +1,9 @@
-"""`lae select` and `lae evaluate`; `lae_jax/cli.py` calls `add_lae_eval_commands`.
+"""`lae demo`, `lae select`, `lae evaluate` and `lae pipeline`.
 
+    lae demo [--configs N] [--out DIR] [--json]
     lae select [--seed-start S] [--count N] --out FILE [--policy DIR]
     lae evaluate [--configs FILE] [--editor DIR] [--policy DIR] [--json] [--stochastic-runs K]
-
-The evaluation-configuration file (JSON, written by `write_configs`, read by `read_configs`;
-the shipped one is `lae_jax/assets/eval_configs.json`):
-
-    {"format": "lae_eval_configs/1",
-     "count": 2600,                          # len(seeds)
-     "seeds": [900000003, ...],              # the configurations, in seed order
-     "seed_range_scanned": [start, stop],    # [seed_start, last seed + 1): every seed in it
-                                             # not listed had 0 base collisions
-     "seed_range_name": "lae_eval",          # lae_jax.seeds: disjoint from every training range
-     "policy_fingerprint": "<sha256>",       # train.evaluate.policy_fingerprint of the policy
-     "env": {... EnvConfig.to_dict() ...},   # the world family (8 drones, 20%, 1500 steps)
-     "base_collisions": [1, 3, ...],         # per configuration, as found while selecting
-     "created": "...", "git_commit": "..."}
-
-A configuration is only meaningful for the policy it was selected for (it is a world where
-*that* policy collides), so reading checks the fingerprint.
+    lae pipeline --out DIR [--policy RUN_DIR] [--collect-configs N] [--set FIELD=VALUE] [--ship]
 
 Several hosts: set LAE_DISTRIBUTED=1 (and JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES,
 JAX_PROCESS_ID unless the cluster provides them) and start the same command on every host; see
@@ -27,139 +12,76 @@ JAX_PROCESS_ID unless the cluster provides them) and start the same command on e
 
 from __future__ import annotations
 
-import dataclasses
-import datetime as _dt
 import json
-import os
 import sys
 import time
-from importlib import resources
 from pathlib import Path
 
+from envs.config import ConfigError
+from lae_cli import config_flags
+from lae_jax.editor import SITES
+from lae_jax.editor_artifact import load_checked_editor
+from lae_jax.eval_configs import read_configs, write_configs
+from lae_jax.lcwm import KINDS
 from lae_jax.seeds import LAE_EVAL, range_of
+from train import evaluate as ev
+from train.pipeline import PipelineConfig
 
-FORMAT = "lae_eval_configs/1"
-# train.evaluate's defaults, repeated so that building the parser does not import JAX
-# (tests/test_evaluate.py checks they agree).
-DEFAULT_BATCH = 512
-DEFAULT_COUNT = 2600
-
-
-def _artifact_error():
-    from lae_jax.artifacts import ArtifactError
-
-    return ArtifactError
+PIPELINE_FLAGS = {
+    "--collect-configs": "collect_configs", "--eval-configs": "eval_configs", "--site": "site",
+    "--lcwm": "lcwm_kind", "--horizon": "horizon_h", "--history": "history_n",
+    "--lookahead": "lookahead_m", "--threshold": "threshold", "--episode-steps": "episode_steps",
+    "--batch": "batch",
+}
 
 
-def shipped_configs_path() -> Path:
-    """lae_jax/assets/eval_configs.json, the configurations `lae evaluate` uses by default."""
-    return Path(str(resources.files("lae_jax") / "assets" / "eval_configs.json"))
+def add_demo(sub) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="base policy vs LAE on the shipped evaluation configurations, with the shipped "
+        "policy and editor: the results table and the figures",
+    )
+    p.add_argument("--configs", type=int, default=None,
+                   help="evaluate only the first N shipped configurations (default: all)")
+    p.add_argument("--out", type=Path, default=Path("out"), help="figure directory")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run_demo)
 
 
-def write_configs(path, selection, policy_fingerprint: str, env_cfg) -> dict:
-    """Write a `train.evaluate.Selection` as the JSON above (atomically); returns the dict."""
-    from envs import numerics
-    from lae_jax.artifacts import git_commit
+def run_demo(args) -> int:
+    from train.demo import run_demo as demo
+    from train.pipeline import results_markdown
 
-    doc = {
-        "format": FORMAT,
-        "count": selection.count,
-        "seeds": [int(s) for s in selection.seeds],
-        "seed_range_scanned": [int(selection.scanned[0]), int(selection.scanned[1])],
-        "seed_range_name": range_of(int(selection.scanned[0])),
-        "policy_fingerprint": policy_fingerprint,
-        "env": dataclasses.replace(env_cfg, stochastic=False).to_dict(),
-        "base_collisions": [int(c) for c in selection.base_collisions],
-        "numerics": numerics.info(),  # envs.numerics: portable results match every x86-64 CPU
-        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "git_commit": git_commit(),
-    }
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n")
-    os.replace(tmp, path)
-    return doc
+    if args.configs is not None and args.configs < 2:
+        raise ConfigError("--configs must be >= 2 (the paired test needs two)")
+    result = demo(args.configs, args.out)
+    if result.get("selection_warning"):
+        print(f"lae demo: {result['selection_warning']}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    editor = result["editor"]
+    print(f"lae demo: {result['configs']} evaluation configurations (8 drones, 20% density, "
+          f"deterministic), editor at {editor['site']}, n = {editor['history_n']}")
+    print(results_markdown(result))
+    print(f"figures: {args.out}/fig3_base_vs_lae.png, {args.out}/fig5_trajectories.png "
+          f"({result['seconds_total']:.0f} s)")
+    return 0
 
 
-def read_configs(path=None, policy_fingerprint: str | None = None) -> dict:
-    """The checked JSON of an evaluation-configuration file (default: shipped), with 'path'
-    added. Raises `ArtifactError` when it is missing, malformed, outside LAE_EVAL, or (given
-    `policy_fingerprint`) selected for another policy."""
-    from envs import EnvConfig
-    from lae_jax.artifacts import ArtifactError
-    from train.evaluate import check_eval_seeds
-
-    path = Path(path) if path is not None else shipped_configs_path()
-    if not path.is_file():
-        raise ArtifactError(f"{path}: no evaluation configurations here; create them with "
-                            f"`lae select --out {path}` (or `lae pipeline`), or pass --configs")
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ArtifactError(f"{path}: not valid JSON ({e})") from e
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise ArtifactError(f"{path}: not an evaluation-configuration file (format "
-                            f"{doc.get('format') if isinstance(doc, dict) else None!r}, "
-                            f"expected {FORMAT!r})")
-    for field in ("seeds", "count", "policy_fingerprint", "env", "seed_range_scanned"):
-        if field not in doc:
-            raise ArtifactError(f"{path}: missing field '{field}'")
-    if len(doc["seeds"]) != doc["count"]:
-        raise ArtifactError(f"{path}: count {doc['count']} but {len(doc['seeds'])} seeds")
-    try:
-        check_eval_seeds(doc["seeds"])
-        EnvConfig.from_dict(doc["env"])
-    except ValueError as e:
-        raise ArtifactError(f"{path}: {e}") from e
-    bc = doc.get("base_collisions")
-    if bc is not None and len(bc) != doc["count"]:
-        raise ArtifactError(f"{path}: {len(bc)} base_collisions for {doc['count']} seeds")
-    if policy_fingerprint is not None and doc["policy_fingerprint"] != policy_fingerprint:
-        raise ArtifactError(
-            f"{path}: these configurations were selected for policy "
-            f"{doc['policy_fingerprint'][:16]}..., not for the policy in use "
-            f"({policy_fingerprint[:16]}...); run `lae select --out FILE` for this policy")
-    doc["path"] = str(path)
-    return doc
-
-
-def load_checked_editor(editor_dir, policy_fingerprint: str, **overrides):
-    """`load_editor` plus the dataset settings an editor must satisfy: horizon H >= lookahead
-    m (a forecast cannot reach past the labelled window) and the history n the LCWM was fitted
-    with equal to the editor's. Raises `ArtifactError` naming the problem."""
-    from lae_jax.artifacts import ArtifactError
-    from lae_jax.editor_artifact import load_editor, shipped_editor_dir
-
-    params, editor_cfg, manifest = load_editor(editor_dir, policy_fingerprint, **overrides)
-    where = editor_dir if editor_dir is not None else shipped_editor_dir()
-    ds = manifest["config"].get("dataset", {})
-    h, m, n = ds.get("horizon_h"), ds.get("lookahead_m"), ds.get("history_n")
-    if h is None or m is None or n is None:
-        raise ArtifactError(f"{where}: editor manifest lacks horizon_h/lookahead_m/history_n")
-    if h < m:
-        raise ArtifactError(f"{where}: horizon H = {h} < lookahead m = {m}: the LCWM would be "
-                            "trained to forecast past the unsafe window; refit with H >= m")
-    if n != editor_cfg.history_n:
-        raise ArtifactError(f"{where}: the LCWM was fitted on histories of n = {n} latents but "
-                            f"the editor is set to n = {editor_cfg.history_n}")
-    return params, editor_cfg, manifest
-
-
-# ---- the commands --------------------------------------------------------------------------
-def add_lae_eval_commands(sub) -> None:
-    """Add `select` and `evaluate` to an argparse subparsers object."""
+def add(sub) -> None:
+    """`select`, `evaluate` and `pipeline`."""
     s = sub.add_parser("select", help="find the first N evaluation configurations (LAE_EVAL "
                                       "seeds) in which the base policy collides")
     s.add_argument("--policy", type=Path, default=None, help="policy run dir (default: shipped)")
     s.add_argument("--seed-start", type=int, default=LAE_EVAL[0],
                    help=f"first seed scanned (default {LAE_EVAL[0]}; must lie in LAE_EVAL)")
-    s.add_argument("--count", type=int, default=DEFAULT_COUNT, help="configurations to keep")
+    s.add_argument("--count", type=int, default=ev.DEFAULT_COUNT, help="configurations to keep")
     s.add_argument("--out", type=Path, required=True, help="JSON file to write")
     s.add_argument("--episode-steps", type=int, default=None, help="default 1500 (15 s)")
     s.add_argument("--drones", type=int, default=None, help="default 8")
     s.add_argument("--density", type=float, default=None, help="default 0.2")
-    s.add_argument("--batch", type=int, default=DEFAULT_BATCH, help="worlds per jitted chunk")
+    s.add_argument("--batch", type=int, default=ev.DEFAULT_BATCH, help="worlds per jitted chunk")
     s.add_argument("--max-scan", type=int, default=None, help="give up after this many seeds")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--no-progress", action="store_true")
@@ -176,7 +98,7 @@ def add_lae_eval_commands(sub) -> None:
                    help="also K runs with motor/sensor noise (the paper's Fig. 4: K = 10)")
     e.add_argument("--noise-seed-start", type=int, default=0)
     e.add_argument("--threshold", type=float, default=None, help="override the classifier's")
-    e.add_argument("--batch", type=int, default=DEFAULT_BATCH, help="worlds per jitted chunk")
+    e.add_argument("--batch", type=int, default=ev.DEFAULT_BATCH, help="worlds per jitted chunk")
     e.add_argument("--out", type=Path, default=Path("out"),
                    help="writes evaluation.json (with per-configuration arrays) and figures")
     e.add_argument("--no-figures", action="store_true")
@@ -184,24 +106,22 @@ def add_lae_eval_commands(sub) -> None:
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=run_evaluate)
 
-
-def _clear_errors(command: str):
-    """Bad input (missing or foreign artifacts, bad configs) ends the command with one line
-    naming the problem instead of a traceback."""
-
-    def wrap(fn):
-        def run(args) -> int:
-            from envs.config import ConfigError
-
-            try:
-                return fn(args)
-            except (_artifact_error(), ConfigError) as e:
-                raise SystemExit(f"lae {command}: {e}") from e
-
-        run.__doc__ = fn.__doc__
-        return run
-
-    return wrap
+    p = sub.add_parser(
+        "pipeline",
+        help="policy run directory -> report directory: collect latents, fit the classifier "
+        "and LCWM, select colliding configurations, evaluate base vs LAE, figures",
+    )
+    p.add_argument("--policy", type=Path, default=None, help="policy run dir (default: shipped)")
+    p.add_argument("--out", type=Path, required=True, help="report directory to write")
+    config_flags.add(p, PipelineConfig, PIPELINE_FLAGS,
+                     choices={"--site": SITES, "--lcwm": KINDS},
+                     helps={"--horizon": "H, steps", "--history": "n",
+                            "--lookahead": "m, steps", "--batch": "worlds per jitted chunk"})
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--ship", action="store_true",
+                   help="afterwards, install the editor and evaluation configurations as the "
+                   "package defaults (lae_jax/assets/)")
+    p.set_defaults(func=run_pipeline)
 
 
 def _is_writer() -> bool:
@@ -210,19 +130,17 @@ def _is_writer() -> bool:
     return jax.process_index() == 0
 
 
-@_clear_errors("select")
 def run_select(args) -> int:
     from envs import EnvConfig
-    from train import evaluate as ev
-    from train.cli import load_policy
+    from lae_jax.policy_artifact import load_policy
     from train.sharding import maybe_initialize_distributed
 
     maybe_initialize_distributed()
     if args.count < 1:
-        raise SystemExit("lae select: --count must be >= 1")
+        raise ConfigError("--count must be >= 1")
     lo, hi = LAE_EVAL
     if not lo <= args.seed_start < hi:
-        raise SystemExit(f"lae select: --seed-start {args.seed_start} is outside the "
+        raise ConfigError(f"--seed-start {args.seed_start} is outside the "
                          f"evaluation range LAE_EVAL [{lo}, {hi}) (it would overlap "
                          f"{range_of(args.seed_start) or 'no named range'})")
     over = {k: v for k, v in (("episode_steps", args.episode_steps), ("n_drones", args.drones),
@@ -250,11 +168,9 @@ def run_select(args) -> int:
     return 0
 
 
-@_clear_errors("evaluate")
 def run_evaluate(args) -> int:
     from envs import EnvConfig
-    from train import evaluate as ev
-    from train.cli import load_policy
+    from lae_jax.policy_artifact import load_policy
     from train.sharding import maybe_initialize_distributed
 
     maybe_initialize_distributed()
@@ -267,11 +183,11 @@ def run_evaluate(args) -> int:
     seeds, expected = list(doc["seeds"]), doc.get("base_collisions")
     if args.limit is not None:
         if args.limit < 2:
-            raise SystemExit("lae evaluate: --limit must be >= 2 (the paired test needs two)")
+            raise ConfigError("--limit must be >= 2 (the paired test needs two)")
         seeds = seeds[: args.limit]
         expected = expected[: args.limit] if expected is not None else None
     if args.stochastic_runs < 0:
-        raise SystemExit("lae evaluate: --stochastic-runs must be >= 0")
+        raise ConfigError("--stochastic-runs must be >= 0")
     env_cfg = EnvConfig.from_dict(doc["env"])
     report = ev.evaluate_lae(actor, editor_params, editor_cfg, env_cfg, seeds, batch=args.batch,
                              stochastic_runs=args.stochastic_runs,
@@ -294,8 +210,6 @@ def run_evaluate(args) -> int:
 
 
 def _write_outputs(args, report, env_cfg, actor, editor_params, editor_cfg) -> list[str]:
-    from train import evaluate as ev
-
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "evaluation.json"]
@@ -353,3 +267,20 @@ def _ci(m: dict) -> str:
     if m["ci95"] is None:
         return f"{m['mean']:.3f}"
     return f"{m['mean']:.3f} [{m['ci95'][0]:.3f}, {m['ci95'][1]:.3f}]"
+
+
+def run_pipeline(args) -> int:
+    from train.pipeline import run_pipeline as pipeline
+    from train.pipeline import ship
+
+    cfg = config_flags.build(PipelineConfig, args, PIPELINE_FLAGS)
+    result = pipeline(args.policy, args.out, cfg)
+    if args.ship:
+        print(f"lae pipeline: shipped the editor and configurations to {ship(args.out)}",
+              file=sys.stderr)
+    if args.json:
+        print(json.dumps({k: v for k, v in result.items() if k != "per_config"}))
+    else:
+        print((args.out / "report.md").read_text())
+        print(f"report: {args.out}/report.json, figures: {args.out}/*.png")
+    return 0

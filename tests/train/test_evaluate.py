@@ -3,20 +3,20 @@
 Every test uses the same EnvConfig and chunk size, so the compiled programs are shared."""
 
 import json
+import re
 
 import jax
 import numpy as np
 import pytest
 
 from envs import EnvConfig
-from lae_jax import artifacts, lcwm
+from lae_jax import artifacts, eval_configs, lcwm
 from lae_jax import classifier as clf
 from lae_jax.artifacts import ArtifactError
 from lae_jax.editor import EditorConfig
-from lae_jax.editor_artifact import save_editor
+from lae_jax.editor_artifact import load_checked_editor, save_editor
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
-from train import eval_cli
 from train import evaluate as ev
 
 ENV = EnvConfig(episode_steps=200)
@@ -189,44 +189,44 @@ def run_dirs(tmp_path_factory):
         save_editor(d / name, e, ECFG, clf.ClassifierConfig(), lcwm.config_of(e["lcwm"]), fpr,
                     {"horizon_h": h, "history_n": 3, "lookahead_m": 10})
     sel = ev.Selection(tuple(SEEDS), tuple([1] * len(SEEDS)), (SEEDS[0], SEEDS[-1] + 1))
-    eval_cli.write_configs(d / "configs.json", sel, fp, ENV)
-    eval_cli.write_configs(d / "configs_other.json", sel, "f" * 64, ENV)
+    eval_configs.write_configs(d / "configs.json", sel, fp, ENV)
+    eval_configs.write_configs(d / "configs_other.json", sel, "f" * 64, ENV)
     return d, fp
 
 
 def test_configs_file_round_trip_and_bad_files(run_dirs, tmp_path):
     d, fp = run_dirs
-    doc = eval_cli.read_configs(d / "configs.json", policy_fingerprint=fp)
+    doc = eval_configs.read_configs(d / "configs.json", policy_fingerprint=fp)
     assert doc["seeds"] == SEEDS and doc["count"] == 7 and doc["seed_range_name"] == "lae_eval"
     assert EnvConfig.from_dict(doc["env"]) == ENV
     with pytest.raises(ArtifactError, match="lae select"):
-        eval_cli.read_configs(tmp_path / "none.json")
+        eval_configs.read_configs(tmp_path / "none.json")
     with pytest.raises(ArtifactError, match="selected for policy"):
-        eval_cli.read_configs(d / "configs_other.json", policy_fingerprint=fp)
+        eval_configs.read_configs(d / "configs_other.json", policy_fingerprint=fp)
     bad = json.loads((d / "configs.json").read_text())
     bad["seeds"][0] = LATENT_COLLECT[0]
     (tmp_path / "bad.json").write_text(json.dumps(bad))
     with pytest.raises(ArtifactError, match="LAE_EVAL"):
-        eval_cli.read_configs(tmp_path / "bad.json")
+        eval_configs.read_configs(tmp_path / "bad.json")
     (tmp_path / "broken.json").write_text("{")
     with pytest.raises(ArtifactError, match="not valid JSON"):
-        eval_cli.read_configs(tmp_path / "broken.json")
+        eval_configs.read_configs(tmp_path / "broken.json")
 
 
 def test_editor_checks(run_dirs, tmp_path):
     d, fp = run_dirs
-    params, cfg, _ = eval_cli.load_checked_editor(d / "editor", fp)
+    params, cfg, _ = load_checked_editor(d / "editor", fp)
     assert cfg == ECFG
     with pytest.raises(ArtifactError, match="missing manifest"):
-        eval_cli.load_checked_editor(tmp_path / "nothing", fp)
+        load_checked_editor(tmp_path / "nothing", fp)
     with pytest.raises(ArtifactError, match="another policy|fitted on the latents"):
-        eval_cli.load_checked_editor(d / "editor_other", fp)
+        load_checked_editor(d / "editor_other", fp)
     with pytest.raises(ArtifactError, match="H = 5 < lookahead m = 10"):
-        eval_cli.load_checked_editor(d / "editor_h_lt_m", fp)
+        load_checked_editor(d / "editor_h_lt_m", fp)
 
 
 def _lae(argv):
-    from lae_jax.cli import main
+    from lae_cli import main
 
     return main(argv)
 
@@ -258,16 +258,16 @@ def test_evaluate_command_json(run_dirs, tmp_path, capsys):
     (["--editor", "no_editor"], "no editor artifact"),
     (["--policy", "no_policy"], "no manifest"),
 ])
-def test_evaluate_command_bad_input_one_line_error(run_dirs, extra, match):
+def test_evaluate_command_bad_input_one_line_error(run_dirs, extra, match, capsys):
     d, _ = run_dirs
     args = {"--policy": "policy", "--editor": "editor", "--configs": "configs.json"}
     args.update(dict(zip(extra[::2], extra[1::2], strict=True)))
     argv = ["evaluate", "--no-progress"]
     for k, v in args.items():
         argv += [k, str(d / v)]
-    with pytest.raises(SystemExit, match=match) as e:
-        _lae(argv)
-    assert str(e.value).startswith("lae evaluate: ")
+    assert _lae(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("lae evaluate: ") and re.search(match, err) and "\n" not in err, err
 
 
 def test_select_command_writes_a_readable_file(run_dirs, tmp_path, capsys):
@@ -276,16 +276,12 @@ def test_select_command_writes_a_readable_file(run_dirs, tmp_path, capsys):
     rc = _lae(["select", "--policy", str(d / "policy"), "--count", "2", "--episode-steps",
                "200", "--batch", str(BATCH), "--out", str(out), "--json", "--no-progress"])
     assert rc == 0
-    doc = eval_cli.read_configs(out, policy_fingerprint=fp)
+    doc = eval_configs.read_configs(out, policy_fingerprint=fp)
     assert doc["count"] == 2 and all(c > 0 for c in doc["base_collisions"])
-    with pytest.raises(SystemExit, match="outside the evaluation range"):
-        _lae(["select", "--policy", str(d / "policy"), "--seed-start", str(LATENT_COLLECT[0]),
-              "--out", str(out)])
-
-
-def test_command_defaults_agree_with_the_library():
-    assert (eval_cli.DEFAULT_BATCH, eval_cli.DEFAULT_COUNT) == (ev.DEFAULT_BATCH,
-                                                                ev.DEFAULT_COUNT)
+    capsys.readouterr()
+    assert _lae(["select", "--policy", str(d / "policy"), "--seed-start",
+                 str(LATENT_COLLECT[0]), "--out", str(out)]) == 2
+    assert "outside the evaluation range" in capsys.readouterr().err
 
 
 def test_selection_mismatch_warning_names_the_count_and_cause(monkeypatch):

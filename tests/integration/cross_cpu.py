@@ -1,13 +1,13 @@
 """The cross-CPU golden: a few evaluation configurations and the first chunk of a small PPO run,
 reduced to numbers and hashes that must be the same on every x86-64 CPU (`envs.numerics`).
 
-    python tests/cross_cpu.py            # print this machine's values as JSON
-    python tests/cross_cpu.py --write    # rewrite tests/data/cross_cpu_golden.json
+    python tests/integration/cross_cpu.py            # print this machine's values as JSON
+    python tests/integration/cross_cpu.py --write    # rewrite data/cross_cpu_golden.json
 
 Only rewrite the golden on purpose (a change of numerics, policy or editor), and then check the
 new values on a second CPU kind (`docs/determinism.md` says how: an AMD host, or
-`qemu-x86_64 -cpu Skylake-Client`, which has no AVX-512). `tests/test_cross_cpu.py` compares against it, also with the machine's
-core count faked to other values.
+`qemu-x86_64 -cpu Skylake-Client`, which has no AVX-512). `test_cross_cpu.py` compares against
+it, also with the machine's core count faked to other values.
 """
 
 from __future__ import annotations
@@ -38,13 +38,13 @@ def evaluation() -> dict:
     a hash of every drone's final position and velocity."""
     from envs import EnvConfig
     from lae_jax import stats
-    from train import eval_cli
+    from lae_jax.editor_artifact import load_checked_editor
+    from lae_jax.policy_artifact import load_policy
     from train import evaluate as ev
-    from train.cli import load_policy
 
     actor, _, _ = load_policy(None)
     fp = ev.policy_fingerprint(actor)
-    editor_params, editor_cfg, _ = eval_cli.load_checked_editor(None, fp)
+    editor_params, editor_cfg, _ = load_checked_editor(None, fp)
     seeds = list(EVAL_SEEDS)
     env = EnvConfig()
     out = {"seeds": seeds}

@@ -1,0 +1,95 @@
+"""Evaluation-configuration files: the colliding configurations `lae select` finds for one
+policy and `lae evaluate` replays. The file (JSON, written by `write_configs`, read by
+`read_configs`; the shipped one is `lae_jax/assets/eval_configs.json`):
+
+    {"format": "lae_eval_configs/1",
+     "count": 2600,                          # len(seeds)
+     "seeds": [900000003, ...],              # the configurations, in seed order
+     "seed_range_scanned": [start, stop],    # [seed_start, last seed + 1): every seed in it
+                                             # not listed had 0 base collisions
+     "seed_range_name": "lae_eval",          # lae_jax.seeds: disjoint from every training range
+     "policy_fingerprint": "<sha256>",       # lae_jax.policy_artifact.policy_fingerprint
+     "env": {... EnvConfig.to_dict() ...},   # the world family (8 drones, 20%, 1500 steps)
+     "base_collisions": [1, 3, ...],         # per configuration, as found while selecting
+     "created": "...", "git_commit": "..."}
+
+A configuration is only meaningful for the policy it was selected for (it is a world where
+*that* policy collides), so reading checks the fingerprint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+import os
+from pathlib import Path
+
+from envs import EnvConfig, numerics
+from lae_jax.artifacts import ArtifactError, git_commit
+from lae_jax.assets import shipped
+from lae_jax.seeds import check_eval_seeds, range_of
+
+FORMAT = "lae_eval_configs/1"
+
+
+def write_configs(path, selection, policy_fingerprint: str, env_cfg) -> dict:
+    """Write a selection (seeds, count, scanned range and base collisions, as in
+    `train.evaluate.Selection`) as the JSON above, atomically; returns the dict."""
+    doc = {
+        "format": FORMAT,
+        "count": selection.count,
+        "seeds": [int(s) for s in selection.seeds],
+        "seed_range_scanned": [int(selection.scanned[0]), int(selection.scanned[1])],
+        "seed_range_name": range_of(int(selection.scanned[0])),
+        "policy_fingerprint": policy_fingerprint,
+        "env": dataclasses.replace(env_cfg, stochastic=False).to_dict(),
+        "base_collisions": [int(c) for c in selection.base_collisions],
+        "numerics": numerics.info(),  # envs.numerics: portable results match every x86-64 CPU
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "git_commit": git_commit(),
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    os.replace(tmp, path)
+    return doc
+
+
+def read_configs(path=None, policy_fingerprint: str | None = None) -> dict:
+    """The checked JSON of an evaluation-configuration file (default: shipped), with 'path'
+    added. Raises `ArtifactError` when it is missing, malformed, outside LAE_EVAL, or (given
+    `policy_fingerprint`) selected for another policy."""
+    path = Path(path) if path is not None else shipped("eval_configs")
+    if not path.is_file():
+        raise ArtifactError(f"{path}: no evaluation configurations here; create them with "
+                            f"`lae select --out {path}` (or `lae pipeline`), or pass --configs")
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ArtifactError(f"{path}: not valid JSON ({e})") from e
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise ArtifactError(f"{path}: not an evaluation-configuration file (format "
+                            f"{doc.get('format') if isinstance(doc, dict) else None!r}, "
+                            f"expected {FORMAT!r})")
+    for field in ("seeds", "count", "policy_fingerprint", "env", "seed_range_scanned"):
+        if field not in doc:
+            raise ArtifactError(f"{path}: missing field '{field}'")
+    if len(doc["seeds"]) != doc["count"]:
+        raise ArtifactError(f"{path}: count {doc['count']} but {len(doc['seeds'])} seeds")
+    try:
+        check_eval_seeds(doc["seeds"])
+        EnvConfig.from_dict(doc["env"])
+    except ValueError as e:
+        raise ArtifactError(f"{path}: {e}") from e
+    bc = doc.get("base_collisions")
+    if bc is not None and len(bc) != doc["count"]:
+        raise ArtifactError(f"{path}: {len(bc)} base_collisions for {doc['count']} seeds")
+    if policy_fingerprint is not None and doc["policy_fingerprint"] != policy_fingerprint:
+        raise ArtifactError(
+            f"{path}: these configurations were selected for policy "
+            f"{doc['policy_fingerprint'][:16]}..., not for the policy in use "
+            f"({policy_fingerprint[:16]}...); run `lae select --out FILE` for this policy")
+    doc["path"] = str(path)
+    return doc
