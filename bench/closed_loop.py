@@ -24,7 +24,7 @@ from export.closed_loop import compare_closed_loop
 from lae_jax.assets import shipped
 from lae_jax.eval_configs import read_configs
 from lae_jax.policy_artifact import load_policy
-from train import evaluate as ev
+from train import evaluate as evaluation
 
 
 def main(argv=None) -> int:
@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     if compiler() is None:
         raise SystemExit("bench/closed_loop.py: no C compiler (cc, gcc or clang) on PATH")
     actor, _, _ = load_policy(None)
-    seeds = read_configs(None, policy_fingerprint=ev.policy_fingerprint(actor))["seeds"]
+    seeds = read_configs(None, policy_fingerprint=evaluation.policy_fingerprint(actor))["seeds"]
     seeds = np.asarray(seeds[: a.configs])
     bundle = load_bundle(shipped("policy"), shipped("editor"))
     out = {}

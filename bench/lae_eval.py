@@ -30,11 +30,11 @@ import numpy as np
 
 from envs import EnvConfig
 from lae_jax import classifier as clf
-from lae_jax import editor as ed
+from lae_jax import editor as lae_editor
 from lae_jax import lcwm
-from lae_jax import policy as pol
+from lae_jax import policy as lae_policy
 from lae_jax.seeds import LAE_EVAL
-from train import evaluate as ev
+from train import evaluate as evaluation
 
 
 def _artifacts(args):
@@ -45,12 +45,12 @@ def _artifacts(args):
         from lae_jax.policy_artifact import load_policy
 
         actor, _, _ = load_policy(args.policy)
-        fp = ev.policy_fingerprint(actor)
+        fp = evaluation.policy_fingerprint(actor)
         src = {"policy": str(args.policy or "shipped")}
     except (ArtifactError, FileNotFoundError, ValueError) as e:
         if args.policy is not None:
             raise
-        actor, fp = pol.init_policy(jax.random.PRNGKey(0))["actor"], None
+        actor, fp = lae_policy.init_policy(jax.random.PRNGKey(0))["actor"], None
         src = {"policy": f"random ({type(e).__name__}: no shipped policy)"}
     try:
         from lae_jax.editor_artifact import load_checked_editor
@@ -60,7 +60,7 @@ def _artifacts(args):
     except (ArtifactError, FileNotFoundError, ValueError):
         if args.editor is not None:
             raise
-        ecfg = ed.EditorConfig()
+        ecfg = lae_editor.EditorConfig()
         eparams = {"classifier": clf.init_classifier(jax.random.PRNGKey(1)),
                    "lcwm": lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", ecfg.edit_dim)}
         src["editor"] = "random"
@@ -83,17 +83,17 @@ def act_overhead(actor, eparams, ecfg, worlds: int, n_drones: int, steps: int = 
 
     @jax.jit
     def base(obs):
-        return jax.lax.scan(lambda c, o: (c + pol.forward(actor, o)[0].sum(), None),
+        return jax.lax.scan(lambda c, o: (c + lae_policy.forward(actor, o)[0].sum(), None),
                             jnp.float32(0), obs)[0]
 
     @jax.jit
     def edited(obs):
         def body(c, o):
             acc, st = c
-            st, a, _ = ed.lae_forward(actor, eparams, st, o, ecfg)
+            st, a, _ = lae_editor.lae_forward(actor, eparams, st, o, ecfg)
             return (acc + a.sum(), st), None
 
-        return jax.lax.scan(body, (jnp.float32(0), ed.init_state((worlds, n_drones), ecfg)),
+        return jax.lax.scan(body, (jnp.float32(0), lae_editor.init_state((worlds, n_drones), ecfg)),
                             obs)[0][0]
 
     out = {}
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", type=int, default=2600)
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--drones", type=int, default=8)
-    ap.add_argument("--batch", type=int, default=ev.DEFAULT_BATCH)
+    ap.add_argument("--batch", type=int, default=evaluation.DEFAULT_BATCH)
     ap.add_argument("--policy", type=Path, default=None)
     ap.add_argument("--editor", type=Path, default=None)
     ap.add_argument("--seeds", type=Path, default=None, help="evaluation-configuration file")
@@ -127,14 +127,14 @@ def main(argv=None) -> int:
         src["seeds"] = "consecutive LAE_EVAL seeds"
     seeds = seeds[: args.configs]
     env_cfg = EnvConfig(n_drones=args.drones, episode_steps=args.steps)
-    rep = ev.evaluate_lae(actor, eparams, ecfg, env_cfg, seeds, batch=args.batch,
+    rep = evaluation.evaluate_lae(actor, eparams, ecfg, env_cfg, seeds, batch=args.batch,
                           progress=not args.no_progress)
     seconds_total = time.perf_counter() - t_all
-    t = rep["timing"]
+    t = rep.timing
     drone_steps = len(seeds) * args.steps * args.drones
     out = {
         "configs": len(seeds), "steps": args.steps, "n_drones": args.drones,
-        "batch": t["chunk_size"], "devices": rep["devices"],
+        "batch": t["chunk_size"], "devices": rep.devices,
         "backend": jax.default_backend(), "cpu_count": os.cpu_count(),
         "machine": platform.processor() or platform.machine(),
         "seconds_total": round(seconds_total, 2),
@@ -144,8 +144,8 @@ def main(argv=None) -> int:
         "edit_overhead_ratio": round(t["edit_overhead_ratio"], 3),
         "drone_steps_per_s_base": round(drone_steps / t["seconds_base"]),
         "drone_steps_per_s_edited": round(drone_steps / t["seconds_edited"]),
-        "edit_rate": rep["edited"]["edit_rate"],
-        "total_collisions": [rep["base"]["total_collisions"], rep["edited"]["total_collisions"]],
+        "edit_rate": rep.edited["edit_rate"],
+        "total_collisions": [rep.base["total_collisions"], rep.edited["total_collisions"]],
         "sources": src,
     }
     out.update({k: round(v, 4) for k, v in act_overhead(actor, eparams, ecfg, t["chunk_size"],

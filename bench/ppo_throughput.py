@@ -36,12 +36,12 @@ def main() -> None:
     cfg = dataclasses.replace(cfg, n_worlds=a.worlds, rollout_len=a.rollout, iters_per_chunk=1,
                               epochs=a.epochs, minibatches=a.minibatches)
     ts = ppo.init_train_state(cfg)
-    collect = jax.jit(functools.partial(ppo.collect, cfg))
+    rollout = jax.jit(functools.partial(ppo.rollout, cfg))
     it = jax.jit(functools.partial(ppo.iteration, cfg))
-    jax.block_until_ready(collect(ts))
+    jax.block_until_ready(rollout(ts))
     jax.block_until_ready(it(ts))
     best = {}
-    for name, fn in (("rollout", collect), ("rollout+update", it)):
+    for name, fn in (("rollout", rollout), ("rollout+update", it)):
         times = []
         for _ in range(a.reps):
             t0 = time.perf_counter()

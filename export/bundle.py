@@ -25,7 +25,7 @@ import numpy as np
 
 from lae_jax import classifier as clf
 from lae_jax import lcwm
-from lae_jax import policy as pol
+from lae_jax import policy as lae_policy
 from lae_jax.editor import EditorConfig
 
 
@@ -77,7 +77,7 @@ def random_bundle(seed: int = 0, editor: EditorConfig | None = None,
     classifier's logit bias to the median logit (default: 256 `random_observations`)."""
     editor = editor or EditorConfig()
     k_pol, k_clf, k_lcwm, k_p1, k_p2, k_p3, k_obs = jax.random.split(jax.random.PRNGKey(seed), 7)
-    actor = pol.init_policy(k_pol)["actor"]
+    actor = lae_policy.init_policy(k_pol)["actor"]
     actor = _perturb(actor, k_p1, 0.05)
     head = actor["action_head"]
     actor = {**actor, "action_head": {"kernel": head["kernel"] * action_gain,
@@ -91,7 +91,7 @@ def random_bundle(seed: int = 0, editor: EditorConfig | None = None,
     lcwm_params = _perturb(lcwm.init_lcwm(k_lcwm, "gru", editor.edit_dim), k_p3, 0.05)
     obs = jnp.asarray(random_observations(k_obs, 256) if calibration_obs is None
                       else calibration_obs)
-    _, z1, z2 = pol.forward(actor, obs)
+    _, z1, z2 = lae_policy.forward(actor, obs)
     z = z2 if editor.site == "z2_all" else z1
     med = float(np.median(np.asarray(clf.apply_eval(variables, z))))
     p = variables["params"]

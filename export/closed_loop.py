@@ -20,7 +20,8 @@ from envs import episode_metrics, make_worlds, rollout
 from envs.runner import batched_step
 from export.bundle import ModelBundle
 from export.c_binding import LaeLib
-from lae_jax import editor as ed
+from lae_jax import act_fns
+from lae_jax import editor as lae_editor
 
 
 def fly_loop(env_config, act, worlds, steps: int) -> dict:
@@ -51,9 +52,10 @@ def fly_jax_loop(env_config, bundle: ModelBundle, worlds, steps: int, editor: bo
     """`fly_loop` with the JAX policy: the control that shows how far two float32 programs
     of the same model part when only their compilation differs (loop vs scan)."""
     b, n = worlds.obs.shape[:2]
-    cfg = ed.EditorConfig(**{**bundle.editor.to_dict(), "enabled": editor})
-    fwd = jax.jit(lambda st, o: ed.lae_forward(bundle.actor, bundle.editor_params, st, o, cfg))
-    holder = [ed.init_state((b * n,), cfg)]
+    cfg = lae_editor.EditorConfig(**{**bundle.editor.to_dict(), "enabled": editor})
+    fwd = jax.jit(lambda st, o: lae_editor.lae_forward(bundle.actor, bundle.editor_params, st,
+                                                      o, cfg))
+    holder = [lae_editor.init_state((b * n,), cfg)]
 
     def act(obs):
         holder[0], a, ex = fwd(holder[0], jnp.asarray(obs))
@@ -67,11 +69,10 @@ def fly_jax(env_config, bundle: ModelBundle, worlds, steps: int, editor: bool) -
     """The same with the JAX policy (`rollout`, one jitted scan)."""
     b, n = worlds.obs.shape[:2]
     if editor:
-        cfg = bundle.editor
-        act_fn = ed.edited_policy_act_fn(bundle.actor, bundle.editor_params, cfg)
-        carry = ed.init_state((b, n), cfg)
+        act_fn = act_fns.edited(bundle.editor, extras=True)
+        carry = act_fns.edited_carry(bundle.actor, bundle.editor_params, bundle.editor, (b, n))
     else:
-        act_fn, carry = ed.policy_act_fn(bundle.actor), ()
+        act_fn, carry = act_fns.base(), bundle.actor
     res = rollout(env_config, act_fn, carry, worlds, steps, record=True)
     out = {"pos": np.asarray(res.trace["pos"]),
            "metrics": {k: np.asarray(v) for k, v in res.metrics.items()}}

@@ -13,17 +13,17 @@ import numpy as np
 
 from export.bundle import ModelBundle
 from lae_jax import classifier as clf
-from lae_jax import editor as ed
+from lae_jax import editor as lae_editor
 from lae_jax import lcwm
-from lae_jax import policy as pol
+from lae_jax import policy as lae_policy
 
 
 def policy_trace(actor, obs) -> dict[str, np.ndarray]:
     """obs (G, 40) -> self_pre, neigh_pre, obst_pre (G, 10) (pre-tanh encoder outputs), q, k, v,
     attn_out, norm_out (G, 2, 10) (tokens: neighbours, obstacles), z1, z2 (G, 30), action
     (G, 4)."""
-    (action, z1, z2), st = pol.Actor().apply(
-        {"params": actor}, jnp.asarray(obs, jnp.float32), method=pol.Actor.forward,
+    (action, z1, z2), st = lae_policy.Actor().apply(
+        {"params": actor}, jnp.asarray(obs, jnp.float32), method=lae_policy.Actor.forward,
         capture_intermediates=True, mutable=["intermediates"])
     t = st["intermediates"]["trunk"]
     get = lambda name: np.asarray(t[name]["__call__"][0])
@@ -57,9 +57,10 @@ def gru_trace(params, history) -> dict[str, np.ndarray]:
 def sequence_trace(bundle: ModelBundle, obs_seq, enabled: bool = True) -> dict[str, np.ndarray]:
     """One drone through T steps of LAE: obs (T, 40) -> flags (T,) uint32 (bit 0 unsafe, bit 1
     edited, as the C runtime), z_site (T, 30) the forwarded site latent, action (T, 4)."""
-    cfg = ed.EditorConfig(**{**bundle.editor.to_dict(), "enabled": enabled})
-    state = ed.init_state((), cfg)
-    fwd = jax.jit(lambda s, o: ed.lae_forward(bundle.actor, bundle.editor_params, s, o, cfg))
+    cfg = lae_editor.EditorConfig(**{**bundle.editor.to_dict(), "enabled": enabled})
+    state = lae_editor.init_state((), cfg)
+    fwd = jax.jit(lambda s, o: lae_editor.lae_forward(bundle.actor, bundle.editor_params, s, o,
+                                                     cfg))
     flags, sites, actions = [], [], []
     for o in np.asarray(obs_seq, np.float32):
         state, a, ex = fwd(state, jnp.asarray(o))

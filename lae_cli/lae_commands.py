@@ -1,7 +1,7 @@
-"""`lae demo`, `lae select`, `lae evaluate` and `lae pipeline`.
+"""`lae demo`, `lae select-configs`, `lae evaluate` and `lae pipeline`.
 
     lae demo [--configs N] [--out DIR] [--json]
-    lae select [--seed-start S] [--count N] --out FILE [--policy DIR]
+    lae select-configs [--seed-start S] [--count N] --out FILE [--policy DIR]
     lae evaluate [--configs FILE] [--editor DIR] [--policy DIR] [--json] [--stochastic-runs K]
     lae pipeline --out DIR [--policy RUN_DIR] [--collect-configs N] [--set FIELD=VALUE] [--ship]
 
@@ -24,7 +24,7 @@ from lae_jax.editor_artifact import load_checked_editor
 from lae_jax.eval_configs import read_configs, write_configs
 from lae_jax.lcwm import KINDS
 from lae_jax.seeds import LAE_EVAL, range_of
-from train import evaluate as ev
+from train import evaluate as evaluation
 from train.pipeline import PipelineConfig
 
 PIPELINE_FLAGS = {
@@ -71,17 +71,19 @@ def run_demo(args) -> int:
 
 def add(sub) -> None:
     """`select`, `evaluate` and `pipeline`."""
-    s = sub.add_parser("select", help="find the first N evaluation configurations (LAE_EVAL "
-                                      "seeds) in which the base policy collides")
+    s = sub.add_parser("select-configs", help="find the first N evaluation configurations "
+                       "(LAE_EVAL seeds) in which the base policy collides")
     s.add_argument("--policy", type=Path, default=None, help="policy run dir (default: shipped)")
     s.add_argument("--seed-start", type=int, default=LAE_EVAL[0],
                    help=f"first seed scanned (default {LAE_EVAL[0]}; must lie in LAE_EVAL)")
-    s.add_argument("--count", type=int, default=ev.DEFAULT_COUNT, help="configurations to keep")
+    s.add_argument("--count", type=int, default=evaluation.DEFAULT_COUNT,
+                   help="configurations to keep")
     s.add_argument("--out", type=Path, required=True, help="JSON file to write")
     s.add_argument("--episode-steps", type=int, default=None, help="default 1500 (15 s)")
     s.add_argument("--drones", type=int, default=None, help="default 8")
     s.add_argument("--density", type=float, default=None, help="default 0.2")
-    s.add_argument("--batch", type=int, default=ev.DEFAULT_BATCH, help="worlds per jitted chunk")
+    s.add_argument("--batch", type=int, default=evaluation.DEFAULT_BATCH,
+                   help="worlds per jitted chunk")
     s.add_argument("--max-scan", type=int, default=None, help="give up after this many seeds")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--no-progress", action="store_true")
@@ -98,7 +100,8 @@ def add(sub) -> None:
                    help="also K runs with motor/sensor noise (the paper's Fig. 4: K = 10)")
     e.add_argument("--noise-seed-start", type=int, default=0)
     e.add_argument("--threshold", type=float, default=None, help="override the classifier's")
-    e.add_argument("--batch", type=int, default=ev.DEFAULT_BATCH, help="worlds per jitted chunk")
+    e.add_argument("--batch", type=int, default=evaluation.DEFAULT_BATCH,
+                   help="worlds per jitted chunk")
     e.add_argument("--out", type=Path, default=Path("out"),
                    help="writes evaluation.json (with per-configuration arrays) and figures")
     e.add_argument("--no-figures", action="store_true")
@@ -147,9 +150,9 @@ def run_select(args) -> int:
                               ("obstacle_density", args.density)) if v is not None}
     env_cfg = EnvConfig(**over)
     actor, _pcfg, _manifest = load_policy(args.policy)
-    fp = ev.policy_fingerprint(actor)
+    fp = evaluation.policy_fingerprint(actor)
     t0 = time.perf_counter()
-    sel = ev.select(actor, env_cfg, args.seed_start, args.count, batch=args.batch,
+    sel = evaluation.select(actor, env_cfg, args.seed_start, args.count, batch=args.batch,
                     max_scan=args.max_scan, progress=not args.no_progress)
     seconds = time.perf_counter() - t0
     if _is_writer():
@@ -162,7 +165,7 @@ def run_select(args) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"lae select: {sel.count} colliding configurations among seeds "
+        print(f"lae select-configs: {sel.count} colliding configurations among seeds "
               f"{sel.scanned[0]}..{sel.scanned[1] - 1} ({100 * sel.count / scanned:.1f}% of "
               f"{scanned} scanned) -> {args.out} ({seconds:.0f} s)")
     return 0
@@ -176,7 +179,7 @@ def run_evaluate(args) -> int:
     maybe_initialize_distributed()
     t0 = time.perf_counter()
     actor, _pcfg, _ = load_policy(args.policy)
-    fp = ev.policy_fingerprint(actor)
+    fp = evaluation.policy_fingerprint(actor)
     doc = read_configs(args.configs, policy_fingerprint=fp)
     over = {} if args.threshold is None else {"threshold": args.threshold}
     editor_params, editor_cfg, _ = load_checked_editor(args.editor, fp, **over)
@@ -189,11 +192,11 @@ def run_evaluate(args) -> int:
     if args.stochastic_runs < 0:
         raise ConfigError("--stochastic-runs must be >= 0")
     env_cfg = EnvConfig.from_dict(doc["env"])
-    report = ev.evaluate_lae(actor, editor_params, editor_cfg, env_cfg, seeds, batch=args.batch,
-                             stochastic_runs=args.stochastic_runs,
-                             noise_seed_start=args.noise_seed_start,
-                             expected_base_collisions=expected, progress=not args.no_progress)
-    result = ev.report_json(report)
+    report = evaluation.evaluate_lae(
+        actor, editor_params, editor_cfg, env_cfg, seeds, batch=args.batch,
+        stochastic_runs=args.stochastic_runs, noise_seed_start=args.noise_seed_start,
+        expected_base_collisions=expected, progress=not args.no_progress)
+    result = report.to_json()
     result["configs_file"] = doc["path"]
     result["editor"] = {**editor_cfg.to_dict(), "dir": str(args.editor or "shipped")}
     if _is_writer() and str(args.out) not in ("", "."):
@@ -203,7 +206,7 @@ def run_evaluate(args) -> int:
         print(json.dumps(result))
     else:
         print(format_report(result))
-    warning = ev.selection_warning(report["stats"], doc.get("numerics"))
+    warning = evaluation.selection_warning(report.stats, doc.get("numerics"))
     if warning:
         print(f"lae evaluate: {warning}", file=sys.stderr)
     return 0
@@ -213,7 +216,7 @@ def _write_outputs(args, report, env_cfg, actor, editor_params, editor_cfg) -> l
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "evaluation.json"]
-    files[0].write_text(json.dumps(ev.report_json(report, arrays=True), indent=1) + "\n")
+    files[0].write_text(json.dumps(report.to_json(arrays=True), indent=1) + "\n")
     if not args.no_figures:
         from train import figures
 
@@ -230,7 +233,7 @@ def _write_outputs(args, report, env_cfg, actor, editor_params, editor_cfg) -> l
 
 
 def format_report(r: dict) -> str:
-    """A plain-text table of an evaluation report (`report_json`)."""
+    """A plain-text table of an evaluation report (`EvaluationReport.to_json`)."""
     b, e, s, t = r["base"], r["edited"], r["stats"], r["timing"]
     lines = [
         f"lae evaluate: {r['configs']} configurations x {r['n_drones']} drones, {r['steps']} "

@@ -1,8 +1,8 @@
-"""`lae train-policy`, `lae select-policy`, `lae eval-policy` and `lae ship-policy`.
+"""`lae train-policy`, `lae pick-checkpoint`, `lae eval-policy` and `lae ship-policy`.
 
     lae train-policy --out runs/policy [--config cfg.json] [--set lr=3e-4 --set env.n_drones=1]
     lae train-policy --out runs/policy --resume           # continue a killed run, bitwise
-    lae select-policy RUN_DIR [--configs 1000] [--out RUN_DIR/selected] [--max-minutes M]
+    lae pick-checkpoint RUN_DIR [--configs 1000] [--out RUN_DIR/selected] [--max-minutes M]
                       [--trim-configs 200]
     lae eval-policy [--policy RUN_DIR] [--configs N] [--seed-start S] [--json]
     lae ship-policy RUN_DIR [--eval-json FILE]            # install as lae_jax/assets/policy
@@ -23,7 +23,7 @@ TRAIN_FLAGS = {"--seed": "seed", "--total-steps": "total_agent_steps", "--worlds
 
 
 def add(sub) -> None:
-    """Add `train-policy`, `eval-policy` and `select-policy` to an argparse subparsers object."""
+    """Add `train-policy`, `eval-policy` and `pick-checkpoint` to an argparse subparsers object."""
     p = sub.add_parser("train-policy", help="train the base policy with independent PPO (CPU)")
     p.add_argument("--out", type=Path, required=True, help="run directory to write")
     p.add_argument("--config", type=Path, help="TrainConfig JSON (fields not given: defaults)")
@@ -54,7 +54,7 @@ def add(sub) -> None:
     e.add_argument("--figure-configs", type=int, default=3)
     e.set_defaults(func=run_eval_policy)
 
-    s = sub.add_parser("select-policy",
+    s = sub.add_parser("pick-checkpoint",
                        help="ship-ready copy of a run's best checkpoint on a large validation")
     s.add_argument("run", type=Path, help="policy run directory (with checkpoints/)")
     s.add_argument("--configs", type=int, default=1000,
@@ -128,7 +128,7 @@ def run_select_policy(args) -> int:
     m = select_checkpoint(args.run, args.configs, args.out, progress=not args.no_progress,
                           max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes,
                           trim_configs=args.trim_configs)
-    print(f"lae select-policy: {len(m['selection']['candidates'])} checkpoints of {args.run} "
+    print(f"lae pick-checkpoint: {len(m['selection']['candidates'])} checkpoints of {args.run} "
           f"on {args.configs} validation configurations")
     for r in m["selection"]["candidates"]:
         mark = "  <- selected" if r["chunk"] == m["selected_chunk"] else ""

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 
 from lae_jax import classifier as clf
 from lae_jax import lcwm
-from lae_jax import policy as pol
+from lae_jax import policy as lae_policy
 
 SITES = ("z1_all", "z1_partial", "z2_all")
 
@@ -54,7 +54,7 @@ class EditorConfig:
     @property
     def edit_slice(self) -> slice:
         """Which part of the site latent the buffer holds and the LCWM rewrites."""
-        return pol.Z1_PARTIAL if self.site == "z1_partial" else slice(0, 30)
+        return lae_policy.Z1_PARTIAL if self.site == "z1_partial" else slice(0, 30)
 
     @property
     def edit_dim(self) -> int:
@@ -108,45 +108,14 @@ def lae_forward(policy_params, editor_params: dict, state: EditorState, obs: jax
     """obs (..., 40) -> (state, actions (..., 4), extras). Extras: z1 (the encoder's Z1, never
     edited), z2 (the mix layer's output, from the possibly edited Z1; before a z2 edit),
     z_edited (the site latent forwarded), flagged, edited."""
-    z1 = pol.encode(policy_params, obs)
+    z1 = lae_policy.encode(policy_params, obs)
     if cfg.site == "z2_all":
-        z2 = pol.mix(policy_params, z1)
+        z2 = lae_policy.mix(policy_params, z1)
         state, z_site, flagged, edited = step(editor_params, state, z2, cfg)
-        actions = pol.act(policy_params, z_site)
+        actions = lae_policy.act(policy_params, z_site)
     else:
         state, z_site, flagged, edited = step(editor_params, state, z1, cfg)
-        z2 = pol.mix(policy_params, z_site)
-        actions = pol.act(policy_params, z2)
+        z2 = lae_policy.mix(policy_params, z_site)
+        actions = lae_policy.act(policy_params, z2)
     extras = {"z1": z1, "z2": z2, "z_edited": z_site, "flagged": flagged, "edited": edited}
     return state, actions, extras
-
-
-def edited_policy_act_fn(policy_params, editor_params: dict | None, editor_cfg: EditorConfig):
-    """An `act_fn` for `envs.rollout` running LAE; its carry is the per-drone `EditorState`
-    (start it with `init_state((B, N), editor_cfg)`). Extras as `lae_forward`.
-
-    With `editor_cfg.enabled` False (or no editor params) it computes exactly the plain
-    policy's `forward`, so its actions are bitwise those of `policy_act_fn`.
-    """
-    if not editor_cfg.enabled or editor_params is None:
-        def plain(carry, obs):
-            actions, z1, z2 = pol.forward(policy_params, obs)
-            none = jnp.zeros(obs.shape[:-1], bool)
-            return carry, actions, {"z1": z1, "z2": z2, "z_edited": z1 if editor_cfg.site !=
-                                    "z2_all" else z2, "flagged": none, "edited": none}
-        return plain
-
-    def act_fn(carry: EditorState, obs):
-        return lae_forward(policy_params, editor_params, carry, obs, editor_cfg)
-
-    return act_fn
-
-
-def policy_act_fn(policy_params):
-    """The plain base policy as an `act_fn` (carry passes through; extras z1, z2)."""
-
-    def act_fn(carry, obs):
-        actions, z1, z2 = pol.forward(policy_params, obs)
-        return carry, actions, {"z1": z1, "z2": z2}
-
-    return act_fn

@@ -1,4 +1,4 @@
-"""Evaluation-configuration files: the colliding configurations `lae select` finds for one
+"""Evaluation-configuration files: the colliding configurations `lae select-configs` finds for one
 policy and `lae evaluate` replays. The file (JSON, written by `write_configs`, read by
 `read_configs`; the shipped one is `lae_jax/assets/eval_configs.json`):
 
@@ -64,7 +64,8 @@ def read_configs(path=None, policy_fingerprint: str | None = None) -> dict:
     path = Path(path) if path is not None else shipped("eval_configs")
     if not path.is_file():
         raise ArtifactError(f"{path}: no evaluation configurations here; create them with "
-                            f"`lae select --out {path}` (or `lae pipeline`), or pass --configs")
+                            f"`lae select-configs --out {path}` (or `lae pipeline`), or pass "
+                            "--configs")
     try:
         doc = json.loads(path.read_text())
     except json.JSONDecodeError as e:
@@ -90,6 +91,6 @@ def read_configs(path=None, policy_fingerprint: str | None = None) -> dict:
         raise ArtifactError(
             f"{path}: these configurations were selected for policy "
             f"{doc['policy_fingerprint'][:16]}..., not for the policy in use "
-            f"({policy_fingerprint[:16]}...); run `lae select --out FILE` for this policy")
+            f"({policy_fingerprint[:16]}...); run `lae select-configs --out FILE` for this policy")
     doc["path"] = str(path)
     return doc

@@ -1,4 +1,4 @@
-"""The policy artifact: a run directory written by `lae train-policy` (or `lae select-policy`)
+"""The policy artifact: a run directory written by `lae train-policy` (or `lae pick-checkpoint`)
 whose manifest (kind "policy") records the network config; the shipped one is
 `lae_jax/assets/policy`.
 

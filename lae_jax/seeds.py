@@ -7,7 +7,7 @@ import numpy as np
 POLICY_TRAIN = (1_000_000_000, 2_000_000_000)  # PPO episodes of the base policy
 LATENT_COLLECT = (100_000_000, 200_000_000)  # rollouts whose latents train the classifier/LCWM
 POLICY_EVAL = (500_000_000, 600_000_000)  # `lae eval-policy` default
-LAE_EVAL = (900_000_000, 1_000_000_000)  # `lae select` / `lae evaluate`: the 2,600 configs
+LAE_EVAL = (900_000_000, 1_000_000_000)  # `lae select-configs` / `lae evaluate`: the 2,600 configs
 
 RANGES = {
     "policy_train": POLICY_TRAIN,

@@ -1,6 +1,7 @@
 """Latent collection: roll the frozen policy out and build the classifier and LCWM datasets.
 
-    info = collect(actor_params, env_cfg, out_dir, seeds, CollectConfig(), policy_fingerprint=fp)
+    info = collect_latents(actor_params, env_cfg, out_dir, seeds, CollectConfig(),
+                           policy_fingerprint=fp)
     data = load_dataset(out_dir)
 
 Every chunk of `worlds_per_chunk` configurations is one jitted rollout recording Z1, Z2 and the
@@ -20,6 +21,7 @@ step.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import jax
@@ -27,11 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from envs import EnvConfig, make_worlds, rollout
+from envs import EnvConfig, reset, rollout
 from envs.state import DRONE, OBSTACLE
-from lae_jax import artifacts
+from lae_jax import act_fns, artifacts
 from lae_jax.labels import check_horizons, unsafe_labels, window_index
-from lae_jax.policy import forward
+from train import batch_run, sharding
 
 KIND = "latent_dataset"
 
@@ -106,8 +108,9 @@ def reduce_chunk(z1, z2, events, seeds, cfg: CollectConfig, chunk_seed: int) -> 
     return shard
 
 
-def collect(actor_params, env_cfg: EnvConfig, out_dir, seeds, cfg: CollectConfig = CollectConfig(),
-            policy_fingerprint: str | None = None, progress: bool = True) -> dict:
+def collect_latents(actor_params, env_cfg: EnvConfig, out_dir, seeds,
+                    cfg: CollectConfig = CollectConfig(), policy_fingerprint: str | None = None,
+                    progress: bool = True) -> dict:
     """Roll the policy out on `seeds` and write the dataset to `out_dir`. Returns its summary."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -116,27 +119,24 @@ def collect(actor_params, env_cfg: EnvConfig, out_dir, seeds, cfg: CollectConfig
     seeds = np.asarray(seeds, np.int64)
     if seeds.size == 0:
         raise ValueError("collect: no seeds")
-    params = jax.tree_util.tree_map(jnp.asarray, actor_params)
     w = cfg.worlds_per_chunk
-    chunks = [seeds[i:i + w] for i in range(0, len(seeds), w)]
     total_bytes, totals = 0, {"unsafe": 0, "safe": 0, "windows": 0, "collisions": 0,
                               "drone_steps": 0, "segment_steps": 0}
-    stopped_early = False
-    bar = tqdm(chunks, desc="collect latents", unit="chunk", disable=not progress)
-    for i, s in enumerate(bar):
-        padded = np.concatenate([s, np.full(w - len(s), s[-1])]) if len(s) < w else s
-        worlds = make_worlds(env_cfg, padded)
-        res = rollout(env_cfg, _policy_act, params, worlds, env_cfg.episode_steps, record=True)
-        k = len(s)
-        ex = res.trace["extras"]
-        shard = reduce_chunk(np.asarray(ex["z1"][:, :k]), np.asarray(ex["z2"][:, :k]),
-                             np.asarray(res.trace["events"][:, :k]), s, cfg, i)
+    state = {"stopped_early": False, "configs": 0}
+    n_chunks = -(-len(seeds) // w)
+    bar = tqdm(total=n_chunks, desc="collect latents", unit="chunk", disable=not progress)
+
+    def write(out, s, i):
+        nonlocal total_bytes
+        # (B, T, ...) from the program, back to the (T, B, ...) of a recorded rollout
+        z1, z2, events = (np.swapaxes(out[k], 0, 1) for k in ("z1", "z2", "events"))
+        shard = reduce_chunk(z1, z2, events, s, cfg, i)
         nbytes = sum(v.nbytes for v in shard.values())
         if total_bytes + nbytes > cfg.max_bytes:
-            stopped_early = True
+            state["stopped_early"] = True
             bar.write(f"collect: stopping before chunk {i}: the dataset would pass "
                       f"{cfg.max_bytes / 1e9:.1f} GB")
-            break
+            return StopIteration
         np.savez(out_dir / f"shard_{i:05d}.npz", **shard)
         total_bytes += nbytes
         totals["unsafe"] += int(shard["clf_unsafe"].sum())
@@ -145,9 +145,18 @@ def collect(actor_params, env_cfg: EnvConfig, out_dir, seeds, cfg: CollectConfig
         totals["collisions"] += int(shard["n_collisions"])
         totals["drone_steps"] += int(shard["n_drone_steps"])
         totals["segment_steps"] += len(shard["seg_z1"])
+        state["configs"] += len(s)
+        bar.update(1)
         bar.set_postfix(collisions=totals["collisions"], windows=totals["windows"],
                         mb=round(total_bytes / 1e6))
-    summary = {**totals, "bytes": total_bytes, "configs": int(min(len(seeds), (i + 1) * w)),
+        return None
+
+    program = _latents_program(env_cfg, sharding.world_mesh())
+    with bar:
+        batch_run.run_seeds(program, (actor_params,), seeds, batch=w, exact=True,
+                            progress=False, consume=write)
+    stopped_early = state["stopped_early"]
+    summary = {**totals, "bytes": total_bytes, "configs": state["configs"],
                "stopped_early": stopped_early, "seed_first": int(seeds[0]),
                "seed_last": int(seeds[-1])}
     config = {"collect": cfg.to_dict(), "env": env_cfg.to_dict(),
@@ -156,10 +165,20 @@ def collect(actor_params, env_cfg: EnvConfig, out_dir, seeds, cfg: CollectConfig
     return summary
 
 
-def _policy_act(params, obs):
-    """act_fn with the policy params in the carry: one compilation for every chunk and policy."""
-    actions, z1, z2 = forward(params, obs)
-    return params, actions, {"z1": z1, "z2": z2}
+@functools.lru_cache(maxsize=8)
+def _latents_program(env_cfg: EnvConfig, mesh):
+    """(actor, seeds (B,)) -> the policy's Z1, Z2 (B, T, N, 30) and collision events
+    (B, T, N, 4) of a whole deterministic episode."""
+
+    def local(actor, seeds):
+        worlds = jax.vmap(lambda s: reset(env_cfg, s, jnp.uint32(0)))(seeds)
+        res = rollout(env_cfg, act_fns.base(latents=True), actor, worlds,
+                      env_cfg.episode_steps, record=True)
+        ex = res.trace["extras"]
+        return {"z1": jnp.swapaxes(ex["z1"], 0, 1), "z2": jnp.swapaxes(ex["z2"], 0, 1),
+                "events": jnp.swapaxes(res.trace["events"], 0, 1)}
+
+    return batch_run.worlds_program(local, mesh, n_replicated=1)
 
 
 def load_dataset(out_dir) -> dict:

@@ -95,7 +95,7 @@ class TrainConfig:
     eval_worlds: int = 128
     eval_every: int = 6  # chunks
     checkpoint_every: int = 5  # chunks
-    keep_checkpoints: int = 12  # the candidates of `lae select-policy` (the last 60 chunks)
+    keep_checkpoints: int = 12  # the candidates of `lae pick-checkpoint` (the last 60 chunks)
     validation_seeds: int = 1_000_000  # size of the reserved top of POLICY_TRAIN
 
     def __post_init__(self) -> None:

@@ -17,7 +17,8 @@ from envs import ConfigError, EnvConfig
 def run_demo(configs: int | None = None, out: Path = Path("out")) -> dict:
     """Base vs LAE on the first `configs` shipped configurations (default: all) with the
     shipped policy and editor; writes the figures and `demo_report.json` into `out` and returns
-    the report (`report_json`), with the editor settings and any `selection_warning`."""
+    the report (`EvaluationReport.to_json`) with the editor settings and any
+    `selection_warning`."""
     from lae_jax.editor_artifact import load_checked_editor
     from lae_jax.eval_configs import read_configs
     from lae_jax.policy_artifact import load_policy
@@ -42,10 +43,10 @@ def run_demo(configs: int | None = None, out: Path = Path("out")) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_figures(out, report, env_cfg, actor, editor_params, editor_cfg)
-    result = evaluate.report_json(report)
+    result = report.to_json()
     result["seconds_total"] = round(time.perf_counter() - t0, 1)
     (out / "demo_report.json").write_text(json.dumps(result, indent=1) + "\n")
     result["editor"] = editor_cfg.to_dict()
-    result["selection_warning"] = evaluate.selection_warning(report["stats"],
+    result["selection_warning"] = evaluate.selection_warning(report.stats,
                                                              sel.get("numerics"))
     return result

@@ -3,8 +3,8 @@
     metrics = evaluate_policy(actor_params, env_config, seeds)    # seeds: ints, one per world
 
 Every world runs a full episode with the action mean (the deployed action) in one jitted scan
-(`envs.rollout`), `batch` worlds at a time; the per-drone episode metrics are concatenated and
-summarised with `envs.summarise`.
+(`envs.rollout`), `batch` worlds at a time over every device (`train.batch_run`); the per-drone
+episode metrics are summarised with `envs.summarise`.
 """
 
 from __future__ import annotations
@@ -13,11 +13,12 @@ import functools
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from envs import EnvConfig, make_worlds, rollout, summarise
-from lae_jax.policy import Actor, PolicyConfig
+from envs import EnvConfig, make_worlds, reset, rollout, summarise
+from lae_jax import act_fns
+from lae_jax.policy import PolicyConfig
+from train import batch_run, sharding
 
 # The keys `lae eval-policy --json` prints.
 JSON_KEYS = ("success_rate", "collision_rate", "collisions_per_episode",
@@ -25,35 +26,28 @@ JSON_KEYS = ("success_rate", "collision_rate", "collisions_per_episode",
 
 
 @functools.lru_cache(maxsize=8)
-def deterministic_act_fn(policy_cfg: PolicyConfig):
-    """act_fn(actor_params, obs (B, N, 40)) -> (actor_params, action mean (B, N, 4), None).
-    Cached per config so `rollout` reuses its compilation."""
-    actor = Actor(policy_cfg)
+def _metrics_program(env_cfg: EnvConfig, policy_cfg: PolicyConfig, steps: int, mesh):
+    """(actor, noise seed (), seeds (B,) uint32) -> per-drone episode metrics (B, N)."""
 
-    def act(params, obs):
-        return params, actor.apply({"params": params}, obs), None
+    def local(actor, noise, seeds):
+        worlds = jax.vmap(lambda s: reset(env_cfg, s, noise))(seeds)
+        return rollout(env_cfg, act_fns.base(policy_cfg), actor, worlds, steps).metrics
 
-    return act
+    return batch_run.worlds_program(local, mesh, n_replicated=2)
 
 
 def evaluate_per_drone(actor_params, env_cfg: EnvConfig, seeds,
                        policy_cfg: PolicyConfig | None = None, batch: int = 500,
-                       steps: int | None = None, noise_seed: int = 0) -> dict[str, np.ndarray]:
+                       steps: int | None = None, noise_seed: int = 0, mesh=None,
+                       progress: bool = False) -> dict[str, np.ndarray]:
     """Per-drone episode metrics (n_seeds, N) of the deterministic policy on worlds `seeds`."""
     policy_cfg = policy_cfg or PolicyConfig()
-    seeds = np.asarray(seeds, dtype=np.int64)
     steps = env_cfg.episode_steps if steps is None else steps
-    act = deterministic_act_fn(policy_cfg)
-    params = jax.tree_util.tree_map(jnp.asarray, actor_params)
-    parts = []
-    for i in range(0, len(seeds), batch):
-        s = seeds[i:i + batch]
-        if len(s) < batch and len(seeds) > batch:  # pad the last batch: one compilation only
-            s = np.concatenate([s, np.full(batch - len(s), s[-1])])
-        worlds = make_worlds(env_cfg, s.astype(np.uint32), noise_seed)
-        res = rollout(env_cfg, act, params, worlds, steps)
-        parts.append(jax.tree_util.tree_map(np.asarray, res.metrics))
-    out = {k: np.concatenate([p[k] for p in parts])[: len(seeds)] for k in parts[0]}
+    mesh = sharding.world_mesh() if mesh is None else mesh
+    program = _metrics_program(env_cfg, policy_cfg, steps, mesh)
+    out, _ = batch_run.run_seeds(program, (actor_params, np.asarray(noise_seed, np.uint32)),
+                                 seeds, batch=batch, mesh=mesh, progress=progress,
+                                 desc="eval-policy")
     return out
 
 
@@ -70,11 +64,11 @@ def trajectory_figure(actor, pcfg, env_cfg, seeds, path) -> None:
     import numpy as np
     from matplotlib.figure import Figure
 
-    from envs import make_worlds, rollout
+    from envs import rollout
     from envs.plots import draw_top_down, world_trace
 
     worlds = make_worlds(env_cfg, np.asarray(seeds, np.uint32))
-    res = rollout(env_cfg, deterministic_act_fn(pcfg), actor, worlds, env_cfg.episode_steps,
+    res = rollout(env_cfg, act_fns.base(pcfg), actor, worlds, env_cfg.episode_steps,
                   record=True)
     fig = Figure(figsize=(5.2 * len(seeds), 5.2), layout="constrained")
     for b, seed in enumerate(seeds):

@@ -2,7 +2,7 @@
 
     seeds = select_configs(actor, env_cfg, seed_start=LAE_EVAL[0], count=2600)
     report = evaluate_lae(actor, editor_params, editor_cfg, env_cfg, seeds)
-    print(json.dumps(report_json(report)))
+    print(json.dumps(report.to_json()))
 
 A configuration is a seed of `lae_jax.seeds.LAE_EVAL` together with an `EnvConfig`; selection
 and evaluation draw from that range only. Selection scans seeds upwards from `seed_start` and
@@ -17,7 +17,7 @@ Both run in chunks of `batch` worlds, each chunk one jitted `lax.scan` over the 
 sharded over every device JAX sees (`train.sharding`). The last chunk is padded with copies
 of its last seed so there is exactly one compilation per mode; padded worlds are dropped.
 Edit rate = edited drone-steps / all drone-steps (flagged rate likewise); per-drone fractions
-are kept in `report['per_drone']`.
+are kept in `report.per_drone`.
 
 Determinism: a world's result depends only on its seed, the noise seed and the parameters,
 not on the chunk it ran in or on the device count (tests/train/test_sharding.py). A configuration
@@ -30,24 +30,20 @@ from __future__ import annotations
 import dataclasses
 import functools
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import NamedSharding
-from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
 from envs import EnvConfig, numerics
 from envs import env as _env
 from envs.runner import rollout
-from lae_jax import editor as ed
-from lae_jax import lcwm, stats
-from lae_jax import policy as pol
+from lae_jax import act_fns, lcwm, stats
+from lae_jax import editor as lae_editor
 from lae_jax.artifacts import params_fingerprint
 from lae_jax.seeds import LAE_EVAL, check_eval_seeds
-from train import sharding as sh
+from train import batch_run, sharding
 
 DEFAULT_BATCH = 512
 DEFAULT_COUNT = 2600
@@ -63,27 +59,8 @@ def policy_fingerprint(actor_params) -> str:
 
 
 # ---- one chunk of worlds: one program per mode --------------------------------------------
-def base_act(actor, obs):
-    actions, _, _ = pol.forward(actor, obs)
-    return actor, actions, None
-
-
 @functools.lru_cache(maxsize=16)
-def edit_act(editor_cfg: ed.EditorConfig):
-    """act_fn whose carry is (actor, editor params, EditorState, flagged (B, N), edited (B, N))
-    with the per-drone step counts accumulated in the scan."""
-
-    def act(carry, obs):
-        actor, eparams, state, n_flag, n_edit = carry
-        state, actions, x = ed.lae_forward(actor, eparams, state, obs, editor_cfg)
-        carry = (actor, eparams, state, n_flag + x["flagged"], n_edit + x["edited"])
-        return carry, actions, None
-
-    return act
-
-
-@functools.lru_cache(maxsize=16)
-def _chunk_program(env_cfg: EnvConfig, editor_cfg: ed.EditorConfig | None, steps: int,
+def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | None, steps: int,
                    mesh):
     """(actor, editor params, noise seed (), seeds (B,) uint32) -> dict of per-world outputs:
     the per-drone metrics (B, N), flagged_steps / edited_steps (B, N) int32, and the final
@@ -93,93 +70,35 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: ed.EditorConfig | None, steps
         worlds = jax.vmap(lambda s: _env.reset(env_cfg, s, noise))(seeds)
         zeros = jnp.zeros((seeds.shape[0], env_cfg.n_drones), jnp.int32)
         if editor_cfg is None:
-            res = rollout(env_cfg, base_act, actor, worlds, steps)
+            res = rollout(env_cfg, act_fns.base(), actor, worlds, steps)
             flagged = edited = zeros
         else:
-            state = ed.init_state(zeros.shape, editor_cfg)
-            res = rollout(env_cfg, edit_act(editor_cfg), (actor, eparams, state, zeros, zeros),
-                          worlds, steps)
-            flagged, edited = res.carry[3], res.carry[4]
+            carry = act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape)
+            res = rollout(env_cfg, act_fns.edited(editor_cfg), carry, worlds, steps)
+            flagged, edited = res.carry.flagged_steps, res.carry.edited_steps
         w = res.state.pipeline_state
         out = {k: res.metrics[k] for k in _PER_DRONE[:5]}
         out.update(flagged_steps=flagged, edited_steps=edited, final_pos=w.pos, final_vel=w.vel)
         return out
 
-    return sh.per_world(local, mesh, n_replicated=3)
+    return batch_run.worlds_program(local, mesh, n_replicated=3)
 
 
-def chunk_size(n: int, batch: int, mesh) -> int:
-    """Worlds per chunk for n worlds in chunks of at most ~`batch`: as many chunks as `batch`
-    needs, evened out so the padded last chunk wastes little (2,600 at 512: 6 x 434, not
-    6 x 512), rounded up to a multiple of the device count."""
-    chunks = -(-n // max(1, min(batch, n)))
-    return sh.padded_size(-(-n // chunks), mesh)
-
-
-def _signature(tree) -> tuple:
-    """Hashable structure, shapes and dtypes of a parameter pytree."""
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
-    return treedef, tuple((tuple(x.shape), str(x.dtype)) for x in leaves)
-
-
-@functools.lru_cache(maxsize=32)
-def _compiled(env_cfg, editor_cfg, steps: int, mesh, chunk: int, actor_sig, editor_sig):
-    """The chunk program compiled ahead of time for `chunk` worlds (so compilation is timed
-    apart and happens once per configuration of the run, stochastic repeats included)."""
-    rep = NamedSharding(mesh, P())
-
-    def abstract(sig):
-        treedef, leaves = sig
-        return jax.tree_util.tree_unflatten(
-            treedef, [jax.ShapeDtypeStruct(s, d, sharding=rep) for s, d in leaves])
-
-    seeds = jax.ShapeDtypeStruct((chunk,), np.uint32, sharding=sh.batch_sharding(mesh))
-    noise = jax.ShapeDtypeStruct((), np.uint32, sharding=rep)
-    prog = _chunk_program(env_cfg, editor_cfg, steps, mesh)
-    return prog.lower(abstract(actor_sig), abstract(editor_sig), noise, seeds).compile()
-
-
-def run_worlds(actor_params, editor_params, editor_cfg: ed.EditorConfig | None,
+def run_worlds(actor_params, editor_params, editor_cfg: lae_editor.EditorConfig | None,
                env_cfg: EnvConfig, seeds, *, noise_seed: int = 0, steps: int | None = None,
                batch: int = DEFAULT_BATCH, mesh=None, progress: bool = True,
                desc: str = "worlds") -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """Run every world of `seeds` (B,) for `steps` (default: the episode) with the base policy
     (`editor_cfg` None) or with LAE. Returns (outputs, timing): outputs as `_chunk_program`
-    with leading axis B on the host, timing {'compile_s', 'run_s', 'chunks', 'chunk_size',
-    'devices'} (run_s excludes compilation)."""
-    seeds = np.asarray(seeds, np.int64)
-    if seeds.ndim != 1 or seeds.size == 0:
-        raise ValueError(f"seeds: expected a non-empty 1-D sequence, got shape {seeds.shape}")
-    if batch < 1:
-        raise ValueError(f"batch: must be >= 1, got {batch}")
+    with leading axis B on the host, timing as `train.batch_run.run_seeds`."""
     steps = env_cfg.episode_steps if steps is None else int(steps)
     if steps < 1:
         raise ValueError(f"steps: must be >= 1, got {steps}")
-    mesh = sh.world_mesh() if mesh is None else mesh
-    n = seeds.size
-    chunk = chunk_size(n, batch, mesh)
-    actor = sh.put_replicated(jax.device_get(actor_params), mesh)
-    eparams = ({} if editor_cfg is None
-               else sh.put_replicated(jax.device_get(editor_params), mesh))
-    noise = sh.put_replicated(np.asarray(noise_seed, np.uint32), mesh)
-    t0 = time.perf_counter()
-    compiled = _compiled(env_cfg, editor_cfg, steps, mesh, chunk, _signature(actor),
-                         _signature(eparams))
-    compile_s = time.perf_counter() - t0  # ~0 when this program was compiled before
-    parts = []
-    t0 = time.perf_counter()
-    with tqdm(total=n, desc=desc, unit="world", disable=not progress, leave=False,
-              file=sys.stderr) as bar:
-        for i in range(0, n, chunk):
-            s = sh.put_batch(sh.pad_to(seeds[i:i + chunk].astype(np.uint32), chunk), mesh)
-            out = sh.to_host(compiled(actor, eparams, noise, s))
-            parts.append({k: v[: min(chunk, n - i)] for k, v in out.items()})
-            bar.update(min(chunk, n - i))
-    run_s = time.perf_counter() - t0
-    outputs = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    timing = {"compile_s": compile_s, "run_s": run_s, "chunks": len(parts), "chunk_size": chunk,
-              "devices": sh.n_shards(mesh)}
-    return outputs, timing
+    mesh = sharding.world_mesh() if mesh is None else mesh
+    program = _chunk_program(env_cfg, editor_cfg, steps, mesh)
+    eparams = {} if editor_cfg is None else editor_params
+    return batch_run.run_seeds(program, (actor_params, eparams, np.asarray(noise_seed, np.uint32)),
+                               seeds, batch=batch, mesh=mesh, progress=progress, desc=desc)
 
 
 # ---- selection -----------------------------------------------------------------------------
@@ -212,32 +131,30 @@ def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
     env_cfg = dataclasses.replace(env_cfg, stochastic=False)
     max_scan = 200 * count if max_scan is None else int(max_scan)
     stop = min(hi, seed_start + max_scan)
-    mesh = sh.world_mesh() if mesh is None else mesh
-    chunk = sh.padded_size(batch, mesh)
-    actor = sh.put_replicated(jax.device_get(actor_params), mesh)
-    prog = _compiled(env_cfg, None, env_cfg.episode_steps, mesh, chunk, _signature(actor),
-                     _signature({}))
-    noise = sh.put_replicated(np.asarray(0, np.uint32), mesh)
-    found, colls, nxt = [], [], seed_start
+    mesh = sharding.world_mesh() if mesh is None else mesh
+    program = _chunk_program(env_cfg, None, env_cfg.episode_steps, mesh)
+    found, colls = [], []
     with tqdm(total=count, desc="select", unit="config", disable=not progress,
               file=sys.stderr) as bar:
-        while len(found) < count:
-            if nxt >= stop:
-                raise RuntimeError(
-                    f"select: scanned {nxt - seed_start} seeds from {seed_start} and found only "
-                    f"{len(found)} of {count} configurations in which the base policy collides"
-                    + ("" if stop == hi else "; raise max_scan (--max-scan)"))
-            s = np.arange(nxt, min(nxt + chunk, stop), dtype=np.int64)
-            out = sh.to_host(prog(actor, {}, noise, sh.put_batch(
-                sh.pad_to(s.astype(np.uint32), chunk), mesh)))
-            per_config = stats.config_collisions(out["collisions"][: s.size])
-            for seed, c in zip(s, per_config, strict=True):
+
+        def keep(out, chunk_seeds, _index):
+            per_config = stats.config_collisions(out["collisions"])
+            for seed, c in zip(chunk_seeds, per_config, strict=True):
                 if c > 0 and len(found) < count:
                     found.append(int(seed))
                     colls.append(int(c))
-            nxt = int(s[-1]) + 1
             bar.update(len(found) - bar.n)
-            bar.set_postfix(scanned=nxt - seed_start)
+            bar.set_postfix(scanned=int(chunk_seeds[-1]) + 1 - seed_start)
+            return StopIteration if len(found) >= count else None
+
+        batch_run.run_seeds(program, (actor_params, {}, np.asarray(0, np.uint32)),
+                            np.arange(seed_start, stop, dtype=np.int64), batch=batch,
+                            mesh=mesh, progress=False, consume=keep)
+    if len(found) < count:
+        raise RuntimeError(
+            f"select: scanned {stop - seed_start} seeds from {seed_start} and found only "
+            f"{len(found)} of {count} configurations in which the base policy collides"
+            + ("" if stop == hi else "; raise max_scan (--max-scan)"))
     return Selection(tuple(found), tuple(colls), (seed_start, found[-1] + 1))
 
 
@@ -248,7 +165,7 @@ def select_configs(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[
 
 
 # ---- evaluation ----------------------------------------------------------------------------
-def check_editor(editor_params: dict, editor_cfg: ed.EditorConfig) -> None:
+def check_editor(editor_params: dict, editor_cfg: lae_editor.EditorConfig) -> None:
     """Raise a clear error when the editor parameters cannot run at `editor_cfg.site`."""
     if not isinstance(editor_params, dict) or {"classifier", "lcwm"} - set(editor_params):
         raise ValueError("editor_params: expected {'classifier': ..., 'lcwm': ...}")
@@ -327,7 +244,7 @@ def selection_warning(stats_block: dict, selection_numerics: dict | None = None)
                "XLA_FLAGS entry overrides them), so results depend on this CPU")
     elif not (selection_numerics or {}).get("portable", False):
         why = ("the configurations were selected without the portable numerics (envs.numerics), "
-               "on a CPU of their own; reselect them (`lae select`) for figures that every "
+               "on a CPU of their own; reselect them (`lae select-configs`) for figures that every "
                "x86-64 CPU reproduces")
     else:
         why = ("the selection was made with another EnvConfig, policy or package versions, or "
@@ -337,72 +254,92 @@ def selection_warning(stats_block: dict, selection_numerics: dict | None = None)
             "shown are this machine's, not the recorded ones.")
 
 
-def evaluate_lae(actor_params, editor_params: dict, editor_cfg: ed.EditorConfig,
+def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.EditorConfig,
                  env_cfg: EnvConfig, seeds, *, steps: int | None = None,
                  batch: int = DEFAULT_BATCH, mesh=None, stochastic_runs: int = 0,
                  noise_seed_start: int = 0, expected_base_collisions=None,
-                 progress: bool = True) -> dict:
+                 progress: bool = True) -> EvaluationReport:
     """Replay configurations `seeds` (B,) of LAE_EVAL with and without LAE, deterministic.
 
-    Returns {'configs': B, 'steps', 'n_drones', 'devices',
-      'base': {'total_collisions', 'zero_collision_trajectories', 'success_rate',
-               'reached_goal_rate', 'mean_final_distance', 'drones', 'nonfinite_actions'},
-      'edited': the same plus 'edit_rate', 'flagged_rate', 'drones_edited_fraction',
-               'configs_edited_fraction', 'per_drone_edit_fraction_max',
-      'stats': `stats.paired_collision_test` of per-config collisions base - edited, plus
-               'collision_reduction_pct', 'never_flagged_configs', 'never_edited_configs',
-               'never_edited_identical' and, given `expected_base_collisions` (B,),
-               'base_matches_selection',
-      'timing': {'seconds_base', 'seconds_edited', 'compile_s', 'edit_overhead_ratio'},
-      'per_config': {'seeds', 'base_collisions', 'edited_collisions', 'flagged_steps',
-                     'edited_steps'} numpy (B,),
-      'per_drone': {'base_collisions', 'edited_collisions', 'base_success', 'edited_success',
-                    'edit_fraction', 'flagged_fraction'} numpy (B, N), and
-                    'base_final_pos', 'edited_final_pos' (B, N, 3),
-      'stochastic' (with stochastic_runs K >= 1): for noise seeds noise_seed_start + k, the
-               mean and t 95% CI over the K runs of each metric of 'base' and 'edited', of
-               the mean reduction and of the edit rate, and 'runs' (the K per-run blocks)}.
+    Returns an `EvaluationReport` (its fields say what each block holds).
     """
     seeds = check_eval_seeds(seeds)
     check_editor(editor_params, editor_cfg)
     det = dataclasses.replace(env_cfg, stochastic=False)
     steps = det.episode_steps if steps is None else int(steps)
-    mesh = sh.world_mesh() if mesh is None else mesh
+    mesh = sharding.world_mesh() if mesh is None else mesh
     kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress}
     base, tb = run_worlds(actor_params, None, None, det, seeds, desc="base", **kw)
     edited, te = run_worlds(actor_params, editor_params, editor_cfg, det, seeds,
                             desc="LAE", **kw)
-    report = {"configs": int(seeds.size), "steps": steps, "n_drones": det.n_drones,
-              "devices": tb["devices"], "base": _block(base),
-              "edited": {**_block(edited), **_edit_block(edited, steps)},
-              "stats": _compare(base, edited, expected_base_collisions),
-              "numerics": numerics.info()}
-    report["timing"] = {"seconds_base": tb["run_s"], "seconds_edited": te["run_s"],
-                        "compile_s": tb["compile_s"] + te["compile_s"],
-                        "edit_overhead_ratio": te["run_s"] / tb["run_s"],
-                        "chunk_size": tb["chunk_size"]}
-    report["per_config"] = {
+    per_config = {
         "seeds": seeds, "base_collisions": stats.config_collisions(base["collisions"]),
         "edited_collisions": stats.config_collisions(edited["collisions"]),
-        "flagged_steps": edited["flagged_steps"].sum(1), "edited_steps": edited["edited_steps"]
-        .sum(1)}
-    report["per_drone"] = {
+        "flagged_steps": edited["flagged_steps"].sum(1),
+        "edited_steps": edited["edited_steps"].sum(1)}
+    per_drone = {
         "base_collisions": base["collisions"], "edited_collisions": edited["collisions"],
         "base_success": base["success"], "edited_success": edited["success"],
         "edit_fraction": edited["edited_steps"] / steps,
         "flagged_fraction": edited["flagged_steps"] / steps,
         "base_final_pos": base["final_pos"], "edited_final_pos": edited["final_pos"]}
+    timing = {"seconds_base": tb["run_s"], "seconds_edited": te["run_s"],
+              "compile_s": tb["compile_s"] + te["compile_s"],
+              "edit_overhead_ratio": te["run_s"] / tb["run_s"], "chunk_size": tb["chunk_size"]}
+    stochastic = None
     if stochastic_runs:
-        report["stochastic"] = evaluate_stochastic(
+        stochastic = evaluate_stochastic(
             actor_params, editor_params, editor_cfg, env_cfg, seeds, runs=stochastic_runs,
             noise_seed_start=noise_seed_start, **kw)
-    return report
+    return EvaluationReport(
+        configs=int(seeds.size), steps=steps, n_drones=det.n_drones, devices=tb["devices"],
+        base=_block(base), edited={**_block(edited), **_edit_block(edited, steps)},
+        stats=_compare(base, edited, expected_base_collisions), numerics=numerics.info(),
+        timing=timing, per_config=per_config, per_drone=per_drone, stochastic=stochastic)
 
 
 METRICS = ("total_collisions", "zero_collision_trajectories", "success_rate")
 
 
-def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: ed.EditorConfig,
+@dataclasses.dataclass
+class EvaluationReport:
+    """What `evaluate_lae` returns. `to_json()` is what `lae evaluate --json` prints (every
+    field but the arrays; `arrays=True` adds `per_config` as lists)."""
+
+    configs: int  # B
+    steps: int
+    n_drones: int  # N
+    devices: int
+    base: dict  # `lae_jax.stats.paper_metrics` of the base run, plus reached_goal_rate,
+    #             mean_final_distance, nonfinite_actions
+    edited: dict  # the same with LAE, plus edit_rate, flagged_rate, drones_edited_fraction,
+    #               configs_edited_fraction, per_drone_edit_fraction_max
+    stats: dict  # `stats.paired_collision_test` of per-config collisions base - edited, plus
+    #              collision_reduction_pct, never_flagged_configs, never_edited_configs,
+    #              never_edited_identical and, given expected collisions, base_matches_selection
+    #              and base_configs_differing_from_selection
+    numerics: dict  # `envs.numerics.info()`
+    timing: dict  # seconds_base, seconds_edited, compile_s, edit_overhead_ratio, chunk_size
+    per_config: dict[str, np.ndarray]  # (B,): seeds, base_collisions, edited_collisions,
+    #                                    flagged_steps, edited_steps
+    per_drone: dict[str, np.ndarray]  # (B, N): base/edited_collisions, base/edited_success,
+    #                                   edit_fraction, flagged_fraction; (B, N, 3):
+    #                                   base_final_pos, edited_final_pos
+    stochastic: dict | None = None  # `evaluate_stochastic`, with stochastic_runs >= 1
+
+    def to_json(self, arrays: bool = False) -> dict:
+        out = {k: getattr(self, k) for k in ("configs", "steps", "n_drones", "devices", "base",
+                                              "edited", "stats", "numerics", "timing")}
+        if self.stochastic is not None:
+            out["stochastic"] = self.stochastic
+        if arrays:
+            out["per_config"] = {k: np.asarray(v).tolist() for k, v in self.per_config.items()}
+        return out
+
+
+
+
+def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_editor.EditorConfig,
                         env_cfg: EnvConfig, seeds, *, runs: int, noise_seed_start: int = 0,
                         steps: int | None = None, batch: int = DEFAULT_BATCH, mesh=None,
                         progress: bool = True) -> dict:
@@ -436,12 +373,3 @@ def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: ed.Editor
             "mean_reduction": stats.mean_ci([r["mean_reduction"] for r in per_run]),
             "edit_rate": stats.mean_ci(pick("edited", "edit_rate")),
             "per_run": per_run}
-
-
-def report_json(report: dict, arrays: bool = False) -> dict:
-    """The JSON-ready part of `evaluate_lae`'s report; with `arrays`, 'per_config' as lists
-    (the per-drone arrays are left out: B x N numbers)."""
-    out = {k: v for k, v in report.items() if k not in ("per_config", "per_drone")}
-    if arrays:
-        out["per_config"] = {k: np.asarray(v).tolist() for k, v in report["per_config"].items()}
-    return out

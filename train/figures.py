@@ -10,14 +10,12 @@ from __future__ import annotations
 
 import sys
 
-import jax.numpy as jnp
 import numpy as np
 from matplotlib.figure import Figure
 
 from envs import EnvConfig, make_worlds, rollout
 from envs.plots import plot_pair, world_trace
-from lae_jax import editor as ed
-from train import evaluate as ev
+from lae_jax import act_fns
 
 _PANELS = (("total_collisions", "total collisions", "{:,.0f}"),
            ("zero_collision_trajectories", "zero-collision trajectories", "{:,.0f}"),
@@ -47,17 +45,17 @@ def _bars(values, errors, title: str) -> Figure:
     return fig
 
 
-def fig3_bars(report: dict) -> Figure:
+def fig3_bars(report) -> Figure:
     """Bars of total collisions, zero-collision trajectories and average success rate,
     base vs LAE, deterministic setting (the paper's Fig. 3)."""
-    values = {k: (report["base"][k], report["edited"][k]) for k, _, _ in _PANELS}
-    return _bars(values, None, f"{report['configs']:,} configurations, deterministic")
+    values = {k: (report.base[k], report.edited[k]) for k, _, _ in _PANELS}
+    return _bars(values, None, f"{report.configs:,} configurations, deterministic")
 
 
-def fig4_bars(report: dict) -> Figure:
+def fig4_bars(report) -> Figure:
     """The same with motor and sensor noise: means over K noise seeds with 95% CIs as error
     bars (the paper's Fig. 4). Needs `evaluate_lae(..., stochastic_runs=K)`."""
-    st = report.get("stochastic")
+    st = report.stochastic
     if not st:
         raise ValueError("fig4_bars: the report has no stochastic runs (stochastic_runs=K)")
     values, errors = {}, {}
@@ -67,15 +65,15 @@ def fig4_bars(report: dict) -> Figure:
         if b["ci95"] is not None:
             errors[k] = [(b["mean"] - b["ci95"][0], b["ci95"][1] - b["mean"]),
                          (e["mean"] - e["ci95"][0], e["ci95"][1] - e["mean"])]
-    return _bars(values, errors, f"{report['configs']:,} configurations, stochastic, "
+    return _bars(values, errors, f"{report.configs:,} configurations, stochastic, "
                                  f"{st['runs']} noise seeds (95% CI)")
 
 
-def showcase_config(report: dict) -> int | None:
+def showcase_config(report) -> int | None:
     """Index of the configuration Fig. 5 shows: the largest collision reduction, ties broken
     by the most drones succeeding with LAE, then the fewest edits; None if LAE reduced
     collisions nowhere."""
-    pc, pd = report["per_config"], report["per_drone"]
+    pc, pd = report.per_config, report.per_drone
     gain = pc["base_collisions"] - pc["edited_collisions"]
     if gain.max() <= 0:
         return None
@@ -90,27 +88,15 @@ def replay_traces(env_cfg: EnvConfig, actor, editor_params, editor_cfg, seed: in
     per-drone metrics, LAE per-drone metrics, LAE edited steps (T, N) bool)."""
     steps = env_cfg.episode_steps if steps is None else steps
     worlds = make_worlds(env_cfg, [seed])
-    base = rollout(env_cfg, ev.base_act, actor, worlds, steps, record=True)
-    zeros = jnp.zeros((1, env_cfg.n_drones), jnp.int32)
-    carry = (actor, editor_params, ed.init_state((1, env_cfg.n_drones), editor_cfg), zeros,
-             zeros)
-    act = _recording_edit_act(editor_cfg)
-    lae = rollout(env_cfg, act, carry, worlds, steps, record=True)
+    base = rollout(env_cfg, act_fns.base(), actor, worlds, steps, record=True)
+    carry = act_fns.edited_carry(actor, editor_params, editor_cfg, (1, env_cfg.n_drones))
+    lae = rollout(env_cfg, act_fns.edited(editor_cfg, extras=True), carry, worlds, steps,
+                  record=True)
     return (world_trace(base, 0, worlds), world_trace(lae, 0, worlds), base.metrics,
-            lae.metrics, np.asarray(lae.trace["extras"][:, 0]))
+            lae.metrics, np.asarray(lae.trace["extras"]["edited"][:, 0]))
 
 
-def _recording_edit_act(editor_cfg):
-    inner = ev.edit_act(editor_cfg)
-
-    def act(carry, obs):
-        carry2, actions, _ = inner(carry, obs)
-        return carry2, actions, carry2[4] > carry[4]  # this step's edits, (B, N)
-
-    return act
-
-
-def fig5_pair(report: dict, env_cfg: EnvConfig, actor, editor_params, editor_cfg,
+def fig5_pair(report, env_cfg: EnvConfig, actor, editor_params, editor_cfg,
               index: int | None = None) -> Figure | None:
     """The same configuration without and with LAE, top-down, coloured by speed (the paper's
     Fig. 5). `index` into the report's configurations; default `showcase_config` (None when
@@ -118,10 +104,10 @@ def fig5_pair(report: dict, env_cfg: EnvConfig, actor, editor_params, editor_cfg
     index = showcase_config(report) if index is None else index
     if index is None:
         return None
-    pc = report["per_config"]
+    pc = report.per_config
     seed = int(pc["seeds"][index])
     left, right, mb, ml, edits = replay_traces(env_cfg, actor, editor_params, editor_cfg, seed,
-                                               report.get("steps"))
+                                               report.steps)
     got = (int(np.sum(mb["collisions"])), int(np.sum(ml["collisions"])))
     want = (int(pc["base_collisions"][index]), int(pc["edited_collisions"][index]))
     if got != want:  # one world alone should replay its batched run bit for bit

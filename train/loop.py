@@ -18,7 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from lae_jax.artifacts import ArtifactError, params_fingerprint, save_params, write_manifest
-from train import checkpoint as ck
+from train import checkpoint as checkpoints
 from train import ppo
 from train.config import TrainConfig
 from train.eval_policy import evaluate_policy
@@ -88,13 +88,13 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
     else:
         ts = ppo.init_train_state(cfg)
     if resume:
-        ckpts = ck.checkpoint_dirs(run_dir)
+        ckpts = checkpoints.checkpoint_dirs(run_dir)
         if not ckpts:
             raise ArtifactError(f"{run_dir}: nothing to resume (no complete checkpoint)")
-        ts, host = ck.restore(ckpts[-1], ts, cfg_dict)
+        ts, host = checkpoints.restore(ckpts[-1], ts, cfg_dict)
         start = host["chunk"]
         rows = read_rows(log_path, start - 1)
-    elif ck.checkpoint_dirs(run_dir) or (run_dir / "manifest.json").exists():
+    elif checkpoints.checkpoint_dirs(run_dir) or (run_dir / "manifest.json").exists():
         raise ArtifactError(f"{run_dir} already holds a run: pass --resume or use a new dir")
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg_path.write_text(cfg.to_json() + "\n")
@@ -130,7 +130,7 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
                          "train_collision_rate", "train_return", "steps_per_s") if k in row})
         if (chunk + 1) % cfg.checkpoint_every == 0 or last:
             host["elapsed_s"] = elapsed
-            ck.save(run_dir, chunk + 1, ts, host, cfg_dict, row, keep=cfg.keep_checkpoints)
+            checkpoints.save(run_dir, chunk + 1, ts, host, cfg_dict, row, keep=cfg.keep_checkpoints)
     bar.close()
     if stop_after is not None and n_chunks < cfg.n_chunks:
         return row
@@ -163,10 +163,10 @@ def finalise_from_checkpoint(run_dir, note: str | None = None) -> dict:
     `stopped_early`), learning_curve.png. The metrics file is cut at that checkpoint."""
     run_dir = Path(run_dir)
     cfg = TrainConfig.from_file(run_dir / "config.json")
-    ckpts = ck.checkpoint_dirs(run_dir)
+    ckpts = checkpoints.checkpoint_dirs(run_dir)
     if not ckpts:
         raise ArtifactError(f"{run_dir}: no complete checkpoint to finalise from")
-    ts, host = ck.restore(ckpts[-1], ppo.init_train_state(cfg), cfg.to_dict())
+    ts, host = checkpoints.restore(ckpts[-1], ppo.init_train_state(cfg), cfg.to_dict())
     rows = read_rows(run_dir / "metrics.jsonl", host["chunk"] - 1)
     (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     row = dict(rows[-1])

@@ -27,7 +27,7 @@ from lae_jax.editor_artifact import save_editor
 from lae_jax.eval_configs import write_configs
 from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
-from train.collect import CollectConfig, collect, load_dataset
+from train.collect import CollectConfig, collect_latents, load_dataset
 from train.fit import FitConfig, fit_classifier, fit_lcwm
 
 
@@ -89,12 +89,12 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
                  progress: bool = True) -> dict:
     """Run the five stages; returns the JSON report (also written to out_dir/report.json)."""
     from lae_jax.policy_artifact import load_policy
-    from train import evaluate as ev
+    from train import evaluate as evaluation
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     actor, _pcfg, _manifest = load_policy(policy_dir)
-    fingerprint = ev.policy_fingerprint(actor)
+    fingerprint = evaluation.policy_fingerprint(actor)
     env_cfg = EnvConfig(episode_steps=cfg.episode_steps)
     times: dict[str, float] = {}
     stages = tqdm(total=5, desc="lae pipeline", unit="stage", disable=not progress)
@@ -105,7 +105,7 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
 
     stage("collect")
     seeds = np.arange(cfg.collect_seed_start, cfg.collect_seed_start + cfg.collect_configs)
-    collect(actor, env_cfg, out / "dataset", seeds,
+    collect_latents(actor, env_cfg, out / "dataset", seeds,
             CollectConfig(horizon_h=cfg.horizon_h, history_n=cfg.history_n,
                           lookahead_m=cfg.lookahead_m, safe_fraction=cfg.safe_fraction,
                           worlds_per_chunk=min(128, cfg.collect_configs)),
@@ -120,19 +120,19 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     stages.update()
 
     stage("select")
-    selection = ev.select(actor, env_cfg, cfg.eval_seed_start, cfg.eval_configs,
+    selection = evaluation.select(actor, env_cfg, cfg.eval_seed_start, cfg.eval_configs,
                           batch=cfg.batch, progress=progress)
     write_configs(out / "eval_configs.json", selection, fingerprint, env_cfg)
     stages.update()
 
     stage("evaluate")
-    report = ev.evaluate_lae(actor, editor_params, editor_cfg, env_cfg, list(selection.seeds),
-                             batch=cfg.batch, expected_base_collisions=selection.base_collisions,
-                             progress=progress)
+    report = evaluation.evaluate_lae(
+        actor, editor_params, editor_cfg, env_cfg, list(selection.seeds), batch=cfg.batch,
+        expected_base_collisions=selection.base_collisions, progress=progress)
     stages.update()
 
     stage("figures")
-    result = ev.report_json(report, arrays=True)
+    result = report.to_json(arrays=True)
     result["pipeline"] = cfg.to_dict()
     result["fit"] = fit_metrics
     result["policy_fingerprint"] = fingerprint

@@ -27,7 +27,7 @@ from flax import struct
 from envs import env as _env
 from envs.state import DRONE, OBSTACLE, State
 from lae_jax import policy as _policy
-from train import replay as rb
+from train import replay as replay_buffer
 from train.config import TrainConfig
 
 LOG_2PI = float(jnp.log(2.0 * jnp.pi))
@@ -42,9 +42,29 @@ class TrainState:
     last_insert: jax.Array  # (B,) int32 step of this episode's last stored collision
     counted: jax.Array  # (B,) bool: the episode started fresh at step 0 (counts in metrics)
     ep_return: jax.Array  # (B, N) float32 return of the running episode
-    buffer: rb.ReplayBuffer
+    buffer: replay_buffer.ReplayBuffer
     key: jax.Array  # (2,) uint32
     iteration: jax.Array  # () int32 PPO iterations done
+
+
+class Transition(struct.PyTreeNode):
+    """One rollout step of every drone, stacked over the rollout: (T, B, N, ...) arrays."""
+
+    obs: jax.Array  # (T, B, N, O) observation the action was taken on
+    action: jax.Array  # (T, B, N, A) the sampled action
+    logp: jax.Array  # (T, B, N) its log-density under the rollout's policy
+    reward: jax.Array  # (T, B, N)
+    done: jax.Array  # (T, B, N) 1.0 where the episode ended with this step (a truncation)
+    v_term: jax.Array  # (T, B, N) the critic's value of the final observation where done, else 0
+
+
+class Batch(struct.PyTreeNode):
+    """A rollout with the critic's values and the advantages: what an update trains on."""
+
+    transition: Transition
+    value: jax.Array  # (T, B, N) critic's value of obs
+    adv: jax.Array  # (T, B, N) GAE advantages
+    ret: jax.Array  # (T, B, N) returns, adv + value
 
 
 # ---- pure PPO pieces (tested against numpy) -----------------------------------------------
@@ -165,7 +185,7 @@ def init_train_state(cfg: TrainConfig, params: dict | None = None) -> TrainState
         last_insert=jnp.full((cfg.n_worlds,), -(10**6), jnp.int32),
         counted=offset == 0,
         ep_return=jnp.zeros((cfg.n_worlds, cfg.env.n_drones), jnp.float32),
-        buffer=rb.init(example, cfg.replay.capacity),
+        buffer=replay_buffer.init(example, cfg.replay.capacity),
         key=key,
         iteration=jnp.int32(0),
     )
@@ -206,7 +226,7 @@ def _boundary(cfg: TrainConfig, ts: TrainState, nxt: State, key, penalty, replay
     # Restarts.
     fresh = fresh_worlds(cfg, k_fresh)
     want = done & replay_on & (jax.random.uniform(k_u, done.shape) < rc.prob)
-    buffer, picked, _, hit = rb.sample(ts.buffer, k_pick, want, rc.max_replays)
+    buffer, picked, _, hit = replay_buffer.sample(ts.buffer, k_pick, want, rc.max_replays)
     dyn_keys = jax.random.split(k_dyn, cfg.n_worlds)
     picked = picked.replace(
         done=jnp.zeros_like(picked.done),
@@ -246,14 +266,14 @@ def _insert_collisions(cfg: TrainConfig, ts: TrainState, nxt: State, replay_on) 
 
     def do(ts):
         old = jax.tree_util.tree_map(lambda h: h[slot], ts.snapshots)
-        return ts.replace(buffer=rb.insert(ts.buffer, old, mask),
+        return ts.replace(buffer=replay_buffer.insert(ts.buffer, old, mask),
                           last_insert=jnp.where(mask, t, ts.last_insert))
 
     return jax.lax.cond(jnp.any(mask), do, lambda ts: ts, ts)
 
 
-def collect(cfg: TrainConfig, ts: TrainState):
-    """One rollout of `rollout_len` steps. Returns (state, batch dict with (T, B, N, ...) arrays,
+def rollout(cfg: TrainConfig, ts: TrainState):
+    """One rollout of `rollout_len` steps. Returns (state, `Batch` of (T, B, N, ...) arrays,
     episode statistics summed over the rollout)."""
     params = ts.params
     progress = _progress(cfg, ts.iteration)
@@ -281,20 +301,20 @@ def collect(cfg: TrainConfig, ts: TrainState):
             lambda ts: (ts.replace(env=nxt), jnp.zeros_like(nxt.reward), zeros_ep),
             ts)
         done = jnp.broadcast_to(nxt.done[:, None], nxt.reward.shape)
-        out = {"obs": obs, "action": action, "logp": logp, "reward": nxt.reward,
-               "done": done, "v_term": v_term}
+        out = Transition(obs=obs, action=action, logp=logp, reward=nxt.reward, done=done,
+                         v_term=v_term)
         return ts, (out, ep)
 
-    ts, (batch, ep) = jax.lax.scan(body, ts, None, length=cfg.rollout_len)
-    values = value(cfg, params["critic"], batch["obs"])
+    ts, (tr, ep) = jax.lax.scan(body, ts, None, length=cfg.rollout_len)
+    values = value(cfg, params["critic"], tr.obs)
     last = value(cfg, params["critic"], ts.env.obs)
     next_values = jnp.concatenate([values[1:], last[None]], 0)
-    next_values = jnp.where(batch["done"] > 0.5, batch["v_term"], next_values)
-    adv, ret = gae(batch["reward"], values, next_values, batch["done"], cfg.gamma,
+    next_values = jnp.where(tr.done > 0.5, tr.v_term, next_values)
+    adv, ret = gae(tr.reward, values, next_values, tr.done, cfg.gamma,
                    cfg.gae_lambda)
-    batch.update(value=values, adv=adv, ret=ret)
+    batch = Batch(transition=tr, value=values, adv=adv, ret=ret)
     ep = jax.tree_util.tree_map(jnp.sum, ep)
-    ep["mean_reward"] = jnp.mean(batch["reward"])
+    ep["mean_reward"] = jnp.mean(tr.reward)
     ep["penalty_scale"] = penalty
     ep["replay_size"] = ts.buffer.size().astype(jnp.float32)
     return ts, batch, ep
@@ -314,8 +334,10 @@ def _loss_fn(params, mb, cfg: TrainConfig):
 def update(cfg: TrainConfig, params, opt_state, batch, key):
     """`epochs` x `minibatches` Adam steps on the flattened batch. Returns (params, opt_state,
     mean of the loss diagnostics)."""
-    keys = ("obs", "action", "logp", "adv", "value", "ret")
-    flat = {k: batch[k].reshape((-1,) + batch[k].shape[3:]) for k in keys}
+    tr = batch.transition
+    columns = {"obs": tr.obs, "action": tr.action, "logp": tr.logp, "adv": batch.adv,
+               "value": batch.value, "ret": batch.ret}
+    flat = {k: v.reshape((-1,) + v.shape[3:]) for k, v in columns.items()}
     n = flat["logp"].shape[0]
     mb_size = n // cfg.minibatches
     opt = make_optimizer(cfg)
@@ -342,7 +364,7 @@ def update(cfg: TrainConfig, params, opt_state, batch, key):
 
 def iteration(cfg: TrainConfig, ts: TrainState, _=None):
     """One PPO iteration: rollout, advantages, update. Returns (state, per-iteration stats)."""
-    ts, batch, stats = collect(cfg, ts)
+    ts, batch, stats = rollout(cfg, ts)
     key, k_upd = jax.random.split(ts.key)
     params, opt_state, aux = update(cfg, ts.params, ts.opt_state, batch, k_upd)
     stats.update(aux)

@@ -1,6 +1,6 @@
 """Pick the checkpoint of a run to ship by a large validation (model selection).
 
-    lae select-policy runs/policy [--configs 1000] [--out runs/policy/selected] [--max-minutes M]
+    lae pick-checkpoint runs/policy [--configs 1000] [--out runs/policy/selected] [--max-minutes M]
 
 The 128-configuration validation logged during training moves by +-0.05 between neighbouring
 checkpoints, so the last checkpoint is often not the best one. This evaluates every retained
@@ -28,7 +28,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from lae_jax.artifacts import ArtifactError, read_manifest, save_params, write_manifest
-from train import checkpoint as ck
+from train import checkpoint as checkpoints
 from train import ppo
 from train import trim as _trim
 from train.config import TrainConfig
@@ -63,7 +63,7 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
     if not 0 <= trim_configs <= cfg.validation_seeds - n_configs:
         raise ArtifactError(f"--trim-configs must lie in [0, {cfg.validation_seeds - n_configs}] "
                             f"(the validation range less the --configs scored), got {trim_configs}")
-    ckpts = ck.checkpoint_dirs(run_dir)
+    ckpts = checkpoints.checkpoint_dirs(run_dir)
     if not ckpts:
         raise ArtifactError(f"{run_dir}: no complete checkpoint to select from")
     if out.resolve() == run_dir.resolve() or out.resolve() in ckpts[0].resolve().parents:
@@ -90,7 +90,7 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
     table, best, best_state, best_trim = [], None, None, None
     t0 = time.perf_counter()
     for path in tqdm(ckpts, desc="checkpoints", disable=not progress, dynamic_ncols=True):
-        ts, host = ck.restore(path, like, cfg.to_dict())
+        ts, host = checkpoints.restore(path, like, cfg.to_dict())
         deploy = jax.device_get(ts.params)
         trim_info = None
         if trim_seeds is not None:

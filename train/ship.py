@@ -3,7 +3,7 @@
     lae ship-policy runs/policy_main/selected [--eval-json eval.json]
 
 Copies params/, metrics.jsonl, learning_curve.png, config.json (and selection.png from a `lae
-select-policy` output), and writes a fresh manifest (kind "policy") that keeps the training run's
+pick-checkpoint` output), and writes a fresh manifest (kind "policy") that keeps the training run's
 metrics, git commit and time, the checkpoint selection when there was one, plus the held-out
 evaluation (`lae eval-policy --json` output) when given.
 """
@@ -39,7 +39,7 @@ def ship_policy(run_dir, dest=None, eval_metrics: dict | None = None,
         "agent_steps": src.get("agent_steps"),
         "training_wall_s": src.get("training_wall_s"),
     }
-    for k in ("selected_from", "selected_chunk", "selection", "run_wall_s"):  # select-policy
+    for k in ("selected_from", "selected_chunk", "selection", "run_wall_s"):  # pick-checkpoint
         if k in src:
             info[k] = src[k]
     if eval_metrics is not None:

@@ -18,20 +18,24 @@ is the same network, at no cost at run time, and the C export needs nothing new.
 left a residual of 2-3 cm on the checkpoints measured (README).
 
 The offset is measured on `TRIM_CONFIGS` worlds at the top of the reserved validation range,
-disjoint from the worlds `lae select-policy` scores on (the bottom of that range), from
+disjoint from the worlds `lae pick-checkpoint` scores on (the bottom of that range), from
 `lae eval-policy`'s held-out range and from every training world.
 """
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import EnvConfig, make_worlds, rollout
+from envs import EnvConfig, reset, rollout
 from envs.config import SCENARIOS
 from envs.observation import obs_layout
+from lae_jax import act_fns
 from lae_jax.policy import PolicyConfig
+from train import batch_run, sharding
 
 TRIM_CONFIGS = 200  # worlds measured per trim
 RADIUS = 1.5  # m: drones that end farther than this from their goal do not count
@@ -46,6 +50,21 @@ def trim_seeds(validation_seed_start: int, validation_seeds: int,
     return validation_seed_start + validation_seeds - n + np.arange(n)
 
 
+@functools.lru_cache(maxsize=8)
+def _tail_program(env_cfg: EnvConfig, policy_cfg: PolicyConfig, tail: int, mesh):
+    """(actor, seeds (B,)) -> the last `tail` positions (B, tail, N, 3), goals, scenarios."""
+
+    def local(actor, seeds):
+        worlds = jax.vmap(lambda s: reset(env_cfg, s, jnp.uint32(0)))(seeds)
+        res = rollout(env_cfg, act_fns.base(policy_cfg), actor, worlds, env_cfg.episode_steps,
+                      record=True)
+        w = res.state.pipeline_state
+        return {"pos": jnp.swapaxes(res.trace["pos"][-tail:], 0, 1), "goal": w.goal,
+                "scenario": w.scenario}
+
+    return batch_run.worlds_program(local, mesh, n_replicated=1)
+
+
 def hover_offset(actor_params, env_cfg: EnvConfig, seeds, policy_cfg: PolicyConfig,
                  radius: float = RADIUS, tail_s: float | None = None, batch: int = 200) -> dict:
     """{'offset': (3,) m, 'drones': count}: the median resting position minus goal of the drones
@@ -55,28 +74,27 @@ def hover_offset(actor_params, env_cfg: EnvConfig, seeds, policy_cfg: PolicyConf
     spread around it, so each one's own offset is not the policy's. No drone near its goal:
     offset 0, drones 0 (nothing to trim). `tail_s` default: TAIL_S, or half the episode if
     that is shorter."""
-    from train.eval_policy import deterministic_act_fn
-
     episode_s = env_cfg.episode_steps * env_cfg.policy_dt
     tail_s = min(TAIL_S, episode_s / 2) if tail_s is None else tail_s
     if not radius > 0 or not 0 < tail_s <= episode_s:
         raise ValueError(f"need radius > 0 and 0 < tail_s <= the episode, got {radius}, {tail_s}")
-    seeds = np.asarray(seeds, dtype=np.int64)
     tail = max(1, int(round(tail_s / env_cfg.policy_dt)))
-    act = deterministic_act_fn(policy_cfg)
-    params = jax.tree_util.tree_map(jnp.asarray, actor_params)
     own = SCENARIOS.index("o_random") if "o_random" in env_cfg.scenarios else None
-    rest = []
-    for i in range(0, len(seeds), batch):
-        worlds = make_worlds(env_cfg, seeds[i:i + batch].astype(np.uint32))
-        res = rollout(env_cfg, act, params, worlds, env_cfg.episode_steps, record=True)
-        pos = np.asarray(res.trace["pos"][-tail:]).mean(0)  # (B, N, 3)
-        ws = res.state.pipeline_state
-        off = pos - np.asarray(ws.goal)
-        keep = np.linalg.norm(off, axis=-1) < radius
+    mesh = sharding.world_mesh()
+    program = _tail_program(env_cfg, policy_cfg, tail, mesh)
+
+    def keep(out, _seeds, _index):
+        # The trace comes as (B, tail, N, 3); the mean over time is taken in (tail, B, N, 3)
+        # order, as numpy sums the outer axis.
+        pos = np.ascontiguousarray(np.swapaxes(out["pos"], 0, 1)).mean(0)  # (B, N, 3)
+        off = pos - out["goal"]
+        near = np.linalg.norm(off, axis=-1) < radius
         if own is not None:
-            keep &= (np.asarray(ws.scenario) == own)[:, None]
-        rest.append(off[keep])
+            near &= (out["scenario"] == own)[:, None]
+        return off[near]
+
+    rest, _ = batch_run.run_seeds(program, (actor_params,), seeds, batch=batch, mesh=mesh,
+                                  progress=False, consume=keep)
     rest = np.concatenate(rest) if rest else np.zeros((0, 3))
     offset = np.median(rest, axis=0) if len(rest) else np.zeros(3)
     return {"offset": offset.astype(np.float32), "drones": int(len(rest)),

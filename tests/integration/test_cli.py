@@ -62,7 +62,7 @@ BAD_INPUTS = {
     "missing artifact": (["eval-policy", "--policy", "{tmp}/nothing", "--configs", "2"],
                          "nothing"),
     "unreadable configs file": (["evaluate", "--configs", "{tmp}/bad.json"], "bad.json"),
-    "seed outside its range": (["select", "--seed-start", "5", "--out", "{tmp}/s.json"],
+    "seed outside its range": (["select-configs", "--seed-start", "5", "--out", "{tmp}/s.json"],
                                "--seed-start"),
     "bad count": (["simulate", "--configs", "0"], "--configs"),
     "both sources to export": (["export", "--random-seed", "0", "--policy", "{tmp}",

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from envs import EnvConfig, make_worlds, rollout
+from lae_jax import act_fns, lcwm
 from lae_jax import classifier as clf
 from lae_jax import editor as ed
-from lae_jax import lcwm
 from lae_jax import policy as pol
 
 
@@ -160,13 +160,14 @@ def _policy():
 def test_editor_off_equals_plain_policy_bitwise():
     actor = _policy()
     worlds = make_worlds(_ENV, np.arange(2) + 500_000_000)
-    plain = rollout(_ENV, ed.policy_act_fn(actor), (), worlds, 30, record=True)
+    plain = rollout(_ENV, act_fns.base(), actor, worlds, 30, record=True)
     cfg = ed.EditorConfig(enabled=False)
-    off = rollout(_ENV, ed.edited_policy_act_fn(actor, _params("z1_partial"), cfg),
-                  ed.init_state((2, 4), cfg), worlds, 30, record=True)
+    off = rollout(_ENV, act_fns.edited(cfg, extras=True),
+                  act_fns.edited_carry(actor, _params("z1_partial"), cfg, (2, 4)), worlds, 30,
+                  record=True)
     np.testing.assert_array_equal(off.trace["pos"], plain.trace["pos"])
-    np.testing.assert_array_equal(off.trace["extras"]["z1"], plain.trace["extras"]["z1"])
     assert not off.trace["extras"]["flagged"].any()
+    assert not np.asarray(off.carry.flagged_steps).any()
 
 
 def test_edited_rollout_edits_and_changes_the_flight():
@@ -175,8 +176,8 @@ def test_edited_rollout_edits_and_changes_the_flight():
     cfg = ed.EditorConfig(site="z1_partial", threshold=0.5)
     params = _params("z1_partial", _sign_classifier())
     # unsafe iff Z1[0] > 0.25: a constant-ish self feature, so whole runs are edited
-    res = rollout(_ENV, ed.edited_policy_act_fn(actor, params, cfg),
-                  ed.init_state((2, 4), cfg), worlds, 30, record=True)
+    res = rollout(_ENV, act_fns.edited(cfg, extras=True),
+                  act_fns.edited_carry(actor, params, cfg, (2, 4)), worlds, 30, record=True)
     ex = res.trace["extras"]
     f, e = np.asarray(ex["flagged"]), np.asarray(ex["edited"])
     z0 = np.asarray(ex["z1"])[..., 0]
@@ -185,9 +186,10 @@ def test_edited_rollout_edits_and_changes_the_flight():
     assert e.any() and not (e & ~f).any()
     np.testing.assert_array_equal(np.asarray(ex["z_edited"])[..., :10],
                                   np.asarray(ex["z1"])[..., :10])
-    plain = rollout(_ENV, ed.policy_act_fn(actor), (), worlds, 30, record=True)
+    np.testing.assert_array_equal(np.asarray(res.carry.edited_steps), e.sum(0))
+    plain = rollout(_ENV, act_fns.base(), actor, worlds, 30, record=True)
     assert not np.array_equal(res.trace["pos"], plain.trace["pos"])
     # and the same run again is bitwise the same
-    again = rollout(_ENV, ed.edited_policy_act_fn(actor, params, cfg),
-                    ed.init_state((2, 4), cfg), worlds, 30, record=True)
+    again = rollout(_ENV, act_fns.edited(cfg), act_fns.edited_carry(actor, params, cfg, (2, 4)),
+                    worlds, 30, record=True)
     np.testing.assert_array_equal(again.trace["pos"], res.trace["pos"])

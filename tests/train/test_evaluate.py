@@ -56,18 +56,18 @@ def _same(a, b):
 
 def test_classifier_never_firing_gives_the_base_run_bit_for_bit():
     r = evaluate(-1e3)
-    assert r["edited"]["flagged_rate"] == 0.0 and r["edited"]["edit_rate"] == 0.0
-    pd = r["per_drone"]
+    assert r.edited["flagged_rate"] == 0.0 and r.edited["edit_rate"] == 0.0
+    pd = r.per_drone
     assert _same(pd["base_final_pos"], pd["edited_final_pos"])
     assert _same(pd["base_collisions"], pd["edited_collisions"])
     assert _same(pd["base_success"], pd["edited_success"])
-    assert r["stats"]["never_flagged_configs"] == len(SEEDS)
-    assert r["stats"]["never_edited_identical"] is True
-    assert r["stats"]["mean_reduction"] == 0.0 and r["stats"]["p_value"] == 1.0
+    assert r.stats["never_flagged_configs"] == len(SEEDS)
+    assert r.stats["never_edited_identical"] is True
+    assert r.stats["mean_reduction"] == 0.0 and r.stats["p_value"] == 1.0
 
 
 def test_never_edited_configurations_identical_while_others_are_edited(mixed):
-    pc, pd = mixed["per_config"], mixed["per_drone"]
+    pc, pd = mixed.per_config, mixed.per_drone
     never = pc["edited_steps"] == 0
     assert 0 < never.sum() < len(SEEDS), "retune the bias of `mixed` for a mix of both"
     for b in np.flatnonzero(never):
@@ -76,45 +76,45 @@ def test_never_edited_configurations_identical_while_others_are_edited(mixed):
     changed = [not _same(pd["base_final_pos"][b], pd["edited_final_pos"][b])
                for b in np.flatnonzero(~never)]
     assert any(changed)
-    assert mixed["stats"]["never_edited_identical"] is True
-    assert mixed["stats"]["never_edited_configs"] == int(never.sum())
+    assert mixed.stats["never_edited_identical"] is True
+    assert mixed.stats["never_edited_configs"] == int(never.sum())
 
 
 def test_report_structure_and_definitions(often):
     r = often
-    assert r["configs"] == len(SEEDS) and r["steps"] == 200 and r["n_drones"] == 8
-    pc, pd = r["per_config"], r["per_drone"]
+    assert r.configs == len(SEEDS) and r.steps == 200 and r.n_drones == 8
+    pc, pd = r.per_config, r.per_drone
     assert pc["seeds"].tolist() == SEEDS
     for mode, key in (("base", "base_collisions"), ("edited", "edited_collisions")):
         per_config = pd[key].sum(1)
         assert np.array_equal(pc[key], per_config)
-        assert r[mode]["total_collisions"] == int(per_config.sum())
-        assert r[mode]["zero_collision_trajectories"] == int(np.sum(per_config == 0))
-    assert r["edited"]["success_rate"] == pytest.approx(pd["edited_success"].mean())
-    assert r["edited"]["edit_rate"] == pytest.approx(pd["edit_fraction"].mean())
-    assert 0.2 < r["edited"]["edit_rate"] < r["edited"]["flagged_rate"] < 0.9
-    assert r["stats"]["mean_reduction"] == pytest.approx(
+        assert getattr(r, mode)["total_collisions"] == int(per_config.sum())
+        assert getattr(r, mode)["zero_collision_trajectories"] == int(np.sum(per_config == 0))
+    assert r.edited["success_rate"] == pytest.approx(pd["edited_success"].mean())
+    assert r.edited["edit_rate"] == pytest.approx(pd["edit_fraction"].mean())
+    assert 0.2 < r.edited["edit_rate"] < r.edited["flagged_rate"] < 0.9
+    assert r.stats["mean_reduction"] == pytest.approx(
         (pc["base_collisions"] - pc["edited_collisions"]).mean())
-    j = json.loads(json.dumps(ev.report_json(r)))  # JSON-clean without the arrays
+    j = json.loads(json.dumps(r.to_json()))  # JSON-clean without the arrays
     for k in ("configs", "base", "edited", "stats"):
         assert k in j
     assert "per_drone" not in j
-    assert json.loads(json.dumps(ev.report_json(r, arrays=True)))["per_config"]["seeds"] == SEEDS
+    assert json.loads(json.dumps(r.to_json(arrays=True)))["per_config"]["seeds"] == SEEDS
 
 
 def test_deterministic_and_independent_of_chunking(often):
     again = ev.evaluate_lae(ACTOR, editor(1.3), ECFG, ENV, SEEDS, batch=7, progress=False)
-    for k, v in often["per_drone"].items():
-        assert _same(v, again["per_drone"][k]), k
+    for k, v in often.per_drone.items():
+        assert _same(v, again.per_drone[k]), k
     # A world alone replays the batched run (the figure path).
     from train.figures import replay_traces
 
-    b = int(np.argmax(often["per_config"]["edited_steps"]))
+    b = int(np.argmax(often.per_config["edited_steps"]))
     left, right, mb, ml, edits = replay_traces(ENV, ACTOR, editor(1.3), ECFG, SEEDS[b])
-    assert _same(np.asarray(mb["collisions"][0]), often["per_drone"]["base_collisions"][b])
-    assert _same(np.asarray(ml["collisions"][0]), often["per_drone"]["edited_collisions"][b])
-    assert _same(right.pos[-1], often["per_drone"]["edited_final_pos"][b])
-    assert int(edits.sum()) == int(often["per_config"]["edited_steps"][b])
+    assert _same(np.asarray(mb["collisions"][0]), often.per_drone["base_collisions"][b])
+    assert _same(np.asarray(ml["collisions"][0]), often.per_drone["edited_collisions"][b])
+    assert _same(right.pos[-1], often.per_drone["edited_final_pos"][b])
+    assert int(edits.sum()) == int(often.per_config["edited_steps"][b])
 
 
 def test_figures(often, tmp_path):
@@ -122,7 +122,7 @@ def test_figures(often, tmp_path):
 
     figures.fig3_bars(often).savefig(tmp_path / "f3.png")
     i = figures.showcase_config(often)
-    gain = often["per_config"]["base_collisions"] - often["per_config"]["edited_collisions"]
+    gain = often.per_config["base_collisions"] - often.per_config["edited_collisions"]
     assert (i is None) == (gain.max() <= 0)
     if i is not None:
         assert gain[i] == gain.max()
@@ -199,7 +199,7 @@ def test_configs_file_round_trip_and_bad_files(run_dirs, tmp_path):
     doc = eval_configs.read_configs(d / "configs.json", policy_fingerprint=fp)
     assert doc["seeds"] == SEEDS and doc["count"] == 7 and doc["seed_range_name"] == "lae_eval"
     assert EnvConfig.from_dict(doc["env"]) == ENV
-    with pytest.raises(ArtifactError, match="lae select"):
+    with pytest.raises(ArtifactError, match="lae select-configs"):
         eval_configs.read_configs(tmp_path / "none.json")
     with pytest.raises(ArtifactError, match="selected for policy"):
         eval_configs.read_configs(d / "configs_other.json", policy_fingerprint=fp)
@@ -273,13 +273,13 @@ def test_evaluate_command_bad_input_one_line_error(run_dirs, extra, match, capsy
 def test_select_command_writes_a_readable_file(run_dirs, tmp_path, capsys):
     d, fp = run_dirs
     out = tmp_path / "sel.json"
-    rc = _lae(["select", "--policy", str(d / "policy"), "--count", "2", "--episode-steps",
+    rc = _lae(["select-configs", "--policy", str(d / "policy"), "--count", "2", "--episode-steps",
                "200", "--batch", str(BATCH), "--out", str(out), "--json", "--no-progress"])
     assert rc == 0
     doc = eval_configs.read_configs(out, policy_fingerprint=fp)
     assert doc["count"] == 2 and all(c > 0 for c in doc["base_collisions"])
     capsys.readouterr()
-    assert _lae(["select", "--policy", str(d / "policy"), "--seed-start",
+    assert _lae(["select-configs", "--policy", str(d / "policy"), "--seed-start",
                  str(LATENT_COLLECT[0]), "--out", str(out)]) == 2
     assert "outside the evaluation range" in capsys.readouterr().err
 

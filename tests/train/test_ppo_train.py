@@ -3,7 +3,6 @@ mismatch, and a short run on an easy world (one drone, no obstacles) that improv
 
 import dataclasses
 import json
-import shutil
 
 import jax
 import numpy as np
@@ -70,17 +69,16 @@ def test_resume_with_other_network_config_fails_clearly(tmp_path):
         train(other, tmp_path, resume=True, progress=False)
 
 
-def test_resume_of_a_checkpoint_older_than_a_config_field(tmp_path):
-    """A checkpoint written before a reward term existed resumes while the term is off, and
-    fails, naming it, when the term is on."""
+def test_resume_refuses_a_checkpoint_of_another_config_naming_the_field(tmp_path):
+    """A checkpoint whose config lacks a field (an older lae-jax) or differs in one is refused,
+    naming it: no compatibility shims."""
     train(TINY, tmp_path, progress=False, stop_after=1)
     path = checkpoint_dirs(tmp_path)[-1] / "manifest.json"
     m = json.loads(path.read_text())
     del m["config"]["env"]["goal_precision"]  # as written before the field existed
     path.write_text(json.dumps(m))
-    train(TINY, tmp_path, resume=True, progress=False, stop_after=2)
-    assert [p.name for p in checkpoint_dirs(tmp_path)][-1] == "chunk_000002"
-    shutil.rmtree(checkpoint_dirs(tmp_path)[-1])  # back to the old chunk-1 checkpoint
+    with pytest.raises(ArtifactError, match="env.goal_precision"):
+        train(TINY, tmp_path, resume=True, progress=False, stop_after=2)
     on = dataclasses.replace(TINY, env=dataclasses.replace(TINY.env, goal_precision=0.1))
     with pytest.raises(ArtifactError, match="env.goal_precision"):
         train(on, tmp_path, resume=True, progress=False)

@@ -44,11 +44,11 @@ except ValueError:
     checks["odd_batch_refused"] = True
 sel = ev.select(actor, env, seeds[0], count=2, batch=4, progress=False)
 r = ev.evaluate_lae(actor, editor, EditorConfig(), env, seeds, batch=4, progress=False)
-out = {k: np.asarray(v) for k, v in r["per_drone"].items()}
-out.update({"pc_" + k: np.asarray(v) for k, v in r["per_config"].items()})
+out = {k: np.asarray(v) for k, v in r.per_drone.items()}
+out.update({"pc_" + k: np.asarray(v) for k, v in r.per_config.items()})
 out["selected"] = np.asarray(sel.seeds)
 np.savez(sys.argv[1], **out)
-checks["report"] = ev.report_json(r)
+checks["report"] = r.to_json()
 del checks["report"]["timing"]
 print(json.dumps(checks))
 """

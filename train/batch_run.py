@@ -1,0 +1,116 @@
+"""The one evaluator loop: run a function of a chunk of worlds over many seeds, in padded
+chunks split over every device (`train.sharding`), with a progress bar.
+
+    program = worlds_program(local, mesh, n_replicated=1)   # cache it per configuration
+    outputs, timing = run_seeds(program, (actor,), seeds, batch=512)
+
+`local(*replicated, seeds (C,) uint32)` builds and flies its C worlds and returns a pytree of
+per-world arrays (leading axis C; a recorded trace is swapped to (C, T, ...) first). Every
+chunk has the same size (the last one is padded with copies of its last seed, whose results
+are dropped), so the program compiles once, ahead of time, and the compile time is reported
+apart. A world's result does not depend on its chunk (batch invariance), so the chunk size is
+free. Used by `lae eval-policy`, latent collection, the hover trim, selection and the LAE
+evaluation.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+from tqdm.auto import tqdm
+
+from envs import ConfigError
+from train import sharding
+
+
+def worlds_program(local: Callable, mesh, n_replicated: int) -> Callable:
+    """`local` split over the devices of `mesh` along the worlds (`sharding.per_world`)."""
+    return sharding.per_world(local, mesh, n_replicated=n_replicated)
+
+
+def chunk_size(n: int, batch: int, mesh) -> int:
+    """Worlds per chunk for n worlds in chunks of at most ~`batch`: as many chunks as `batch`
+    needs, evened out so the padded last chunk wastes little (2,600 at 512: 6 x 434, not
+    6 x 512), rounded up to a multiple of the device count."""
+    chunks = -(-n // max(1, min(batch, n)))
+    return sharding.padded_size(-(-n // chunks), mesh)
+
+
+def _signature(tree) -> tuple:
+    """Hashable structure, shapes and dtypes of a pytree of arrays."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple((tuple(x.shape), str(x.dtype)) for x in leaves)
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled(program, mesh, chunk: int, signatures: tuple):
+    rep = NamedSharding(mesh, P())
+
+    def abstract(sig):
+        treedef, leaves = sig
+        return jax.tree_util.tree_unflatten(
+            treedef, [jax.ShapeDtypeStruct(s, d, sharding=rep) for s, d in leaves])
+
+    seeds = jax.ShapeDtypeStruct((chunk,), np.uint32, sharding=sharding.batch_sharding(mesh))
+    return program.lower(*map(abstract, signatures), seeds).compile()
+
+
+def run_seeds(program: Callable, replicated: tuple, seeds, *, batch: int, mesh=None,
+              exact: bool = False, progress: bool = True, desc: str = "worlds",
+              consume: Callable[[dict, np.ndarray, int], Any] | None = None
+              ) -> tuple[Any, dict[str, float]]:
+    """Run `program(*replicated, seeds)` (from `worlds_program`, on `mesh`) over every seed,
+    in chunks of about `batch` seeds (`chunk_size`), or of exactly `batch` with `exact` (for a
+    caller whose outputs depend on the chunking, such as latent collection's per-chunk
+    subsampling; the program then runs padded to a multiple of the device count).
+
+    Returns (outputs, timing). Outputs: the per-world arrays of every chunk concatenated on the
+    host, in seed order; or, with `consume(chunk outputs, chunk seeds, chunk index)`, what each
+    call returned, in a list: each chunk goes to `consume` instead of being kept, and a call
+    that returns `StopIteration` ends the run there. Timing: {'compile_s', 'run_s', 'chunks',
+    'chunk_size', 'devices'} (run_s excludes compilation)."""
+    seeds = np.asarray(seeds, np.int64)
+    if seeds.ndim != 1 or seeds.size == 0:
+        raise ConfigError(f"seeds: expected a non-empty 1-D sequence, got shape {seeds.shape}")
+    if batch < 1:
+        raise ConfigError(f"batch: must be >= 1, got {batch}")
+    mesh = sharding.world_mesh() if mesh is None else mesh
+    n = seeds.size
+    chunk = batch if exact else chunk_size(n, batch, mesh)
+    size = sharding.padded_size(chunk, mesh)
+    replicated = tuple(sharding.put_replicated(jax.device_get(x), mesh) for x in replicated)
+    t0 = time.perf_counter()
+    compiled = _compiled(program, mesh, size, tuple(map(_signature, replicated)))
+    compile_s = time.perf_counter() - t0  # ~0 when this program was compiled before
+    parts = []
+    t0 = time.perf_counter()
+    with tqdm(total=n, desc=desc, unit="world", disable=not progress, leave=False,
+              file=sys.stderr) as bar:
+        for index, start in enumerate(range(0, n, chunk)):
+            own = seeds[start:start + chunk]
+            batch_seeds = sharding.put_batch(sharding.pad_to(own.astype(np.uint32), size), mesh)
+            out = sharding.to_host(compiled(*replicated, batch_seeds))
+            k = len(own)
+            out = jax.tree_util.tree_map(lambda v: v[:k], out)  # noqa: B023 (used at once)
+            bar.update(len(own))
+            if consume is None:
+                parts.append(out)
+                continue
+            kept = consume(out, own, index)
+            if kept is StopIteration:
+                break
+            parts.append(kept)
+    run_s = time.perf_counter() - t0
+    if consume is None:
+        parts = jax.tree_util.tree_map(lambda *v: np.concatenate(v), *parts)
+    timing = {"compile_s": compile_s, "run_s": run_s, "chunks": len(parts) if consume else
+              -(-n // chunk), "chunk_size": chunk, "devices": sharding.n_shards(mesh)}
+    return parts, timing
