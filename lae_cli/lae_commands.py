@@ -220,15 +220,7 @@ def _write_outputs(args, report, env_cfg, actor, editor_params, editor_cfg) -> l
     if not args.no_figures:
         from train import figures
 
-        figures.fig3_bars(report).savefig(out / "fig3_base_vs_lae.png", dpi=130)
-        files.append(out / "fig3_base_vs_lae.png")
-        if "stochastic" in report:
-            figures.fig4_bars(report).savefig(out / "fig4_stochastic.png", dpi=130)
-            files.append(out / "fig4_stochastic.png")
-        fig5 = figures.fig5_pair(report, env_cfg, actor, editor_params, editor_cfg)
-        if fig5 is not None:
-            fig5.savefig(out / "fig5_trajectories.png", dpi=130)
-            files.append(out / "fig5_trajectories.png")
+        files += figures.write_figures(out, report, env_cfg, actor, editor_params, editor_cfg)
     return [str(f) for f in files]
 
 

@@ -23,7 +23,7 @@ def run_demo(configs: int | None = None, out: Path = Path("out")) -> dict:
     from lae_jax.eval_configs import read_configs
     from lae_jax.policy_artifact import load_policy
     from train import evaluate
-    from train.pipeline import write_figures
+    from train.figures import write_figures
 
     t0 = time.perf_counter()
     actor, _pcfg, _ = load_policy(None)

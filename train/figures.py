@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -126,3 +127,20 @@ def fig5_pair(report, env_cfg: EnvConfig, actor, editor_params, editor_cfg,
                    linewidths=0, zorder=3, label="latent edited")
         ax.legend(loc="upper right", fontsize=7)
     return fig
+
+
+def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg) -> list[Path]:
+    """Fig. 3 (and Fig. 4 when the report has stochastic runs) and Fig. 5 into `out`; returns
+    the files written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [out / "fig3_base_vs_lae.png"]
+    fig3_bars(report).savefig(files[-1], dpi=130)
+    if report.stochastic is not None:
+        files.append(out / "fig4_stochastic.png")
+        fig4_bars(report).savefig(files[-1], dpi=130)
+    fig5 = fig5_pair(report, env_cfg, actor, editor_params, editor_cfg)
+    if fig5 is not None:
+        files.append(out / "fig5_trajectories.png")
+        fig5.savefig(files[-1], dpi=130)
+    return files

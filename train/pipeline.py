@@ -136,6 +136,8 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     result["pipeline"] = cfg.to_dict()
     result["fit"] = fit_metrics
     result["policy_fingerprint"] = fingerprint
+    from train.figures import write_figures
+
     write_figures(out, report, env_cfg, actor, editor_params, editor_cfg)
     stages.update()
     stages.close()
@@ -167,15 +169,6 @@ def ship(out_dir, assets_dir=None) -> Path:
     shutil.copytree(out / "editor", assets / "editor")
     shutil.copy2(out / "eval_configs.json", assets / "eval_configs.json")
     return assets
-
-
-def write_figures(out: Path, report: dict, env_cfg, actor, editor_params, editor_cfg) -> None:
-    from train import figures
-
-    figures.fig3_bars(report).savefig(out / "fig3_base_vs_lae.png", dpi=130)
-    fig5 = figures.fig5_pair(report, env_cfg, actor, editor_params, editor_cfg)
-    if fig5 is not None:
-        fig5.savefig(out / "fig5_trajectories.png", dpi=130)
 
 
 def _json_default(x):

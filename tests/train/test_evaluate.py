@@ -141,7 +141,7 @@ def test_stochastic_runs_change_only_the_noise():
     det = evaluate(1.3, SEEDS[:4])
     # The noise is on, and differs between noise seeds (mean final distances to the goals).
     dist = [p["base"]["mean_final_distance"] for p in r["per_run"]]
-    assert len({*dist, det["base"]["mean_final_distance"]}) == 3
+    assert len({*dist, det.base["mean_final_distance"]}) == 3
 
 
 def test_selection_keeps_the_first_colliding_configurations():
