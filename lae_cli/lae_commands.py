@@ -237,7 +237,9 @@ def format_report(r: dict) -> str:
         f"  {'average success rate':30s} {b['success_rate']:>10.3f} {e['success_rate']:>10.3f}",
         f"  edit rate {100 * e['edit_rate']:.2f}% of drone-steps (flagged "
         f"{100 * e['flagged_rate']:.2f}%), {100 * e['drones_edited_fraction']:.1f}% of drones "
-        "edited at least once",
+        "edited at least once" + (f"; {e['fallback_steps']:,} drone-steps with a non-finite "
+                                  "observation or action got the fallback action"
+                                  if e.get("fallback_steps") else ""),
         f"  paired t-test: mean reduction {s['mean_reduction']:.3f} per configuration, 95% CI "
         f"[{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}], p {s['p_text']}"
         + (f" (log10 p = {s['log10_p']:.1f})" if s.get("log10_p") is not None else "")

@@ -7,7 +7,7 @@ ride in the carry, so one compiled program serves every policy and editor of the
     base(policy_cfg, latents=False)   carry: the actor params;  extras: None or {"z1", "z2"}
     edited(editor_cfg, extras=False)  carry: `EditedCarry`;     extras: None or those of
                                       `lae_jax.editor.lae_forward` (z1, z2, z_edited,
-                                      flagged, edited)
+                                      flagged, edited, bad_input, bad_output)
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ class EditedCarry(NamedTuple):
     state: EditorState  # (B, N) history buffers
     flagged_steps: jax.Array  # (B, N) int32 steps flagged unsafe so far
     edited_steps: jax.Array  # (B, N) int32 steps whose latent was replaced so far
+    fallback_steps: jax.Array  # (B, N) int32 steps with a non-finite input or action so far
 
 
 def edited_carry(actor, editor_params, editor_cfg: EditorConfig,
@@ -39,7 +40,7 @@ def edited_carry(actor, editor_params, editor_cfg: EditorConfig,
     """The carry an edited rollout of (B, N) drones starts from: empty buffers, no counts."""
     zeros = jnp.zeros(batch_shape, jnp.int32)
     return EditedCarry(actor, editor_params, lae_editor.init_state(batch_shape, editor_cfg),
-                       zeros, zeros)
+                       zeros, zeros, zeros)
 
 
 @functools.lru_cache(maxsize=16)
@@ -62,7 +63,9 @@ def edited(editor_cfg: EditorConfig, extras: bool = False):
         state, actions, x = lae_editor.lae_forward(carry.actor, carry.editor, carry.state, obs,
                                                    editor_cfg)
         carry = carry._replace(state=state, flagged_steps=carry.flagged_steps + x["flagged"],
-                               edited_steps=carry.edited_steps + x["edited"])
+                               edited_steps=carry.edited_steps + x["edited"],
+                               fallback_steps=carry.fallback_steps + (x["bad_input"]
+                                                                      | x["bad_output"]))
         return carry, actions, (x if extras else None)
 
     return act

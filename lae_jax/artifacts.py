@@ -5,9 +5,14 @@
     check_manifest(m, "policy", expected_config)           # ArtifactError naming the mismatch
     params = load_params(run_dir, like=template)
 
-Every artifact of the project (policies, classifiers, editors) is such a directory. The manifest
-says how the artifact was produced (config, package versions, git commit, time) and carries the
-fingerprint of its parameters, so a loader can tell a stale or foreign file from the right one.
+Every artifact of the project (policies, editors, checkpoints, latent datasets) is such a
+directory. The manifest says how the artifact was produced (config, package versions, git
+commit, time), carries the fingerprint of its parameters, and records the sha256 of every data
+file (`DATA`: the parameters, a checkpoint's state and host file, a dataset's shards) and of
+itself. `read_manifest` checks the manifest's own checksum and `verify_files` the data files',
+and every loader calls both before it reads a byte: a damaged download or disk, or a file
+edited by hand, is an `ArtifactError` naming the file, never a wrong result. Manifests are
+written last and atomically, so a killed writer leaves no artifact that looks complete.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ import numpy as np
 
 MANIFEST = "manifest.json"
 PARAMS_DIR = "params"
+# The data files a manifest's checksums cover (directories: every file below them).
+DATA = (PARAMS_DIR, "state", "host.json", "shard_*.npz")
 _PACKAGES = ("lae-jax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "numpy")
 
 
@@ -85,16 +92,73 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+# ---- checksums ----------------------------------------------------------------------------
+def file_sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def data_files(run_dir) -> dict[str, str]:
+    """{path relative to run_dir: sha256} of the data files (`DATA`) in run_dir."""
+    run_dir = Path(run_dir)
+    out = {}
+    for pattern in DATA:
+        for p in sorted(run_dir.glob(pattern)):
+            for f in (sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]):
+                out[f.relative_to(run_dir).as_posix()] = file_sha256(f)
+    return out
+
+
+def _manifest_text(manifest: dict) -> str:
+    return json.dumps(manifest, indent=2, sort_keys=True) + "\n"
+
+
+def _seal(manifest: dict) -> dict:
+    body = {k: v for k, v in manifest.items() if k != "manifest_sha256"}
+    return {**body, "manifest_sha256": hashlib.sha256(_manifest_text(body).encode()).hexdigest()}
+
+
+def _fix(manifest: dict) -> str:
+    return {"policy": "re-run the command that wrote it (lae train-policy, lae pick-checkpoint) "
+                      "or, for the shipped policy, reinstall lae-jax",
+            "lae_editor": "refit it with lae pipeline or, for the shipped editor, reinstall "
+                          "lae-jax",
+            "latent_dataset": "re-run the collection (lae pipeline)",
+            "ppo-checkpoint": "delete this checkpoint directory; --resume then starts from the "
+                              "one before"}.get(manifest.get("kind"), "re-create the artifact")
+
+
+def verify_files(run_dir, manifest: dict) -> None:
+    """Raise `ArtifactError` naming the first data file that is missing or whose sha256 differs
+    from the manifest's record."""
+    run_dir = Path(run_dir)
+    recorded = manifest.get("files")
+    if not isinstance(recorded, dict):
+        raise ArtifactError(f"{run_dir / MANIFEST}: no file checksums (written by an older "
+                            f"lae-jax?); {_fix(manifest)}")
+    for rel, digest in sorted(recorded.items()):
+        f = run_dir / rel
+        if not f.is_file():
+            raise ArtifactError(f"{f}: missing from the artifact; {_fix(manifest)}")
+        if file_sha256(f) != digest:
+            raise ArtifactError(f"{f}: damaged or changed since it was written (its sha256 "
+                                f"differs from the manifest's record); {_fix(manifest)}")
+
+
 # ---- manifests ----------------------------------------------------------------------------
 def write_manifest(run_dir, kind: str, config: dict, metrics: dict,
                    extra: dict | None = None) -> dict:
-    """Write `run_dir/manifest.json` and return it. The params fingerprint is that of the
-    parameters saved in `run_dir` (None if `save_params` has not been called there)."""
+    """Write `run_dir/manifest.json` (last, atomically) and return it. The params fingerprint
+    is that of the parameters saved in `run_dir` (None if `save_params` has not been called
+    there); the checksums cover the data files there now (`DATA`)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     fingerprint = None
     if (run_dir / PARAMS_DIR).exists():
-        fingerprint = params_fingerprint(load_params(run_dir))
+        fingerprint = params_fingerprint(load_params(run_dir, verify=False))
     manifest = {
         "kind": kind,
         "config": _jsonable(config),
@@ -106,9 +170,22 @@ def write_manifest(run_dir, kind: str, config: dict, metrics: dict,
     }
     if extra:
         manifest.update(_jsonable(extra))
+    manifest["files"] = data_files(run_dir)
+    manifest = _seal(manifest)
     tmp = run_dir / (MANIFEST + ".tmp")
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    tmp.write_text(_manifest_text(manifest))
     os.replace(tmp, run_dir / MANIFEST)  # atomic: a killed writer never leaves half a manifest
+    return manifest
+
+
+def reseal(run_dir) -> dict:
+    """Re-record the checksums of an artifact whose files are known good (shipping one made by
+    an older lae-jax); returns the manifest."""
+    path = Path(run_dir) / MANIFEST
+    manifest = {k: v for k, v in json.loads(path.read_text()).items()
+                if k not in ("files", "manifest_sha256")}
+    manifest = _seal({**manifest, "files": data_files(run_dir)})
+    path.write_text(_manifest_text(manifest))
     return manifest
 
 
@@ -123,6 +200,12 @@ def read_manifest(run_dir) -> dict:
     for field in ("kind", "config"):
         if field not in manifest:
             raise ArtifactError(f"{path}: manifest has no '{field}' field")
+    if "manifest_sha256" not in manifest:
+        raise ArtifactError(f"{path}: no checksum (written by an older lae-jax?); "
+                            f"{_fix(manifest)}")
+    if _seal(manifest)["manifest_sha256"] != manifest["manifest_sha256"]:
+        raise ArtifactError(f"{path}: damaged or edited since it was written (its checksum "
+                            f"does not match); {_fix(manifest)}")
     return manifest
 
 
@@ -180,12 +263,16 @@ def save_params(run_dir, params: Any) -> Path:
     return path
 
 
-def load_params(run_dir, like: Any = None) -> Any:
-    """Load `run_dir/params`. With `like` (a pytree of arrays or ShapeDtypeStructs), the result
-    has its structure and a mismatch in structure, shape or dtype raises `ArtifactError`."""
+def load_params(run_dir, like: Any = None, verify: bool = True) -> Any:
+    """Load `run_dir/params`, after checking the manifest and the files' checksums (`verify`;
+    off only while the manifest is being written). With `like` (a pytree of arrays or
+    ShapeDtypeStructs), the result has its structure and a mismatch in structure, shape or
+    dtype raises `ArtifactError`."""
     path = (Path(run_dir) / PARAMS_DIR).resolve()
     if not path.exists():
         raise ArtifactError(f"{path}: no saved parameters")
+    if verify:
+        verify_files(run_dir, read_manifest(run_dir))
     ckpt = _checkpointer()
     try:
         if like is None:
@@ -196,6 +283,11 @@ def load_params(run_dir, like: Any = None) -> Any:
                 lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype)
                 if not isinstance(x, jax.ShapeDtypeStruct) else x, like)
             restored = ckpt.restore(path, target)
+    except ArtifactError:
+        raise
+    except Exception as e:  # noqa: BLE001 - Orbax/TensorStore raise many kinds on bad data
+        raise ArtifactError(f"{path}: the parameters cannot be read ({type(e).__name__}: "
+                            f"{str(e).splitlines()[0][:200]})") from e
     finally:
         ckpt.close()
     return jax.tree_util.tree_map(np.asarray, restored)

@@ -103,11 +103,18 @@ def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = Edi
 
 
 # ---- the policy with the editor in the loop -------------------------------------------------
+FALLBACK_ACTION = -1.0  # normalised thrust -1 = motor command 0, the C runtime's
+
+
 def lae_forward(policy_params, editor_params: dict, state: EditorState, obs: jax.Array,
                 cfg: EditorConfig = EditorConfig()):
     """obs (..., 40) -> (state, actions (..., 4), extras). Extras: z1 (the encoder's Z1, never
     edited), z2 (the mix layer's output, from the possibly edited Z1; before a z2 edit),
-    z_edited (the site latent forwarded), flagged, edited."""
+    z_edited (the site latent forwarded), flagged, edited, bad_input, bad_output.
+
+    As the C runtime's `lae_step`: a drone whose observation holds a NaN or infinity
+    (`bad_input`), or whose action comes out non-finite (`bad_output`), gets the fallback
+    action (all motors idle) and an emptied history buffer."""
     z1 = lae_policy.encode(policy_params, obs)
     if cfg.site == "z2_all":
         z2 = lae_policy.mix(policy_params, z1)
@@ -117,5 +124,12 @@ def lae_forward(policy_params, editor_params: dict, state: EditorState, obs: jax
         state, z_site, flagged, edited = step(editor_params, state, z1, cfg)
         z2 = lae_policy.mix(policy_params, z_site)
         actions = lae_policy.act(policy_params, z2)
-    extras = {"z1": z1, "z2": z2, "z_edited": z_site, "flagged": flagged, "edited": edited}
+    bad_input = ~jnp.all(jnp.isfinite(obs), axis=-1)
+    bad_output = ~bad_input & ~jnp.all(jnp.isfinite(actions), axis=-1)
+    bad = bad_input | bad_output
+    actions = jnp.where(bad[..., None], jnp.float32(FALLBACK_ACTION), actions)
+    state = EditorState(jnp.where(bad[..., None, None], 0.0, state.buffer),
+                        jnp.where(bad, 0, state.count).astype(jnp.int32))
+    extras = {"z1": z1, "z2": z2, "z_edited": z_site, "flagged": flagged, "edited": edited,
+              "bad_input": bad_input, "bad_output": bad_output}
     return state, actions, extras

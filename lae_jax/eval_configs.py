@@ -11,7 +11,8 @@ policy and `lae evaluate` replays. The file (JSON, written by `write_configs`, r
      "policy_fingerprint": "<sha256>",       # lae_jax.policy_artifact.policy_fingerprint
      "env": {... EnvConfig.to_dict() ...},   # the world family (8 drones, 20%, 1500 steps)
      "base_collisions": [1, 3, ...],         # per configuration, as found while selecting
-     "created": "...", "git_commit": "..."}
+     "numerics": {...}, "created": "...", "git_commit": "...",
+     "sha256": "<hex>"}                      # of the rest, canonical JSON: checked on read
 
 A configuration is only meaningful for the policy it was selected for (it is a world where
 *that* policy collides), so reading checks the fingerprint.
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -49,11 +51,28 @@ def write_configs(path, selection, policy_fingerprint: str, env_cfg) -> dict:
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "git_commit": git_commit(),
     }
+    doc["sha256"] = _checksum(doc)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(doc, indent=1) + "\n")
     os.replace(tmp, path)
+    return doc
+
+
+def _checksum(doc: dict) -> str:
+    """sha256 of the file's content without its own checksum, in a canonical form."""
+    body = {k: v for k, v in doc.items() if k not in ("sha256", "path")}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+def reseal(path) -> dict:
+    """Record the checksum of a file whose content is known good (one written by an older
+    lae-jax); returns it."""
+    path = Path(path)
+    doc = json.loads(path.read_text())
+    doc["sha256"] = _checksum(doc)
+    path.write_text(json.dumps(doc, indent=1) + "\n")
     return doc
 
 
@@ -87,6 +106,11 @@ def read_configs(path=None, policy_fingerprint: str | None = None) -> dict:
     bc = doc.get("base_collisions")
     if bc is not None and len(bc) != doc["count"]:
         raise ArtifactError(f"{path}: {len(bc)} base_collisions for {doc['count']} seeds")
+    if doc.get("sha256") != _checksum(doc):
+        why = "has no checksum (written by an older lae-jax?)" if "sha256" not in doc else \
+            "is damaged or was edited since it was written (its checksum does not match)"
+        raise ArtifactError(f"{path}: {why}; re-create it with `lae select-configs --out FILE`"
+                            " or, for the shipped file, reinstall lae-jax")
     if policy_fingerprint is not None and doc["policy_fingerprint"] != policy_fingerprint:
         raise ArtifactError(
             f"{path}: these configurations were selected for policy "

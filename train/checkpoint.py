@@ -21,7 +21,14 @@ from typing import Any
 import jax
 import numpy as np
 
-from lae_jax.artifacts import ArtifactError, check_manifest, read_manifest, write_manifest
+from lae_jax.artifacts import (
+    MANIFEST,
+    ArtifactError,
+    check_manifest,
+    read_manifest,
+    verify_files,
+    write_manifest,
+)
 
 CKPT_DIR = "checkpoints"
 KIND = "ppo-checkpoint"
@@ -38,7 +45,7 @@ def checkpoint_dirs(run_dir) -> list[Path]:
     root = Path(run_dir) / CKPT_DIR
     if not root.is_dir():
         return []
-    return sorted(p for p in root.glob("chunk_*") if (p / "host.json").is_file())
+    return sorted(p for p in root.glob("chunk_*") if (p / MANIFEST).is_file())
 
 
 def save(run_dir, chunk: int, ts: Any, host: dict, config: dict, metrics: dict,
@@ -52,8 +59,8 @@ def save(run_dir, chunk: int, ts: Any, host: dict, config: dict, metrics: dict,
     ckpt.save(path / "state", {f"{i:05d}": np.asarray(x) for i, x in enumerate(leaves)})
     ckpt.wait_until_finished()
     ckpt.close()
-    write_manifest(path, KIND, config, metrics, {"chunk": chunk})
     (path / "host.json").write_text(json.dumps(dict(host, chunk=chunk), indent=2) + "\n")
+    write_manifest(path, KIND, config, metrics, {"chunk": chunk})  # last: marks it complete
     for old in checkpoint_dirs(run_dir)[:-keep]:
         shutil.rmtree(old)
     return path
@@ -63,7 +70,9 @@ def restore(path, like: Any, expected_config: dict) -> tuple[Any, dict]:
     """Restore checkpoint `path` into the structure of `like` (a TrainState of the same config).
     Raises ArtifactError naming the mismatching config field or leaf."""
     path = Path(path).resolve()
-    check_manifest(read_manifest(path), KIND, expected_config)
+    manifest = read_manifest(path)
+    verify_files(path, manifest)
+    check_manifest(manifest, KIND, expected_config)
     leaves, treedef = jax.tree_util.tree_flatten(like)
     target = {f"{i:05d}": jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype)
               for i, x in enumerate(leaves)}
@@ -80,6 +89,10 @@ def restore(path, like: Any, expected_config: dict) -> tuple[Any, dict]:
                 raise ArtifactError(f"{path}: array {k} has shape {tuple(meta[k].shape)}, this "
                                     f"config's training state expects {tuple(t.shape)}")
         restored = ckpt.restore(path / "state", target)
+    except ArtifactError:
+        raise
+    except Exception as e:  # noqa: BLE001 - Orbax/TensorStore raise many kinds on bad data
+        raise ArtifactError(f"{path}: the checkpoint cannot be read ({type(e).__name__})") from e
     finally:
         ckpt.close()
     ts = jax.tree_util.tree_unflatten(treedef, [restored[f"{i:05d}"] for i in range(len(leaves))])

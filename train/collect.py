@@ -189,9 +189,14 @@ def load_dataset(out_dir) -> dict:
     manifest = artifacts.read_manifest(out_dir)
     if manifest["kind"] != KIND:
         raise artifacts.ArtifactError(f"{out_dir}: kind {manifest['kind']!r}, expected {KIND!r}")
+    artifacts.verify_files(out_dir, manifest)
     shards = sorted(out_dir.glob("shard_*.npz"))
     if not shards:
         raise artifacts.ArtifactError(f"{out_dir}: no shards")
+    stray = {p.name for p in shards} - set(manifest["files"])
+    if stray:
+        raise artifacts.ArtifactError(f"{out_dir}: shard files the manifest does not record "
+                                      f"({sorted(stray)[0]}, ...); re-run the collection")
     parts: dict[str, list] = {}
     offset = 0
     for path in shards:

@@ -63,7 +63,8 @@ def policy_fingerprint(actor_params) -> str:
 def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | None, steps: int,
                    mesh):
     """(actor, editor params, noise seed (), seeds (B,) uint32) -> dict of per-world outputs:
-    the per-drone metrics (B, N), flagged_steps / edited_steps (B, N) int32, and the final
+    the per-drone metrics (B, N), flagged_steps / edited_steps / fallback_steps (B, N) int32
+    (the last: steps with a non-finite observation or action), and the final
     pos / vel (B, N, 3). `editor_cfg` None: the base policy."""
 
     def local(actor, eparams, noise, seeds):
@@ -71,14 +72,16 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
         zeros = jnp.zeros((seeds.shape[0], env_cfg.n_drones), jnp.int32)
         if editor_cfg is None:
             res = rollout(env_cfg, act_fns.base(), actor, worlds, steps)
-            flagged = edited = zeros
+            flagged = edited = fallback = zeros
         else:
             carry = act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape)
             res = rollout(env_cfg, act_fns.edited(editor_cfg), carry, worlds, steps)
             flagged, edited = res.carry.flagged_steps, res.carry.edited_steps
+            fallback = res.carry.fallback_steps
         w = res.state.pipeline_state
         out = {k: res.metrics[k] for k in _PER_DRONE[:5]}
-        out.update(flagged_steps=flagged, edited_steps=edited, final_pos=w.pos, final_vel=w.vel)
+        out.update(flagged_steps=flagged, edited_steps=edited, fallback_steps=fallback,
+                   final_pos=w.pos, final_vel=w.vel)
         return out
 
     return batch_run.worlds_program(local, mesh, n_replicated=3)
@@ -202,7 +205,9 @@ def _edit_block(out: dict[str, np.ndarray], steps: int) -> dict:
             "flagged_rate": float(np.mean(out["flagged_steps"]) / steps),
             "drones_edited_fraction": float(np.mean(out["edited_steps"] > 0)),
             "configs_edited_fraction": float(np.mean(out["edited_steps"].sum(1) > 0)),
-            "per_drone_edit_fraction_max": float(per_drone.max())}
+            "per_drone_edit_fraction_max": float(per_drone.max()),
+            # drone-steps with a non-finite observation or action: fallback action written
+            "fallback_steps": int(np.sum(out["fallback_steps"]))}
 
 
 def _compare(base: dict, edited: dict, expected_base_collisions=None) -> dict:
@@ -313,7 +318,8 @@ class EvaluationReport:
     base: dict  # `lae_jax.stats.paper_metrics` of the base run, plus reached_goal_rate,
     #             mean_final_distance, nonfinite_actions
     edited: dict  # the same with LAE, plus edit_rate, flagged_rate, drones_edited_fraction,
-    #               configs_edited_fraction, per_drone_edit_fraction_max
+    #               configs_edited_fraction, per_drone_edit_fraction_max,
+    #               fallback_steps (non-finite observation or action)
     stats: dict  # `stats.paired_collision_test` of per-config collisions base - edited, plus
     #              collision_reduction_pct, never_flagged_configs, never_edited_configs,
     #              never_edited_identical and, given expected collisions, base_matches_selection

@@ -17,6 +17,7 @@ def params():
 
 def test_params_round_trip_and_fingerprint(tmp_path, params):
     A.save_params(tmp_path, params)
+    A.write_manifest(tmp_path, "policy", {}, {})
     back = A.load_params(tmp_path, like=params)
     assert jax.tree_util.tree_structure(back) == jax.tree_util.tree_structure(params)
     for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(params),
@@ -41,7 +42,7 @@ def test_manifest_fields_and_check(tmp_path, params):
     m = A.read_manifest(tmp_path)
     assert json.loads((tmp_path / "manifest.json").read_text()) == m
     for k in ("kind", "config", "versions", "git_commit", "created", "metrics",
-              "params_fingerprint"):
+              "params_fingerprint", "files", "manifest_sha256"):
         assert k in m
     assert m["params_fingerprint"] == A.params_fingerprint(params)
     assert m["note"] == [1, 2] and m["metrics"]["success_rate"] == 0.5
@@ -57,6 +58,7 @@ def test_manifest_fields_and_check(tmp_path, params):
 
 def test_load_with_wrong_template_names_the_parameter(tmp_path, params):
     A.save_params(tmp_path, params)
+    A.write_manifest(tmp_path, "policy", {}, {})
     other = init_policy(jax.random.PRNGKey(0), PolicyConfig(width=12))
     with pytest.raises(A.ArtifactError, match="shape"):
         A.load_params(tmp_path, like=other)

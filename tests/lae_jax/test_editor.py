@@ -193,3 +193,32 @@ def test_edited_rollout_edits_and_changes_the_flight():
     again = rollout(_ENV, act_fns.edited(cfg), act_fns.edited_carry(actor, params, cfg, (2, 4)),
                     worlds, 30, record=True)
     np.testing.assert_array_equal(again.trace["pos"], res.trace["pos"])
+
+
+def test_non_finite_input_or_action_gives_the_fallback_and_empties_the_buffer():
+    """As the C runtime: a NaN/inf observation, or a non-finite action, writes the fallback
+    action (-1 on every motor), empties the drone's buffer and says which it was; the other
+    drones are untouched."""
+    actor = _policy()
+    cfg = ed.EditorConfig(site="z1_partial")
+    params = _params("z1_partial")
+    obs = jax.random.normal(jax.random.PRNGKey(3), (3, 40)) * 0.3
+    full = ed.EditorState(jnp.ones((3, cfg.history_n, cfg.edit_dim)), jnp.full((3,), 2))
+    _, ok, x_ok = ed.lae_forward(actor, params, full, obs, cfg)
+    bad = obs.at[1, 7].set(jnp.nan).at[2, 0].set(jnp.inf)
+    state, actions, x = ed.lae_forward(actor, params, full, bad, cfg)
+    np.testing.assert_array_equal(np.asarray(x["bad_input"]), [False, True, True])
+    np.testing.assert_array_equal(np.asarray(actions[1:]), ed.FALLBACK_ACTION)
+    np.testing.assert_array_equal(np.asarray(actions[0]), np.asarray(ok[0]))
+    assert int(state.count[1]) == int(state.count[2]) == 0 and not np.asarray(
+        state.buffer[1:]).any()
+    assert not np.asarray(x_ok["bad_input"]).any() and not np.asarray(x_ok["bad_output"]).any()
+    # a non-finite action from finite inputs
+    broken = jax.tree_util.tree_map(lambda v: v, actor)
+    broken["action_head"]["bias"] = broken["action_head"]["bias"].at[0].set(jnp.inf)
+    _, actions, x = ed.lae_forward(broken, params, full, obs, cfg)
+    assert np.asarray(x["bad_output"]).all() and not np.asarray(x["bad_input"]).any()
+    np.testing.assert_array_equal(np.asarray(actions), ed.FALLBACK_ACTION)
+    carry = act_fns.edited_carry(broken, params, cfg, (1, 3))
+    carry, _, _ = act_fns.edited(cfg)(carry, obs[None])
+    np.testing.assert_array_equal(np.asarray(carry.fallback_steps), [[1, 1, 1]])

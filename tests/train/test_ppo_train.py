@@ -70,18 +70,18 @@ def test_resume_with_other_network_config_fails_clearly(tmp_path):
 
 
 def test_resume_refuses_a_checkpoint_of_another_config_naming_the_field(tmp_path):
-    """A checkpoint whose config lacks a field (an older lae-jax) or differs in one is refused,
-    naming it: no compatibility shims."""
+    """A checkpoint made with another config is refused, naming the field, and one whose
+    manifest was edited is refused as damaged: no compatibility shims."""
     train(TINY, tmp_path, progress=False, stop_after=1)
-    path = checkpoint_dirs(tmp_path)[-1] / "manifest.json"
-    m = json.loads(path.read_text())
-    del m["config"]["env"]["goal_precision"]  # as written before the field existed
-    path.write_text(json.dumps(m))
-    with pytest.raises(ArtifactError, match="env.goal_precision"):
-        train(TINY, tmp_path, resume=True, progress=False, stop_after=2)
     on = dataclasses.replace(TINY, env=dataclasses.replace(TINY.env, goal_precision=0.1))
     with pytest.raises(ArtifactError, match="env.goal_precision"):
         train(on, tmp_path, resume=True, progress=False)
+    path = checkpoint_dirs(tmp_path)[-1] / "manifest.json"
+    m = json.loads(path.read_text())
+    del m["config"]["env"]["goal_precision"]  # as an older lae-jax would have written it
+    path.write_text(json.dumps(m))
+    with pytest.raises(ArtifactError, match="edited since it was written"):
+        train(TINY, tmp_path, resume=True, progress=False, stop_after=2)
 
 
 def test_replay_buffer_fills_and_replays_in_the_loop():
