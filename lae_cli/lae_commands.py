@@ -19,6 +19,7 @@ from pathlib import Path
 
 from envs.config import ConfigError
 from lae_cli import config_flags
+from lae_jax.artifacts import check_output_dir
 from lae_jax.editor import SITES
 from lae_jax.editor_artifact import load_checked_editor
 from lae_jax.eval_configs import read_configs, write_configs
@@ -54,6 +55,7 @@ def run_demo(args) -> int:
 
     if args.configs is not None and args.configs < 2:
         raise ConfigError("--configs must be >= 2 (the paired test needs two)")
+    check_output_dir(args.out)
     result = demo(args.configs, args.out)
     if result.get("selection_warning"):
         print(f"lae demo: {result['selection_warning']}", file=sys.stderr)
@@ -149,6 +151,7 @@ def run_select(args) -> int:
     over = {k: v for k, v in (("episode_steps", args.episode_steps), ("n_drones", args.drones),
                               ("obstacle_density", args.density)) if v is not None}
     env_cfg = EnvConfig(**over)
+    check_output_dir(Path(args.out).parent)
     actor, _pcfg, _manifest = load_policy(args.policy)
     fp = evaluation.policy_fingerprint(actor)
     t0 = time.perf_counter()
@@ -191,6 +194,8 @@ def run_evaluate(args) -> int:
         expected = expected[: args.limit] if expected is not None else None
     if args.stochastic_runs < 0:
         raise ConfigError("--stochastic-runs must be >= 0")
+    if _is_writer() and str(args.out) not in ("", "."):
+        check_output_dir(args.out)
     env_cfg = EnvConfig.from_dict(doc["env"])
     report = evaluation.evaluate_lae(
         actor, editor_params, editor_cfg, env_cfg, seeds, batch=args.batch,
@@ -271,6 +276,8 @@ def run_pipeline(args) -> int:
     from train.pipeline import ship
 
     cfg = config_flags.build(PipelineConfig, args, PIPELINE_FLAGS)
+    # The latent dataset dominates: 2,000 configurations made 237 MB (the shipped editor's run).
+    check_output_dir(args.out, need_bytes=cfg.collect_configs * 150_000 + 50_000_000)
     result = pipeline(args.policy, args.out, cfg)
     if args.ship:
         print(f"lae pipeline: shipped the editor and configurations to {ship(args.out)}",

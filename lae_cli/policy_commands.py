@@ -16,6 +16,7 @@ from pathlib import Path
 
 from envs.config import ConfigError
 from lae_cli import config_flags
+from lae_jax.artifacts import check_output_dir
 from lae_jax.seeds import POLICY_EVAL, range_of
 from train.config import TrainConfig
 
@@ -104,6 +105,7 @@ def run_train_policy(args) -> int:
                                                 "stopped_note")}))
         return 0
     cfg = build_config(args)
+    check_output_dir(args.out)
     if args.resume and (args.out / "config.json").is_file() and not (args.config or args.set):
         cfg = TrainConfig.from_file(args.out / "config.json")  # resume what was started
     import jax

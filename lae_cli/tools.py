@@ -13,6 +13,7 @@ from pathlib import Path
 
 from envs.config import ConfigError
 from export.c_format import FORMATS
+from lae_jax.artifacts import check_output_dir
 from lae_jax.editor import SITES
 
 EXPORT_DESCRIPTION = ("Artifact directories (or seeded stand-ins) -> lae_config.h, lae_params.h "
@@ -116,6 +117,7 @@ def run_export(args) -> int:
     if args.random_seed is None and not (args.policy and args.classifier):
         raise ConfigError("--policy and --classifier are required (or --random-seed for "
                           "stand-ins)")
+    check_output_dir(args.out)
     print(json.dumps(export_c(args.out, policy=args.policy, classifier=args.classifier,
                               lcwm=args.lcwm, random_seed=args.random_seed,
                               editor_overrides=overrides, fmt=args.format,

@@ -22,6 +22,7 @@ import hashlib
 import importlib.metadata
 import json
 import os
+import shutil
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -146,6 +147,27 @@ def verify_files(run_dir, manifest: dict) -> None:
         if file_sha256(f) != digest:
             raise ArtifactError(f"{f}: damaged or changed since it was written (its sha256 "
                                 f"differs from the manifest's record); {_fix(manifest)}")
+
+
+# ---- output directories -------------------------------------------------------------------
+def check_output_dir(path, need_bytes: int = 0) -> Path:
+    """Before long work: create `path` if needed, check that a file can be written there and,
+    with `need_bytes`, that the disk has that much free. Raises `ArtifactError` naming it."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".lae-write-check"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ArtifactError(f"{path}: cannot write here ({e.strerror or e}); choose another "
+                            "output directory") from e
+    free = shutil.disk_usage(path).free
+    if need_bytes and free < need_bytes:
+        raise ArtifactError(f"{path}: {free / 1e9:.2f} GB free, the run needs about "
+                            f"{need_bytes / 1e9:.2f} GB; free some space or choose another "
+                            "output directory")
+    return path
 
 
 # ---- manifests ----------------------------------------------------------------------------

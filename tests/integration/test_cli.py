@@ -67,7 +67,18 @@ BAD_INPUTS = {
     "bad count": (["simulate", "--configs", "0"], "--configs"),
     "both sources to export": (["export", "--random-seed", "0", "--policy", "{tmp}",
                                 "--out", "{tmp}/e"], "not both"),
+    "unwritable output directory": (["train-policy", "--out", "{tmp}/bad.json/run"],
+                                    "cannot write here"),
+    "output under a file": (["pipeline", "--out", "{tmp}/bad.json/p"], "cannot write here"),
 }
+
+
+def test_output_directory_checks_before_long_work(tmp_path):
+    from lae_jax.artifacts import ArtifactError, check_output_dir
+
+    assert check_output_dir(tmp_path / "new" / "dir").is_dir()
+    with pytest.raises(ArtifactError, match="GB free"):
+        check_output_dir(tmp_path, need_bytes=10**18)
 
 
 @pytest.mark.parametrize("case", sorted(BAD_INPUTS))
