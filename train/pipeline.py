@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import sys
 import time
 from pathlib import Path
 
@@ -85,9 +87,49 @@ def _drop_history(rep: dict) -> dict:
     return {k: v for k, v in rep.items() if k != "history"}
 
 
+STAGES_FILE = "pipeline_stages.json"
+
+
+def _done_stages(out: Path, record: dict) -> list[str]:
+    """The stages a previous run of the same config and policy completed in `out` (their
+    outputs are checked again when loaded); says plainly when it restarts instead."""
+    path = out / STAGES_FILE
+    if not path.is_file():
+        if any((out / n).exists() for n in ("dataset", "editor", "eval_configs.json")):
+            print(f"lae pipeline: {out} holds outputs without a stage record; restarting from "
+                  "the first stage", file=sys.stderr)
+        return []
+    try:
+        previous = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        previous = {}
+    if {k: previous.get(k) for k in record} != record:
+        print(f"lae pipeline: {out} holds a run of another config or policy; restarting from "
+              "the first stage", file=sys.stderr)
+        return []
+    done = [s for s in ("collect", "fit", "select") if s in previous.get("done", [])]
+    if done:
+        print(f"lae pipeline: resuming {out} after {', '.join(done)} (same config and policy)",
+              file=sys.stderr)
+    return done
+
+
+def _mark_done(out: Path, record: dict, done: list[str]) -> None:
+    tmp = out / (STAGES_FILE + ".tmp")
+    tmp.write_text(json.dumps({**record, "done": done}, indent=1) + "\n")
+    os.replace(tmp, out / STAGES_FILE)
+
+
 def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
                  progress: bool = True) -> dict:
-    """Run the five stages; returns the JSON report (also written to out_dir/report.json)."""
+    """Run the five stages; returns the JSON report (also written to out_dir/report.json).
+
+    Rerun on the same directory with the same config and policy (after a kill, say), it
+    resumes after the last completed stage of collect, fit and select (`pipeline_stages.json`
+    records them, atomically, once a stage's output is complete), loading and checking their
+    outputs; otherwise it says so and starts from the first stage."""
+    from lae_jax.editor_artifact import load_checked_editor
+    from lae_jax.eval_configs import read_configs
     from lae_jax.policy_artifact import load_policy
     from train import evaluate as evaluation
 
@@ -96,6 +138,8 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     actor, _pcfg, _manifest = load_policy(policy_dir)
     fingerprint = evaluation.policy_fingerprint(actor)
     env_cfg = EnvConfig(episode_steps=cfg.episode_steps)
+    record = {"config": json.loads(json.dumps(cfg.to_dict())), "policy_fingerprint": fingerprint}
+    done = _done_stages(out, record)
     times: dict[str, float] = {}
     stages = tqdm(total=5, desc="lae pipeline", unit="stage", disable=not progress)
 
@@ -104,25 +148,40 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
         stages.set_postfix_str(name)
 
     stage("collect")
-    seeds = np.arange(cfg.collect_seed_start, cfg.collect_seed_start + cfg.collect_configs)
-    collect_latents(actor, env_cfg, out / "dataset", seeds,
-            CollectConfig(horizon_h=cfg.horizon_h, history_n=cfg.history_n,
-                          lookahead_m=cfg.lookahead_m, safe_fraction=cfg.safe_fraction,
-                          worlds_per_chunk=min(128, cfg.collect_configs)),
-            policy_fingerprint=fingerprint, progress=progress)
+    if "collect" not in done:
+        seeds = np.arange(cfg.collect_seed_start, cfg.collect_seed_start + cfg.collect_configs)
+        collect_latents(actor, env_cfg, out / "dataset", seeds,
+                        CollectConfig(horizon_h=cfg.horizon_h, history_n=cfg.history_n,
+                                      lookahead_m=cfg.lookahead_m,
+                                      safe_fraction=cfg.safe_fraction,
+                                      worlds_per_chunk=min(128, cfg.collect_configs)),
+                        policy_fingerprint=fingerprint, progress=progress)
+        _mark_done(out, record, done := ["collect"])
     stages.update()
 
     stage("fit")
-    data = load_dataset(out / "dataset")
-    editor_params, editor_cfg, fit_metrics = fit_editor(data, cfg, fingerprint, out / "editor",
-                                                         progress)
-    del data
+    if "fit" in done:
+        editor_params, editor_cfg, editor_manifest = load_checked_editor(out / "editor",
+                                                                         fingerprint)
+        fit_metrics = editor_manifest["metrics"]
+    else:
+        data = load_dataset(out / "dataset")
+        editor_params, editor_cfg, fit_metrics = fit_editor(data, cfg, fingerprint,
+                                                             out / "editor", progress)
+        del data
+        _mark_done(out, record, done := ["collect", "fit"])
     stages.update()
 
     stage("select")
-    selection = evaluation.select(actor, env_cfg, cfg.eval_seed_start, cfg.eval_configs,
-                          batch=cfg.batch, progress=progress)
-    write_configs(out / "eval_configs.json", selection, fingerprint, env_cfg)
+    if "select" in done:
+        doc = read_configs(out / "eval_configs.json", policy_fingerprint=fingerprint)
+        selection = evaluation.Selection(tuple(doc["seeds"]), tuple(doc["base_collisions"]),
+                                         tuple(doc["seed_range_scanned"]))
+    else:
+        selection = evaluation.select(actor, env_cfg, cfg.eval_seed_start, cfg.eval_configs,
+                                      batch=cfg.batch, progress=progress)
+        write_configs(out / "eval_configs.json", selection, fingerprint, env_cfg)
+        _mark_done(out, record, ["collect", "fit", "select"])
     stages.update()
 
     stage("evaluate")

@@ -111,3 +111,26 @@ def test_a_manifest_without_checksums_is_refused(tmp_path):
     (copy / artifacts.MANIFEST).write_text(json.dumps(m))
     with pytest.raises(ArtifactError, match="older lae-jax"):
         load_policy(copy)
+
+
+def test_every_loader_goes_through_the_checks():
+    """Only the checked loaders read saved data: Orbax restores happen in
+    artifacts.load_params and checkpoint.restore, .npz reads in collect.load_dataset, and each
+    of those calls verify_files first (the tests above)."""
+    import ast
+
+    root = Path(__file__).resolve().parents[2]
+    allowed = {("lae_jax/artifacts.py", "restore"), ("train/checkpoint.py", "restore"),
+               ("train/collect.py", "load")}
+    found = set()
+    for package in ("envs", "lae_jax", "train", "export", "lae_cli"):
+        for path in (root / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)):
+                    continue
+                f = node.func
+                orbax = f.attr == "restore" and getattr(f.value, "id", "") == "ckpt"
+                npz = f.attr == "load" and getattr(f.value, "id", "") == "np"
+                if orbax or npz:
+                    found.add((path.relative_to(root).as_posix(), f.attr))
+    assert found == allowed, found ^ allowed

@@ -53,3 +53,26 @@ def test_pipeline_rejects_horizon_shorter_than_lookahead():
 
     with pytest.raises(ValueError, match="horizon_h"):
         PipelineConfig(horizon_h=5, lookahead_m=10)
+
+
+def test_rerun_resumes_after_the_completed_stages(random_policy_dir, tmp_path, capsys):
+    """A rerun with the same config and policy (after a kill, say) loads the collected,
+    fitted and selected outputs again instead of redoing them, and gives the same report; a
+    record of another config restarts, saying so."""
+    from train.pipeline import STAGES_FILE, PipelineConfig, _done_stages, run_pipeline
+
+    cfg = PipelineConfig(collect_configs=24, eval_configs=6, episode_steps=300, horizon_h=60,
+                         lookahead_m=10, safe_fraction=0.05, batch=8)
+    out = tmp_path / "report"
+    first = run_pipeline(random_policy_dir, out, cfg, progress=False)
+    assert json.loads((out / STAGES_FILE).read_text())["done"] == ["collect", "fit", "select"]
+    capsys.readouterr()
+    again = run_pipeline(random_policy_dir, out, cfg, progress=False)
+    assert "resuming" in capsys.readouterr().err
+    for k in ("base", "edited", "stats", "per_config", "fit"):
+        assert again[k] == first[k], k
+    record = json.loads((out / STAGES_FILE).read_text())
+    other = {**{k: record[k] for k in ("config", "policy_fingerprint")},
+             "policy_fingerprint": "0" * 64}
+    assert _done_stages(out, other) == []
+    assert "another config or policy" in capsys.readouterr().err
