@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 
+import jax
 from test_ppo_train import TINY  # the tests' own tiny config
 
 from lae_jax.artifacts import read_manifest
@@ -38,6 +39,7 @@ sys.exit(main(sys.argv[3:]))
 """
 
 TIMING = ("chunk_s", "steps_per_s", "wall_s")
+CACHE = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
 
 
 def _lae(tmp_path, where: str, n: int, *argv) -> int:
@@ -55,7 +57,15 @@ def _rows(run):
 
 def test_killed_twice_then_resumed_is_the_uninterrupted_run(tmp_path):
     ref = tmp_path / "ref"
-    train(TINY, ref, progress=False)
+    # The reference run fills the compilation cache the killed processes then read.
+    saved = {k: getattr(jax.config, k) for k in CACHE}
+    try:
+        jax.config.update("jax_compilation_cache_dir", str(tmp_path / "jax_cache"))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        train(TINY, ref, progress=False)
+    finally:
+        for k, v in saved.items():
+            jax.config.update(k, v)
     (tmp_path / "tiny.json").write_text(TINY.to_json())
     run = tmp_path / "run"
     start = ["train-policy", "--out", str(run), "--config", str(tmp_path / "tiny.json"),
