@@ -118,8 +118,13 @@ class EnvConfig:
     # wall contact throws the drone down at speed and most drones that end far from their goal
     # touched the floor or a wall first (`bench/policy_diagnostics.py`).
     room_penalty: float = 0.0
+    # Downwash (on in the reference's obstacle runs): a drone up to downwash_depth below another
+    # along its body z axis and within downwash_radius of that axis is pushed down.
+    downwash: bool = True
+    downwash_radius: float = 0.1
+    downwash_depth: float = 0.7
     # Collision responses.
-    floor_friction: float = 0.6
+    floor_friction: float = 0.6  # the reference's mu
     vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams)
 
     def __post_init__(self) -> None:

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.config import EnvConfig, VehicleParams
-from envs.ops import cross, dot3, matmul3, norm3  # noqa: F401  (re-exported)
+from envs.ops import cross, dot3, matmul3, norm2, norm3  # noqa: F401  (re-exported)
 
 
 def skew(v: jax.Array) -> jax.Array:
@@ -53,19 +53,75 @@ def mixer_matrix(v: VehicleParams) -> np.ndarray:
     return np.stack([np.ones(4), xy[:, 1], -xy[:, 0], spin * v.yaw_torque_coeff])
 
 
-def rotor_thrusts(config: EnvConfig, motor: jax.Array, thrust_noise: jax.Array) -> jax.Array:
-    """(N, 4) rotor thrusts in newtons from the lagged motor state."""
-    return config.vehicle.max_thrust * motor * motor * (1.0 + thrust_noise)
+def rotor_thrusts(config: EnvConfig, motor: jax.Array, cmd: jax.Array,
+                  thrust_noise: jax.Array) -> jax.Array:
+    """(N, 4) rotor thrusts in newtons from the lagged motor state. The reference adds the OU
+    noise times the command to the lagged normalised thrust and clips to [0, 1]; deterministic
+    (noise 0) that is max_thrust * motor^2 exactly."""
+    lagged = motor * motor
+    if config.stochastic:
+        lagged = jnp.clip(lagged + cmd * thrust_noise, 0.0, 1.0)
+    return config.vehicle.max_thrust * lagged
 
 
-def physics_substep(config: EnvConfig, pos, vel, rot, omega, motor, cmd, thrust_noise):
-    """Advance one sub-step of `config.sim_dt`. `cmd` (N, 4) normalised thrusts in [0, 1]."""
+def level(rot: jax.Array) -> jax.Array:
+    """(N, 3, 3) -> the rotation about z with the same heading (yaw) as `rot`. The heading's
+    cosine and sine are the body x axis's horizontal part, normalised: no trigonometry."""
+    hx, hy = rot[:, 0, 0], rot[:, 1, 0]
+    n = jnp.sqrt(hx * hx + hy * hy)
+    flat = n < 1e-6  # body x axis vertical: heading undefined, take yaw 0
+    c = jnp.where(flat, 1.0, hx / jnp.where(flat, 1.0, n))
+    s = jnp.where(flat, 0.0, hy / jnp.where(flat, 1.0, n))
+    z, o = jnp.zeros_like(c), jnp.ones_like(c)
+    return jnp.stack([jnp.stack([c, -s, z], -1), jnp.stack([s, c, z], -1),
+                      jnp.stack([z, z, o], -1)], -2)
+
+
+def _floor(config: EnvConfig, pos, vel, rot, omega, motor, force, on_floor):
+    """The reference's floor interaction, once per sub-step after the position update.
+
+    At or below z = arm the drone is put on the floor. A drone that was airborne lands: v = w = 0,
+    attitude levelled to its yaw, motors zeroed. One already resting is re-levelled to its yaw and
+    slowed by Coulomb friction mu (m g - F_z) against its horizontal velocity (at rest, the
+    friction eats into the horizontal thrust instead); its vertical acceleration cannot be
+    negative, so it takes off once thrust exceeds weight. Returns (pos, vel, rot, omega, motor,
+    acc, on_floor, landed)."""
+    v = config.vehicle
+    down = pos[:, 2] <= v.arm
+    landed = down & ~on_floor
+    resting = down & on_floor
+    rot = jnp.where(down[:, None, None], level(rot), rot)
+    pos = pos.at[:, 2].set(jnp.where(down, v.arm, pos[:, 2]))
+    vel = jnp.where(landed[:, None], 0.0, vel)
+    omega = jnp.where(landed[:, None], 0.0, omega)
+    motor = jnp.where(landed[:, None], 0.0, motor)
+
+    friction = config.floor_friction * (v.mass * v.gravity - force[:, 2])
+    moving = norm3(vel) >= 1e-6
+    v_dir = vel[:, :2] / jnp.maximum(norm2(vel[:, :2]), 1e-12)[:, None]
+    f_kinetic = force[:, :2] - v_dir * friction[:, None]
+    f_xy_mag = norm2(force[:, :2])
+    f_static = force[:, :2] * (jnp.maximum(f_xy_mag - friction, 0.0)
+                               / jnp.maximum(f_xy_mag, 1e-12))[:, None]
+    f_xy = jnp.where(moving[:, None], f_kinetic, f_static)
+    f_floor = jnp.concatenate([f_xy, force[:, 2:]], -1)
+    force = jnp.where(resting[:, None], f_floor, force)
+    acc = force / v.mass - jnp.asarray([0.0, 0.0, v.gravity])
+    acc = acc.at[:, 2].set(jnp.where(down, jnp.maximum(acc[:, 2], 0.0), acc[:, 2]))
+    return pos, vel, rot, omega, motor, acc, down, landed
+
+
+def physics_substep(config: EnvConfig, pos, vel, rot, omega, motor, cmd, thrust_noise,
+                    on_floor):
+    """Advance one sub-step of `config.sim_dt`. `cmd` (N, 4) normalised thrusts in [0, 1];
+    `on_floor` (N,) bool: resting on the floor after the previous sub-step. Returns (pos, vel,
+    rot, omega, motor, on_floor, landed) with `landed` (N,) the drones that touched down now."""
     v = config.vehicle
     dt = config.sim_dt
     # Motor lag: first-order filter on sqrt(cmd), coefficient 4 dt / tau (settles in ~tau).
     alpha = 4.0 * dt / v.motor_tau
     motor = motor + alpha * (jnp.sqrt(cmd) - motor)
-    f = rotor_thrusts(config, motor, thrust_noise)
+    f = rotor_thrusts(config, motor, cmd, thrust_noise)
     mix = mixer_matrix(v).astype(np.float32)
     # Unrolled over the 4 rotors, constants folded in (see envs.ops).
     wrench = [sum(float(mix[r, i]) * f[..., i] for i in range(4)) for r in range(4)]
@@ -73,12 +129,14 @@ def physics_substep(config: EnvConfig, pos, vel, rot, omega, motor, cmd, thrust_
 
     inertia = jnp.asarray(v.inertia, jnp.float32)
     omega_dot = (torque - cross(omega, inertia * omega)) / inertia
-    acc = rot[..., :, 2] * (thrust / v.mass)[..., None] - jnp.asarray([0.0, 0.0, v.gravity])
+    force = rot[..., :, 2] * thrust[..., None]  # world frame, N
 
     # Attitude by the exponential map of the body rate, then the rate by explicit Euler.
     rot = matmul3(rot, exp_so3(omega * dt))
     omega = jnp.clip(omega + dt * omega_dot, -v.max_body_rate, v.max_body_rate)
-    # Position then velocity (position uses the velocity of the start of the sub-step).
+    # Position, the floor, then velocity (position uses the velocity of the start of the step).
     pos = pos + dt * vel
+    pos, vel, rot, omega, motor, acc, on_floor, landed = _floor(
+        config, pos, vel, rot, omega, motor, force, on_floor)
     vel = vel + dt * acc
-    return pos, vel, rot, omega, motor
+    return pos, vel, rot, omega, motor, on_floor, landed

@@ -20,9 +20,9 @@ from envs.collisions import N_UNIFORMS, resolve
 from envs.config import ConfigError, EnvConfig
 from envs.dynamics import orthonormalise, physics_substep
 from envs.observation import observe
-from envs.ops import all_last, hash_uniform, norm3, sum_last
+from envs.ops import all_last, hash_normal, hash_uniform, norm3, sum_last
 from envs.sdf import sdf
-from envs.state import COLLISION_KINDS, DRONE, OBSTACLE, State, WorldState
+from envs.state import COLLISION_KINDS, DRONE, FLOOR, OBSTACLE, State, WorldState
 from envs.world import make_world
 
 
@@ -84,21 +84,26 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         thrust_noise = (
             thrust_noise
             - config.thrust_noise_theta * thrust_noise
-            + config.thrust_noise_sigma * jax.random.normal(k_ou, thrust_noise.shape)
+            + config.thrust_noise_sigma * hash_normal(k_ou, thrust_noise.shape)
         )
 
     pos, vel, rot, omega, motor = w.pos, w.vel, w.rot, w.omega, w.motor
+    on_floor = w.contact[:, FLOOR]
     for _ in range(config.sim_substeps):  # static and small: unrolled
-        pos, vel, rot, omega, motor = physics_substep(
-            config, pos, vel, rot, omega, motor, cmd, thrust_noise
+        pos, vel, rot, omega, motor, on_floor, _landed = physics_substep(
+            config, pos, vel, rot, omega, motor, cmd, thrust_noise, on_floor
         )
     rot = orthonormalise(rot)
 
     u = hash_uniform(k_resp, (config.n_drones, N_UNIFORMS))  # raw (2,) uint32 keys throughout
-    pos, vel, rot, omega, contact, events, dist = resolve(
-        config, pos, vel, rot, omega, w.obstacles, w.contact, u
+    pos, vel, omega, contact, events, pair, dist = resolve(
+        config, pos, vel, rot, omega, w.obstacles, w.contact, w.pair_contact, u
     )
     counted = w.step >= config.grace_steps
+    # The reference's "reached": the mean distance to the goal over the last 5 steps within the
+    # scenario's radius, at any time of the episode.
+    recent = jnp.concatenate([w.recent_dist[:, 1:], norm3(pos - w.goal)[:, None]], -1)
+    reached_now = sum_last(recent) / 5.0 <= w.goal_radius
     world = w.replace(
         pos=pos,
         vel=vel,
@@ -109,9 +114,12 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         key=key,
         step=w.step + 1,
         contact=contact,
+        pair_contact=pair,
         events=events,
         collisions=w.collisions + (events & counted).astype(jnp.int32),
         nonfinite_actions=w.nonfinite_actions + bad.astype(jnp.int32),
+        recent_dist=recent,
+        reached_ever=w.reached_ever | reached_now,
     )
     gap = None
     if _reward.needs_obstacle_gap(config):  # body-to-column-surface gap, < 0 in contact
@@ -138,8 +146,11 @@ def episode_metrics(config: EnvConfig, world: WorldState) -> dict[str, jax.Array
 
     `collisions` counts drone-drone plus drone-obstacle events after the grace period: the
     collisions the paper and Huang et al. count and the reward penalises. Floor and wall events
-    are reported beside it. `reached_goal`: within the scenario's goal radius at the end;
-    `success`: reached and no `collisions`.
+    are reported beside it. Two successes:
+    - `reached_goal`: within the scenario's goal radius at the end; `success`: that and no
+      `collisions` (ours: the drone holds its goal when the episode ends);
+    - `reached_ever`: the 5-step mean distance to the goal was within the radius at some step;
+      `success_ever`: that and no `collisions` (the reference's and Huang et al.'s).
     """
     dist = norm3(world.pos - world.goal)
     out = {f"{k}_collisions": world.collisions[..., i] for i, k in enumerate(COLLISION_KINDS)}
@@ -149,6 +160,8 @@ def episode_metrics(config: EnvConfig, world: WorldState) -> dict[str, jax.Array
         collisions=collisions,
         reached_goal=reached,
         success=reached & (collisions == 0),
+        reached_ever=world.reached_ever,
+        success_ever=world.reached_ever & (collisions == 0),
         final_distance=dist,
         nonfinite_actions=world.nonfinite_actions,
     )

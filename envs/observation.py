@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from envs.collisions import pair_distances
 from envs.config import EnvConfig
-from envs.ops import dot3
+from envs.ops import dot3, hash_normal
 from envs.sdf import sdf_observation
 
 
@@ -109,10 +109,10 @@ def observe(config: EnvConfig, world, key: jax.Array | None = None) -> jax.Array
     pos, vel, omega = world.pos, world.vel, world.omega
     n = pos.shape[0]
     if key is not None:
-        kp, kv, kw = jax.random.split(key, 3)
-        pos_s = pos + config.pos_noise * jax.random.normal(kp, pos.shape)
-        vel_s = vel + config.vel_noise * jax.random.normal(kv, vel.shape)
-        omega_s = omega + config.gyro_noise * jax.random.normal(kw, omega.shape)
+        g = hash_normal(key, pos.shape[:-1] + (9,))
+        pos_s = pos + config.pos_noise * g[..., 0:3]
+        vel_s = vel + config.vel_noise * g[..., 3:6]
+        omega_s = omega + config.gyro_noise * g[..., 6:9]
     else:
         pos_s, vel_s, omega_s = pos, vel, omega
     parts = [

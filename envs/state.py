@@ -37,9 +37,12 @@ class WorldState:
     key: jax.Array  # (2,) uint32 PRNG key of the dynamics (collision responses, noise)
     step: jax.Array  # () int32 policy steps taken
     contact: jax.Array  # (N, 4) bool: in contact after the last step, per kind
+    pair_contact: jax.Array  # (N, N) bool: drone pairs in contact after the last step
     events: jax.Array  # (N, 4) bool: new contacts in the last step (grace period included)
     collisions: jax.Array  # (N, 4) int32: new contacts after the grace period, per kind
     nonfinite_actions: jax.Array  # (N,) int32: steps whose action had a NaN or inf
+    recent_dist: jax.Array  # (N, 5) distances to the goal after the last 5 steps (inf: none yet)
+    reached_ever: jax.Array  # (N,) bool: the 5-step mean of that distance was ever in the radius
     penalty_scale: jax.Array  # () float32: collision-penalty ramp factor in [0, 1]
     seed: jax.Array  # () uint32: the configuration seed this world was built from
 

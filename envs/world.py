@@ -41,28 +41,36 @@ def yaw_rotation(yaw: jax.Array) -> jax.Array:
     )
 
 
-def _largest_free_square_centre(free: jax.Array, config: EnvConfig) -> jax.Array:
-    """Centre (x, y) of the largest all-free k x k block of cells; first in row-major order on
-    ties. `free` is (side, side) bool. There is always a free cell (validated in the config)."""
+def reference_same_goal_cell(occupied: jax.Array, config: EnvConfig) -> jax.Array:
+    """Cell index of the shared goal of `o_static_same_goal`, by the reference's rule (its
+    `max_square_area_center`), quirks included.
+
+    The reference keeps the layout as a map M with row r at y = area/2 - cell/2 - r cell and
+    column c at x = -area/2 + cell/2 + c cell (1 = column). It runs the largest-square dynamic
+    programme dp[i, j] = min(dp[i-1, j], dp[i, j-1], dp[i-1, j-1]) + 1 over the free cells with
+    i, j >= 1, but seeds the first row and column with M itself: there a column counts as a free
+    square of size 1 and a free cell as blocked. The first strict new maximum s in row-major
+    order wins and its cell (i - (s-1)//2, j - (s-1)//2) is the goal: for s = 2 the far corner of
+    the square, which may stand beside a column of the first row or column (clearance 0.7 m from
+    its surface in ~8% of layouts at 20% density). `occupied` is (n_cells,) bool."""
     side = config.grid_side
-    f = free.astype(jnp.int32)
-    integral = jnp.pad(jnp.cumsum(jnp.cumsum(f, 0), 1), ((1, 0), (1, 0)))
-    best_k = jnp.int32(0)
-    best_ix = jnp.int32(0)
-    best_iy = jnp.int32(0)
-    for k in range(1, side + 1):  # static loop: side is a config constant
-        n = side - k + 1
-        s = (integral[k:, k:] - integral[:n, k:] - integral[k:, :n] + integral[:n, :n])
-        full = (s == k * k).ravel()
-        has = jnp.any(full)  # a larger k always wins when it exists
-        idx = jnp.argmax(full)
-        best_k = jnp.where(has, k, best_k)
-        best_ix = jnp.where(has, idx // n, best_ix)
-        best_iy = jnp.where(has, idx % n, best_iy)
-    origin = -config.obstacle_area / 2 + config.cell_size / 2
-    cx = origin + config.cell_size * (best_ix + (best_k - 1) / 2)
-    cy = origin + config.cell_size * (best_iy + (best_k - 1) / 2)
-    return jnp.stack([cx, cy]).astype(jnp.float32)
+    occ = occupied.reshape(side, side)  # [ix, iy]
+    m = occ.T[::-1, :].astype(jnp.int32)  # M[r, c] = occ[ix = c, iy = side - 1 - r]
+    dp = [[m[r, c] if (r == 0 or c == 0) else None for c in range(side)] for r in range(side)]
+    best = jnp.int32(0)
+    row = jnp.int32(0)
+    col = jnp.int32(0)
+    for i in range(1, side):  # static: the map is small and the order matters
+        for j in range(1, side):
+            free = m[i, j] == 0
+            d = jnp.where(free, jnp.minimum(jnp.minimum(dp[i - 1][j], dp[i][j - 1]),
+                                            dp[i - 1][j - 1]) + 1, 0)
+            dp[i][j] = d
+            better = free & (d > best)
+            best = jnp.where(better, d, best)
+            row = jnp.where(better, i - (d - 1) // 2, row)
+            col = jnp.where(better, j - (d - 1) // 2, col)
+    return col * side + (side - 1 - row)  # ix = c, iy = side - 1 - r
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -84,25 +92,25 @@ def make_world(seed, config: EnvConfig, noise_seed=0) -> WorldState:
     else:
         obstacles = jnp.full((1, 2), _SENTINEL, jnp.float32)
 
-    # Starts: distinct free cells (occupied cells sort last).
+    # Starts: distinct free cells (occupied cells sort last), z ~ U(start_z), then the
+    # reference's spawn jitter U(+-start_jitter) on all three axes, z at least 0.75 m.
     score = jax.random.uniform(k_start, (n_cells,)) + 2.0 * occupied
     start_cells = jnp.argsort(score)[:n]
-    is_start = jnp.zeros(n_cells, bool).at[start_cells].set(True)
     kz1, kz2, kz3 = jax.random.split(k_z, 3)
-    jitter = jax.random.uniform(k_jit, (n, 2), minval=-1.0, maxval=1.0) * config.start_jitter
-    start_xy = centres[start_cells] + jitter
+    jitter = jax.random.uniform(k_jit, (n, 3), minval=-1.0, maxval=1.0) * config.start_jitter
     start_z = jax.random.uniform(kz1, (n,), minval=config.start_z[0], maxval=config.start_z[1])
-    start = jnp.concatenate([start_xy, start_z[:, None]], axis=-1)
+    start = jnp.concatenate([centres[start_cells], start_z[:, None]], axis=-1) + jitter
+    start = start.at[:, 2].set(jnp.maximum(start[:, 2], 0.75))
 
-    # o_random: distinct free goal cells, cells nobody starts in first.
-    gscore = jax.random.uniform(k_goal, (n_cells,)) + 4.0 * occupied + 2.0 * is_start
+    # o_random: distinct free goal cells, drawn apart from the starts as the reference does (a
+    # goal may be another drone's start cell).
+    gscore = jax.random.uniform(k_goal, (n_cells,)) + 2.0 * occupied
     goal_cells = jnp.argsort(gscore)[:n]
     goal_z = jax.random.uniform(kz2, (n,), minval=config.start_z[0], maxval=config.start_z[1])
     goal_random = jnp.concatenate([centres[goal_cells], goal_z[:, None]], axis=-1)
 
-    # o_static_same_goal: one goal at the centre of the largest obstacle-free square.
-    free = ~occupied.reshape(config.grid_side, config.grid_side)
-    same_xy = _largest_free_square_centre(free, config)
+    # o_static_same_goal: one goal cell by the reference's largest-free-square rule.
+    same_xy = centres[reference_same_goal_cell(occupied, config)]
     same_z = jax.random.uniform(kz3, (), minval=config.same_goal_z[0], maxval=config.same_goal_z[1])
     goal_same = jnp.broadcast_to(jnp.concatenate([same_xy, same_z[None]]), (n, 3))
 
@@ -120,16 +128,18 @@ def make_world(seed, config: EnvConfig, noise_seed=0) -> WorldState:
         scenario == O_STATIC_SAME_GOAL, config.goal_radius_same_goal, config.goal_radius_random
     ).astype(jnp.float32)
 
-    yaw = jax.random.uniform(k_yaw, (n,), minval=-jnp.pi, maxval=jnp.pi)
-    hover = jnp.sqrt(jnp.float32(config.vehicle.hover_cmd))
+    # Heading within 60 degrees of the room's centre (the reference redraws a random yaw until
+    # cos(heading error) >= 0.5, which is this uniform arc).
+    facing = jnp.arctan2(-start[:, 1], -start[:, 0])
+    yaw = facing + jax.random.uniform(k_yaw, (n,), minval=-jnp.pi / 3, maxval=jnp.pi / 3)
     noise_seed = jnp.asarray(noise_seed, dtype=jnp.uint32)
     return WorldState(
         pos=start.astype(jnp.float32),
         vel=jnp.zeros((n, 3), jnp.float32),
         rot=yaw_rotation(yaw).astype(jnp.float32),
         omega=jnp.zeros((n, 3), jnp.float32),
-        # Motors start spun up to hover: drones start mid-air at rest.
-        motor=jnp.full((n, 4), hover, jnp.float32),
+        # Motors start at rest, as the reference's: drones drop briefly while they spin up.
+        motor=jnp.zeros((n, 4), jnp.float32),
         thrust_noise=jnp.zeros((n, 4), jnp.float32),
         goal=goal.astype(jnp.float32),
         goal_radius=goal_radius,
@@ -138,9 +148,12 @@ def make_world(seed, config: EnvConfig, noise_seed=0) -> WorldState:
         key=jax.random.fold_in(k_dyn, noise_seed),
         step=jnp.int32(0),
         contact=jnp.zeros((n, 4), bool),
+        pair_contact=jnp.zeros((n, n), bool),
         events=jnp.zeros((n, 4), bool),
         collisions=jnp.zeros((n, 4), jnp.int32),
         nonfinite_actions=jnp.zeros((n,), jnp.int32),
+        recent_dist=jnp.full((n, 5), jnp.inf, jnp.float32),
+        reached_ever=jnp.zeros((n,), bool),
         penalty_scale=jnp.float32(1.0),
         seed=seed,
     )

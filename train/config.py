@@ -39,11 +39,12 @@ def training_env() -> EnvConfig:
     reference reward (see `envs.reward`): progress toward the goal paid at once, a bonus while
     within the goal radius and a graded one toward its centre, a column proximity warning,
     -20 (not -5) per collision, with the reward clip raised to match, and -20 per new floor or
-    wall contact. None of it changes a metric; the shipped policy was trained with exactly
-    this."""
+    wall contact. None of it changes a metric. Training runs with the reference's motor (OU
+    thrust) and sensor noise on, as the reference's obstacle runs did and the paper's policy was
+    trained; every evaluation switches it off (the paper's Sec. IV-A)."""
     return EnvConfig(progress_reward=1.0, goal_bonus=0.05, goal_precision=0.05,
                      obstacle_proximity_penalty=0.05, collision_penalty=20.0, reward_clip=20.0,
-                     room_penalty=20.0)
+                     room_penalty=20.0, stochastic=True)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,7 +19,8 @@ def test_same_seeds_bitwise_identical_twice():
     seeds = np.arange(100, 108)
     a = rollout(CFG, ACT, None, make_worlds(CFG, seeds), 400, record=True)
     b = rollout(CFG, ACT, None, make_worlds(CFG, seeds), 400, record=True)
-    assert int(np.asarray(a.trace["events"]).sum()) > 0  # the random responses were exercised
+    ev = np.asarray(a.trace["events"]).sum((0, 1, 2))  # per kind: drone, obstacle, floor, wall
+    assert ev[0] > 0 and ev[1] > 0  # the random responses were exercised
     assert _leaves_equal(a.trace, b.trace)
     assert _leaves_equal(a.state, b.state)
     assert _leaves_equal(a.metrics, b.metrics)
@@ -36,7 +37,15 @@ def test_world_alone_equals_world_in_batch_of_256():
     # Stronger than the metrics: the whole final state matches bit for bit.
     pick = jax.tree_util.tree_map(lambda x: x[k], batch.state.pipeline_state)
     assert _leaves_equal(jax.tree_util.tree_map(lambda x: x[0], alone.state.pipeline_state), pick)
-    assert int(np.asarray(batch.metrics["collisions"]).sum()) > 0
+    # Every response kind happened somewhere in the batch, and downwash acted: switched off, the
+    # same worlds end elsewhere.
+    for kind in ("drone", "obstacle", "floor", "wall"):
+        assert int(np.asarray(batch.metrics[f"{kind}_collisions"]).sum()) > 0, kind
+    no_dw = EnvConfig(downwash=False)
+    off = rollout(no_dw, controller_act_fn(no_dw), None, make_worlds(no_dw, seeds), 300)
+    on = rollout(CFG, ACT, None, make_worlds(CFG, seeds), 300)
+    assert not np.array_equal(np.asarray(off.state.pipeline_state.pos),
+                              np.asarray(on.state.pipeline_state.pos))
 
 
 def test_stochastic_mode_differs_across_noise_seeds_only():

@@ -103,6 +103,27 @@ def test_step_metrics_and_episode_metrics_agree():
     m = res.metrics
     expected = np.asarray(m["reached_goal"]) & (np.asarray(m["collisions"]) == 0)
     np.testing.assert_array_equal(np.asarray(m["success"]), expected)
+    expected = np.asarray(m["reached_ever"]) & (np.asarray(m["collisions"]) == 0)
+    np.testing.assert_array_equal(np.asarray(m["success_ever"]), expected)
+
+
+def test_reached_ever_is_the_reference_five_step_mean_at_any_time():
+    # A drone spawned on its goal with its motors off falls away from it: it reached its goal
+    # (after 5 steps of mean distance within the radius), but does not hold it at the end.
+    cfg = EnvConfig(n_drones=1, obstacle_density=0.0, scenarios=("o_random",), grace_steps=0)
+    worlds = make_worlds(cfg, [4])
+    w = worlds.pipeline_state
+    worlds = worlds.replace(pipeline_state=w.replace(pos=w.goal))
+
+    def off(carry, obs):
+        return carry, jnp.full(obs.shape[:-1] + (4,), -1.0), {}
+
+    short = rollout(cfg, off, None, worlds, 4).state.pipeline_state
+    assert not bool(short.reached_ever[0, 0])  # fewer than 5 distances so far
+    res = rollout(cfg, off, None, worlds, 300)
+    m = res.metrics
+    assert bool(m["reached_ever"][0, 0]) and bool(m["success_ever"][0, 0])
+    assert not bool(m["reached_goal"][0, 0]) and not bool(m["success"][0, 0])
 
 
 def test_brax_adapter_under_brax_wrappers():

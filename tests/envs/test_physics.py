@@ -26,7 +26,8 @@ def _one_world(config, seed=3, **replace):
 def test_hover_holds_position():
     cfg = EMPTY1
     a_hover = 2.0 * cfg.vehicle.hover_cmd - 1.0
-    worlds = make_worlds(cfg, [7])
+    hover = np.sqrt(cfg.vehicle.hover_cmd)
+    worlds = _one_world(cfg, seed=7, motor=jnp.full((1, 1, 4), hover, jnp.float32))
     res = rollout(cfg, _constant_act_fn([a_hover] * 4), None, worlds, 100, record=True)
     drift = np.linalg.norm(np.asarray(res.trace["pos"][:, 0, 0] - worlds.pipeline_state.pos[0, 0]),
                            axis=-1)
@@ -55,7 +56,7 @@ def test_yaw_torque_spins_about_z():
     h, d = cfg.vehicle.hover_cmd, 0.05
     spin = np.asarray(cfg.vehicle.spin)
     cmd = h + d * spin  # more thrust on the +1 rotors, less on the -1 ones: same total thrust
-    worlds = make_worlds(cfg, [11])
+    worlds = _one_world(cfg, seed=11, motor=jnp.sqrt(jnp.asarray(cmd, jnp.float32))[None, None])
     res = rollout(cfg, _constant_act_fn(2 * cmd - 1), None, worlds, 40, record=True)
     w = np.asarray(res.state.pipeline_state.omega[0, 0])
     assert w[2] > 0.5, w
@@ -76,13 +77,14 @@ def test_motor_lag_settles_in_about_0_15_s():
     cfg = EMPTY1
     h = cfg.vehicle.hover_cmd
     motor = jnp.full((1, 4), np.sqrt(h), jnp.float32)
-    pos, vel = jnp.zeros((1, 3)), jnp.zeros((1, 3))
+    pos, vel = jnp.asarray([[0.0, 0.0, 2.0]]), jnp.zeros((1, 3))
     rot, omega = jnp.eye(3)[None], jnp.zeros((1, 3))
     cmd = jnp.ones((1, 4))
     fractions = []
+    airborne = jnp.zeros((1,), bool)
     for _ in range(40):
-        pos, vel, rot, omega, motor = physics_substep(
-            cfg, pos, vel, rot, omega, motor, cmd, jnp.zeros((1, 4))
+        pos, vel, rot, omega, motor, airborne, _ = physics_substep(
+            cfg, pos, vel, rot, omega, motor, cmd, jnp.zeros((1, 4)), airborne
         )
         fractions.append((float(motor[0, 0]) ** 2 - h) / (1.0 - h))
     frac = np.asarray(fractions)  # fraction of the thrust step done after k sub-steps

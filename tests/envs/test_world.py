@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from envs import EnvConfig, make_world, make_worlds
-from envs.collisions import detect, resolve
+from envs.collisions import N_UNIFORMS, detect, resolve
 from envs.observation import OBS_LAYOUT, rank_neighbours
 from envs.sdf import sdf, sdf_observation, sdf_offsets
 from envs.state import DRONE, FLOOR, OBSTACLE, WALL
@@ -32,7 +32,26 @@ def test_world_layout_rules(density):
             assert d.min() > 1.0 - 0.1 * np.sqrt(2) - 1e-5
         cells = {tuple(np.floor(s[:2]) + 0.5) for s in start}
         assert len(cells) == cfg.n_drones
-        assert np.all((start[:, 2] >= 1.0) & (start[:, 2] <= 3.0))
+        assert np.all((start[:, 2] >= 0.9) & (start[:, 2] <= 3.1))  # U(1, 3) + U(+-0.1)
+
+
+def test_spawn_as_the_reference():
+    worlds = make_worlds(CFG, np.arange(300)).pipeline_state
+    np.testing.assert_array_equal(np.asarray(worlds.motor), 0.0)  # motors at rest
+    pos, rot = np.asarray(worlds.pos), np.asarray(worlds.rot)
+    # Heading within 60 degrees of the room's centre, and the whole arc used.
+    to_centre = -pos[..., :2] / np.linalg.norm(pos[..., :2], axis=-1, keepdims=True)
+    cos = np.sum(rot[..., :2, 0] * to_centre, -1)
+    assert cos.min() >= 0.5 - 1e-5 and cos.min() < 0.52 and cos.max() > 0.999
+    # z jittered too (not only U(1, 3)), and o_random goals may fall on another drone's start.
+    assert pos[..., 2].min() < 1.0 and pos[..., 2].max() > 3.0
+    rnd = np.asarray(worlds.scenario) == 0
+    goal_cells = np.floor(np.asarray(worlds.goal)[rnd][..., :2])
+    start_cells = np.floor(pos[rnd][..., :2])
+    shared = (goal_cells[:, :, None] == start_cells[:, None, :]).all(-1).any(-1)
+    assert 0.05 < shared.mean() < 0.5
+    for g in goal_cells:  # distinct among themselves
+        assert len({tuple(c) for c in g}) == CFG.n_drones
 
 
 def test_configuration_is_a_seed():
@@ -61,8 +80,8 @@ def test_scenarios_both_drawn_and_same_goal_in_free_square():
         goal = np.asarray(worlds.goal[b])
         assert np.allclose(goal, goal[0])  # one shared goal
         obst = np.asarray(worlds.obstacles[b])
-        # The goal is the centre of an obstacle-free square: clear of every column.
-        assert np.linalg.norm(obst - goal[0, :2], axis=-1).min() >= 0.5 - 1e-5
+        # The goal is a free cell (tests/envs/test_goal_placement.py pins the rule).
+        assert np.linalg.norm(obst - goal[0, :2], axis=-1).min() >= 1.0 - 1e-5
         assert float(worlds.goal_radius[b]) == 1.0
     assert np.all(np.asarray(worlds.goal_radius)[scen == 0] == 0.5)
 
@@ -127,34 +146,20 @@ def test_only_new_contacts_are_events():
     pos = _positions([0, 0, 2], [0.08, 0, 2])
     vel = jnp.zeros((2, 3))
     rot = jnp.broadcast_to(jnp.eye(3), (2, 3, 3))
-    u = jnp.full((2, 16), 0.5)
-    prev = jnp.zeros((2, 4), bool)
-    out = resolve(cfg, pos, vel, rot, jnp.zeros((2, 3)), far, prev, u)
-    contact, events = out[4], out[5]
-    assert bool(events[:, DRONE].all()) and bool(contact[:, DRONE].all())
-    # Still touching (at rest, so no bounce pushed them apart): contact, but no new event.
-    out2 = resolve(cfg, pos, vel, rot, jnp.zeros((2, 3)), far, contact, u)
-    assert bool(out2[4][:, DRONE].all()) and not bool(out2[5].any())
+    u = jnp.full((2, N_UNIFORMS), 0.5)
+    prev, prev_pair = jnp.zeros((2, 4), bool), jnp.zeros((2, 2), bool)
+    out = resolve(cfg, pos, vel, rot, jnp.zeros((2, 3)), far, prev, prev_pair, u)
+    contact, events, pair = out[3], out[4], out[5]
+    assert bool(events[:, DRONE].all()) and bool(contact[:, DRONE].all()) and bool(pair[0, 1])
+    # Still touching: contact, but no new event.
+    out2 = resolve(cfg, pos, vel, rot, jnp.zeros((2, 3)), far, contact, pair, u)
+    assert bool(out2[3][:, DRONE].all()) and not bool(out2[4].any())
     # Apart, then touching again: a new event.
     apart = resolve(cfg, _positions([0, 0, 2], [0.5, 0, 2]), vel, rot, jnp.zeros((2, 3)), far,
-                    out2[4], u)
-    assert not bool(apart[4].any())
-    again = resolve(cfg, pos, vel, rot, jnp.zeros((2, 3)), far, apart[4], u)
-    assert bool(again[5][:, DRONE].all())
-
-
-def test_drone_bounce_separates_and_kicks_spin():
-    cfg = EnvConfig(n_drones=2, obstacle_density=0.0)
-    far = jnp.full((1, 2), 1e4)
-    pos = _positions([0, 0, 2], [0.09, 0, 2])
-    vel = _positions([1, 0, 0], [-1, 0, 0])
-    rot = jnp.broadcast_to(jnp.eye(3), (2, 3, 3))
-    u = jax.random.uniform(jax.random.PRNGKey(0), (2, 16))
-    out = resolve(cfg, pos, vel, rot, jnp.zeros((2, 3)), far, jnp.zeros((2, 4), bool), u)
-    v, w = np.asarray(out[1]), np.asarray(out[3])
-    assert v[0, 0] < 0 < v[1, 0]  # exchanged normal velocities: now separating
-    assert np.all(np.abs(v[:, 0]) <= 0.8 * 1.1 + 1e-6)  # scaled by U(0.2, 0.8) (+ noise)
-    assert np.all(np.linalg.norm(w, axis=-1) > 10.0)  # spin kick (>= 10 pi, clipped later)
+                    out2[3], out2[5], u)
+    assert not bool(apart[3].any()) and not bool(apart[5].any())
+    again = resolve(cfg, pos, vel, rot, jnp.zeros((2, 3)), far, apart[3], apart[5], u)
+    assert bool(again[4][:, DRONE].all())
 
 
 def test_neighbour_ranking_close_and_approaching_first():
