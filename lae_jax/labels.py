@@ -9,7 +9,9 @@ latent Z_{t_c} of the step that ran into it.
 - LCWM window (matching `lae_jax.editor`'s reading of Algorithm 1: the history is the last n
   latents, Z_t included): for every collision time t_c and every t in [t_c - H, t_c] with
   t - n + 1 >= 0, the history [Z_{t-n+1}, ..., Z_t] (n latents, oldest first) and the target
-  Z_{t*}, t* = min(t + m, t_c): never past the collision instant.
+  Z_{t*}, t* = min(t + m, t_next) with t_next the first collision at or after t: never past a
+  collision instant (with collisions at 100 and 150, the history ending at 95 targets Z_100,
+  not Z_105, in the windows of both).
 
 Windows are not materialised on disk (n + 1 copies of each latent would not fit the budget):
 `window_index` lists (trajectory, t, t*) triples and `gather_windows` builds minibatches from
@@ -63,8 +65,9 @@ def window_index(events: np.ndarray, horizon_h: int, history_n: int,
 
     events (T, D) bool, one column per drone trajectory -> int64 array (K, 3) of
     (trajectory d, t, t*) for every collision t_c of d and t in [t_c - H, t_c] with
-    t >= n - 1, t* = min(t + m, t_c). Rows are ordered by (d, t_c, t); a t inside the windows
-    of two collisions appears once per collision, as the paper's construction has it.
+    t >= n - 1, t* = min(t + m, first collision of d at or after t). Rows are ordered by
+    (d, t_c, t); a t inside the windows of two collisions appears once per collision, as the
+    paper's construction has it.
     """
     check_horizons(horizon_h, history_n, lookahead_m)
     events = np.asarray(events, bool)
@@ -72,11 +75,13 @@ def window_index(events: np.ndarray, horizon_h: int, history_n: int,
         raise ValueError(f"events: expected (T, D), got shape {events.shape}")
     rows = []
     for d in range(events.shape[1]):
-        for t_c in np.nonzero(events[:, d])[0]:
+        times = np.nonzero(events[:, d])[0]
+        for t_c in times:
             t = np.arange(max(t_c - horizon_h, history_n - 1), t_c + 1)
             if t.size:
-                rows.append(np.stack([np.full_like(t, d), t, np.minimum(t + lookahead_m, t_c)],
-                                     -1))
+                t_next = times[np.searchsorted(times, t, side="left")]  # <= t_c: t_c is one
+                rows.append(np.stack([np.full_like(t, d), t,
+                                      np.minimum(t + lookahead_m, t_next)], -1))
     if not rows:
         return np.zeros((0, 3), np.int64)
     return np.concatenate(rows).astype(np.int64)

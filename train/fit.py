@@ -152,14 +152,25 @@ def fit_classifier(data: dict, site: str, cfg: FitConfig = FitConfig(),
         (jnp.asarray(zt), jnp.asarray(yt), jnp.asarray(weights)), len(zt), val_loss, cfg,
         "fit classifier", progress)
     pred = np.asarray(clf.is_unsafe(variables, jnp.asarray(zv), threshold))
+    safe_acc = float(np.mean(~pred[~yv])) if (~yv).any() else float("nan")
+    unsafe_acc = float(np.mean(pred[yv])) if yv.any() else float("nan")
+    # The collection keeps every unsafe drone-step but only `safe_fraction` of the safe ones:
+    # the held-out set's plain accuracy is that of the subsample. Re-weighting each safe sample
+    # by 1 / safe_fraction gives the per-drone-step accuracy over every step of the held-out
+    # configurations (the paper's accuracy is per sample of its own, unbalanced, set).
+    keep = float(data["manifest"]["config"]["collect"].get("safe_fraction", 1.0))
+    n_safe, n_unsafe = (~yv).sum() / keep, yv.sum()
     report.update(
         site=site,
         train_samples=int(len(zt)),
         val_samples=int(len(zv)),
         train_unsafe_fraction=float(yt.mean()),
         val_accuracy=float(np.mean(pred == yv)),
-        val_safe_accuracy=float(np.mean(~pred[~yv])) if (~yv).any() else float("nan"),
-        val_unsafe_accuracy=float(np.mean(pred[yv])) if yv.any() else float("nan"),
+        val_accuracy_all_steps=float((safe_acc * n_safe + unsafe_acc * n_unsafe)
+                                     / (n_safe + n_unsafe)),
+        val_unsafe_fraction_all_steps=float(n_unsafe / (n_safe + n_unsafe)),
+        val_safe_accuracy=safe_acc,
+        val_unsafe_accuracy=unsafe_acc,
         threshold=threshold,
         params=int(sum(x.size for x in jax.tree_util.tree_leaves(variables))),
     )
@@ -169,14 +180,19 @@ def fit_classifier(data: dict, site: str, cfg: FitConfig = FitConfig(),
 def fit_lcwm(data: dict, site: str, kind: str = "gru", cfg: FitConfig = FitConfig(),
              history_n: int | None = None, progress: bool = True, **sizes) -> tuple[dict, dict]:
     """-> (LCWM params, report). Eq. 3 on the windows of the dataset."""
-    n = history_n or data["manifest"]["config"]["collect"]["history_n"]
+    collected_n = int(data["manifest"]["config"]["collect"]["history_n"])
+    n = history_n or collected_n
+    if n > collected_n:
+        # Each trajectory's stored segment begins n_collect - 1 steps before its first window: a
+        # longer history would read the end of the previous trajectory's segment.
+        raise ValueError(f"fit_lcwm: history n = {n} exceeds the {collected_n} latents of "
+                         "history the dataset's windows hold; collect with history_n >= "
+                         f"{n} (lae pipeline --history {n})")
     seg = _site_latents(data, site, "seg")
     pos = np.asarray(data["win_pos"], np.int64)
     if len(pos) == 0:
         raise ValueError("fit_lcwm: the dataset has no collision windows (no collisions "
                          "in the collected configurations)")
-    if int(pos[:, 0].min()) < n - 1:
-        raise ValueError("fit_lcwm: windows start before a full history")
     val = split_by_seed(data["seg_seed"][pos[:, 0]], cfg.val_every)
     if val.all() or not val.any():
         raise ValueError("fit_lcwm: need collision windows on both sides of the split")

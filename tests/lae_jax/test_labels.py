@@ -35,6 +35,10 @@ def test_windows_clamp_at_the_collision():
     idx3 = window_index(ev3, 5, 2, 3)
     assert len(idx3) == 6 + 6 and idx3[:, 2].max() == 12
     assert np.all(idx3[:6, 2] <= 10)
+    # In the second collision's windows a history that ends before the first collision
+    # targets at most the first collision, not past it: t = 7, 8, 9 -> t* = 10 (not 10, 11, 12).
+    second = {int(t): int(ts) for _, t, ts in idx3[6:]}
+    assert second == {7: 10, 8: 10, 9: 10, 10: 10, 11: 12, 12: 12}
 
 
 def test_gather_windows_values():
@@ -114,9 +118,22 @@ def test_fits_on_tiny_synthetic_data():
     variables, rep = fit_classifier(data, "z1_all", cfg, progress=False)
     assert rep["val_accuracy"] > 0.93, rep
     assert rep["val_safe_accuracy"] > 0.9 and rep["val_unsafe_accuracy"] > 0.9
+    # No subsampling recorded: the all-steps accuracy is the plain one.
+    assert rep["val_accuracy_all_steps"] == pytest.approx(rep["val_accuracy"])
+    # With safe steps kept at 2%, each held-out safe one stands for 50.
+    data2 = dict(data, manifest={"config": {"collect": {"history_n": 3, "safe_fraction": 0.02}}})
+    _, rep2 = fit_classifier(data2, "z1_all", cfg, progress=False)
+    s, u = rep2["val_safe_accuracy"], rep2["val_unsafe_accuracy"]
+    w = rep2["val_unsafe_fraction_all_steps"]
+    assert rep2["val_accuracy_all_steps"] == pytest.approx((1 - w) * s + w * u)
+    assert w < data["clf_unsafe"].mean()
     params, rep = fit_lcwm(data, "z1_partial", "gru", FitConfig(max_epochs=40, batch_size=32,
                                                                 lr=3e-3, patience=5),
                            progress=False)
     # Training works: the held-out error falls far below that of the initial network.
     assert rep["best_val_loss"] < 0.5 * rep["initial_val_loss"], rep
+    # A longer history than the collection stored would read the previous trajectory's end.
+    with pytest.raises(ValueError, match="history n = 4 exceeds the 3"):
+        fit_lcwm(data, "z1_partial", "gru", FitConfig(max_epochs=1), history_n=4,
+                 progress=False)
     assert params["head"]["kernel"].shape == (32, 20)
