@@ -121,31 +121,13 @@ def hash_uniform(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
     return (x >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
 
 
-def cos_sin_turn(b: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(cos 2 pi b, sin 2 pi b) for b in [0, 1), to ~1e-7, by quadrant and Taylor polynomials of
-    degree 12 and 13 on [0, pi/2]. XLA:CPU's portable `cos`/`sin` cost 5x a `log` each (a quarter
-    of the simulator's time once the responses and the sensor noise drew normals with them)."""
-    q4 = 4.0 * b
-    q = jnp.floor(q4)
-    phi = (0.5 * jnp.pi) * (q4 - q)
-    p2 = phi * phi
-    c = 1.0 + p2 * (-1 / 2 + p2 * (1 / 24 + p2 * (-1 / 720 + p2 * (1 / 40320 + p2 * (
-        -1 / 3628800 + p2 * (1 / 479001600))))))
-    s = phi * (1.0 + p2 * (-1 / 6 + p2 * (1 / 120 + p2 * (-1 / 5040 + p2 * (1 / 362880 + p2 * (
-        -1 / 39916800 + p2 * (1 / 6227020800)))))))
-    q = q.astype(jnp.int32)
-    cos = jnp.where(q == 0, c, jnp.where(q == 1, -s, jnp.where(q == 2, -c, s)))
-    sin = jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
-    return cos, sin
-
-
 def box_muller(u: jax.Array) -> jax.Array:
     """(..., 2k) uniforms in [0, 1) -> (..., 2k) standard normals: pair i is (u[i], u[k + i]),
     giving r cos and r sin at i and k + i, r = sqrt(-2 ln(1 - u[i]))."""
     k = u.shape[-1] // 2
     r = jnp.sqrt(-2.0 * jnp.log(1.0 - u[..., :k]))  # 1 - u in (0, 1]: finite
-    cos, sin = cos_sin_turn(u[..., k:2 * k])
-    return jnp.concatenate([r * cos, r * sin], -1)
+    t = (2.0 * jnp.pi) * u[..., k:2 * k]
+    return jnp.concatenate([r * jnp.cos(t), r * jnp.sin(t)], -1)
 
 
 def hash_normal(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:

@@ -114,6 +114,9 @@ def summarise(metrics: dict[str, jax.Array]) -> dict[str, float]:
         "drones": int(coll.size),
         "success_rate": float(jnp.mean(metrics["success"])),
         "reached_goal_rate": float(jnp.mean(metrics["reached_goal"])),
+        # The reference's (Huang et al.'s) success: the goal reached at some time, no collision.
+        "success_ever_rate": float(jnp.mean(metrics["success_ever"])),
+        "reached_ever_rate": float(jnp.mean(metrics["reached_ever"])),
         "collision_rate": float(jnp.mean(coll > 0)),
         "collisions_per_episode": float(jnp.mean(jnp.sum(coll, axis=-1))),
         "total_collisions": int(jnp.sum(coll)),

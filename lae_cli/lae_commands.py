@@ -240,6 +240,8 @@ def format_report(r: dict) -> str:
         f"  {'zero-collision trajectories':30s} {b['zero_collision_trajectories']:>10,d} "
         f"{e['zero_collision_trajectories']:>10,d}",
         f"  {'average success rate':30s} {b['success_rate']:>10.3f} {e['success_rate']:>10.3f}",
+        f"  {'  reference success (ever)':30s} {b['success_ever_rate']:>10.3f} "
+        f"{e['success_ever_rate']:>10.3f}",
         f"  edit rate {100 * e['edit_rate']:.2f}% of drone-steps (flagged "
         f"{100 * e['flagged_rate']:.2f}%), {100 * e['drones_edited_fraction']:.1f}% of drones "
         "edited at least once" + (f"; {e['fallback_steps']:,} drone-steps with a non-finite "

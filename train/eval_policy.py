@@ -21,8 +21,9 @@ from lae_jax.policy import PolicyConfig
 from train import batch_run, sharding
 
 # The keys `lae eval-policy --json` prints.
-JSON_KEYS = ("success_rate", "collision_rate", "collisions_per_episode",
-             "fraction_configs_with_collision", "mean_final_distance")
+JSON_KEYS = ("success_rate", "success_ever_rate", "reached_goal_rate", "reached_ever_rate",
+             "collision_rate", "collisions_per_episode", "fraction_configs_with_collision",
+             "mean_final_distance")
 
 
 @functools.lru_cache(maxsize=8)

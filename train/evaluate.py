@@ -48,8 +48,8 @@ from train import batch_run, sharding
 DEFAULT_BATCH = 512
 DEFAULT_COUNT = 2600
 # Per-drone outputs of one chunk (B, N) that the report keeps.
-_PER_DRONE = ("collisions", "success", "reached_goal", "final_distance", "nonfinite_actions",
-              "flagged_steps", "edited_steps")
+_PER_DRONE = ("collisions", "success", "reached_goal", "success_ever", "reached_ever",
+              "final_distance", "nonfinite_actions", "flagged_steps", "edited_steps")
 
 
 def policy_fingerprint(actor_params) -> str:
@@ -194,6 +194,9 @@ def _block(out: dict[str, np.ndarray]) -> dict:
     m = stats.paper_metrics(out["collisions"], out["success"])
     del m["configs"]
     m["reached_goal_rate"] = float(np.mean(out["reached_goal"]))
+    # The reference's success: the goal reached at some time (5-step mean), no collision.
+    m["success_ever_rate"] = float(np.mean(out["success_ever"]))
+    m["reached_ever_rate"] = float(np.mean(out["reached_ever"]))
     m["mean_final_distance"] = float(np.mean(out["final_distance"]))
     m["nonfinite_actions"] = int(np.sum(out["nonfinite_actions"]))
     return m
@@ -315,8 +318,9 @@ class EvaluationReport:
     steps: int
     n_drones: int  # N
     devices: int
-    base: dict  # `lae_jax.stats.paper_metrics` of the base run, plus reached_goal_rate,
-    #             mean_final_distance, nonfinite_actions
+    base: dict  # `lae_jax.stats.paper_metrics` of the base run (success: at the end), plus
+    #             reached_goal_rate, success_ever_rate and reached_ever_rate (the reference's:
+    #             reached at some time), mean_final_distance, nonfinite_actions
     edited: dict  # the same with LAE, plus edit_rate, flagged_rate, drones_edited_fraction,
     #               configs_edited_fraction, per_drone_edit_fraction_max,
     #               fallback_steps (non-finite observation or action)

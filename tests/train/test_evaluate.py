@@ -91,6 +91,10 @@ def test_report_structure_and_definitions(often):
         assert getattr(r, mode)["total_collisions"] == int(per_config.sum())
         assert getattr(r, mode)["zero_collision_trajectories"] == int(np.sum(per_config == 0))
     assert r.edited["success_rate"] == pytest.approx(pd["edited_success"].mean())
+    for mode in ("base", "edited"):  # both successes; reaching at some time includes the end
+        b = getattr(r, mode)
+        assert b["success_ever_rate"] >= b["success_rate"] - 0.02
+        assert b["reached_ever_rate"] >= b["success_ever_rate"]
     assert r.edited["edit_rate"] == pytest.approx(pd["edit_fraction"].mean())
     assert 0.2 < r.edited["edit_rate"] < r.edited["flagged_rate"] < 0.9
     assert r.stats["mean_reduction"] == pytest.approx(
