@@ -252,6 +252,14 @@ def format_report(r: dict) -> str:
         + (f" (log10 p = {s['log10_p']:.1f})" if s.get("log10_p") is not None else "")
         + ", Cohen's d "
         + ("undefined" if s["cohens_d"] is None else f"{s['cohens_d']:.2f}"),
+        *(f"  {name:30s} {v['configs']:,d} configs: collisions {v['base']['total_collisions']:,d} "
+          f"(drone {v['base']['drone_collisions']:,d}, column "
+          f"{v['base']['obstacle_collisions']:,d}) -> {v['edited']['total_collisions']:,d} "
+          f"(drone {v['edited']['drone_collisions']:,d}, column "
+          f"{v['edited']['obstacle_collisions']:,d})"
+          + ("" if v["collision_reduction_pct"] is None
+             else f", {-v['collision_reduction_pct']:+.1f}%")
+          for name, v in r.get("by_scenario", {}).items()),
         f"  never-edited configurations identical to base: {s['never_edited_identical']} "
         f"({s['never_edited_configs']} of {r['configs']})",
         f"  time: base {t['seconds_base']:.1f} s, LAE {t['seconds_edited']:.1f} s (overhead "

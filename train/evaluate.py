@@ -38,6 +38,7 @@ from tqdm.auto import tqdm
 
 from envs import EnvConfig, numerics
 from envs import env as _env
+from envs.config import SCENARIOS
 from envs.runner import rollout
 from lae_jax import act_fns, lcwm, stats
 from lae_jax import editor as lae_editor
@@ -49,7 +50,8 @@ DEFAULT_BATCH = 512
 DEFAULT_COUNT = 2600
 # Per-drone outputs of one chunk (B, N) that the report keeps.
 _PER_DRONE = ("collisions", "success", "reached_goal", "success_ever", "reached_ever",
-              "final_distance", "nonfinite_actions", "flagged_steps", "edited_steps")
+              "final_distance", "nonfinite_actions", "drone_collisions", "obstacle_collisions",
+              "flagged_steps", "edited_steps")
 
 
 def policy_fingerprint(actor_params) -> str:
@@ -64,8 +66,8 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
                    mesh):
     """(actor, editor params, noise seed (), seeds (B,) uint32) -> dict of per-world outputs:
     the per-drone metrics (B, N), flagged_steps / edited_steps / fallback_steps (B, N) int32
-    (the last: steps with a non-finite observation or action), and the final
-    pos / vel (B, N, 3). `editor_cfg` None: the base policy."""
+    (the last: steps with a non-finite observation or action), the final pos / vel (B, N, 3)
+    and the scenario id (B,). `editor_cfg` None: the base policy."""
 
     def local(actor, eparams, noise, seeds):
         worlds = jax.vmap(lambda s: _env.reset(env_cfg, s, noise))(seeds)
@@ -79,9 +81,9 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
             flagged, edited = res.carry.flagged_steps, res.carry.edited_steps
             fallback = res.carry.fallback_steps
         w = res.state.pipeline_state
-        out = {k: res.metrics[k] for k in _PER_DRONE[:5]}
+        out = {k: res.metrics[k] for k in _PER_DRONE[:-2]}
         out.update(flagged_steps=flagged, edited_steps=edited, fallback_steps=fallback,
-                   final_pos=w.pos, final_vel=w.vel)
+                   final_pos=w.pos, final_vel=w.vel, scenario=w.scenario)
         return out
 
     return batch_run.worlds_program(local, mesh, n_replicated=3)
@@ -194,12 +196,37 @@ def _block(out: dict[str, np.ndarray]) -> dict:
     m = stats.paper_metrics(out["collisions"], out["success"])
     del m["configs"]
     m["reached_goal_rate"] = float(np.mean(out["reached_goal"]))
+    m["drone_collisions"] = int(np.sum(out["drone_collisions"]))
+    m["obstacle_collisions"] = int(np.sum(out["obstacle_collisions"]))
     # The reference's success: the goal reached at some time (5-step mean), no collision.
     m["success_ever_rate"] = float(np.mean(out["success_ever"]))
     m["reached_ever_rate"] = float(np.mean(out["reached_ever"]))
     m["mean_final_distance"] = float(np.mean(out["final_distance"]))
     m["nonfinite_actions"] = int(np.sum(out["nonfinite_actions"]))
     return m
+
+
+def _by_scenario(base: dict[str, np.ndarray], edited: dict[str, np.ndarray]) -> dict:
+    """The paper's metrics and the collision kinds (drone-drone, drone-column) per scenario,
+    base and edited: where LAE works and where it does not."""
+    out = {}
+    for sid, name in enumerate(SCENARIOS):
+        rows = base["scenario"] == sid
+        if not rows.any():
+            continue
+        entry = {"configs": int(rows.sum())}
+        for mode, o in (("base", base), ("edited", edited)):
+            m = stats.paper_metrics(o["collisions"][rows], o["success"][rows])
+            entry[mode] = {"total_collisions": m["total_collisions"],
+                           "drone_collisions": int(o["drone_collisions"][rows].sum()),
+                           "obstacle_collisions": int(o["obstacle_collisions"][rows].sum()),
+                           "zero_collision_trajectories": m["zero_collision_trajectories"],
+                           "success_rate": m["success_rate"]}
+        b = entry["base"]["total_collisions"]
+        entry["collision_reduction_pct"] = (
+            None if b == 0 else 100.0 * (b - entry["edited"]["total_collisions"]) / b)
+        out[name] = entry
+    return out
 
 
 def _edit_block(out: dict[str, np.ndarray], steps: int) -> dict:
@@ -303,7 +330,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
         configs=int(seeds.size), steps=steps, n_drones=det.n_drones, devices=tb["devices"],
         base=_block(base), edited={**_block(edited), **_edit_block(edited, steps)},
         stats=_compare(base, edited, expected_base_collisions), numerics=numerics.info(),
-        timing=timing, per_config=per_config, per_drone=per_drone, stochastic=stochastic)
+        by_scenario=_by_scenario(base, edited), timing=timing, per_config=per_config,
+        per_drone=per_drone, stochastic=stochastic)
 
 
 METRICS = ("total_collisions", "zero_collision_trajectories", "success_rate")
@@ -329,6 +357,9 @@ class EvaluationReport:
     #              never_edited_identical and, given expected collisions, base_matches_selection
     #              and base_configs_differing_from_selection
     numerics: dict  # `envs.numerics.info()`
+    by_scenario: dict  # per scenario name: configs, base/edited {total, drone and obstacle
+    #                    collisions, zero_collision_trajectories, success_rate},
+    #                    collision_reduction_pct
     timing: dict  # seconds_base, seconds_edited, compile_s, edit_overhead_ratio, chunk_size
     per_config: dict[str, np.ndarray]  # (B,): seeds, base_collisions, edited_collisions,
     #                                    flagged_steps, edited_steps
@@ -339,7 +370,8 @@ class EvaluationReport:
 
     def to_json(self, arrays: bool = False) -> dict:
         out = {k: getattr(self, k) for k in ("configs", "steps", "n_drones", "devices", "base",
-                                              "edited", "stats", "numerics", "timing")}
+                                              "edited", "stats", "by_scenario", "numerics",
+                                              "timing")}
         if self.stochastic is not None:
             out["stochastic"] = self.stochastic
         if arrays:

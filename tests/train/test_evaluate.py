@@ -91,6 +91,15 @@ def test_report_structure_and_definitions(often):
         assert getattr(r, mode)["total_collisions"] == int(per_config.sum())
         assert getattr(r, mode)["zero_collision_trajectories"] == int(np.sum(per_config == 0))
     assert r.edited["success_rate"] == pytest.approx(pd["edited_success"].mean())
+    # Per scenario: the kinds add up to the totals, the scenarios to the whole.
+    by = r.by_scenario
+    assert sum(v["configs"] for v in by.values()) == r.configs
+    for mode in ("base", "edited"):
+        assert sum(v[mode]["total_collisions"] for v in by.values()) == \
+            getattr(r, mode)["total_collisions"]
+        for v in by.values():
+            assert v[mode]["drone_collisions"] + v[mode]["obstacle_collisions"] == \
+                v[mode]["total_collisions"]
     for mode in ("base", "edited"):  # both successes; reaching at some time includes the end
         b = getattr(r, mode)
         assert b["success_ever_rate"] >= b["success_rate"] - 0.02
@@ -100,7 +109,7 @@ def test_report_structure_and_definitions(often):
     assert r.stats["mean_reduction"] == pytest.approx(
         (pc["base_collisions"] - pc["edited_collisions"]).mean())
     j = json.loads(json.dumps(r.to_json()))  # JSON-clean without the arrays
-    for k in ("configs", "base", "edited", "stats"):
+    for k in ("configs", "base", "edited", "stats", "by_scenario"):
         assert k in j
     assert "per_drone" not in j
     assert json.loads(json.dumps(r.to_json(arrays=True)))["per_config"]["seeds"] == SEEDS
