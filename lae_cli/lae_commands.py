@@ -260,6 +260,9 @@ def format_report(r: dict) -> str:
           + ("" if v["collision_reduction_pct"] is None
              else f", {-v['collision_reduction_pct']:+.1f}%")
           for name, v in r.get("by_scenario", {}).items()),
+        f"  drones clean in the base run that collide with LAE: "
+        f"{s['clean_drones_colliding_edited']:,d} ({s['collisions_of_clean_drones_edited']:,d} "
+        "collisions)",
         f"  never-edited configurations identical to base: {s['never_edited_identical']} "
         f"({s['never_edited_configs']} of {r['configs']})",
         f"  time: base {t['seconds_base']:.1f} s, LAE {t['seconds_edited']:.1f} s (overhead "

@@ -247,6 +247,10 @@ def _compare(base: dict, edited: dict, expected_base_collisions=None) -> dict:
     out = stats.paired_collision_test(b, e)
     total = int(b.sum())
     out["collision_reduction_pct"] = (100.0 * (total - int(e.sum())) / total) if total else None
+    # Drones the edit hurt: clean in the base run, colliding with LAE.
+    clean_hit = (base["collisions"] == 0) & (edited["collisions"] > 0)
+    out["clean_drones_colliding_edited"] = int(clean_hit.sum())
+    out["collisions_of_clean_drones_edited"] = int(edited["collisions"][clean_hit].sum())
     never_flagged = edited["flagged_steps"].sum(1) == 0
     never_edited = edited["edited_steps"].sum(1) == 0
     same = (_bitwise_equal_rows(base["final_pos"], edited["final_pos"])
@@ -353,7 +357,9 @@ class EvaluationReport:
     #               configs_edited_fraction, per_drone_edit_fraction_max,
     #               fallback_steps (non-finite observation or action)
     stats: dict  # `stats.paired_collision_test` of per-config collisions base - edited, plus
-    #              collision_reduction_pct, never_flagged_configs, never_edited_configs,
+    #              collision_reduction_pct, clean_drones_colliding_edited and
+    #              collisions_of_clean_drones_edited (drones without a base collision that
+    #              collide with LAE), never_flagged_configs, never_edited_configs,
     #              never_edited_identical and, given expected collisions, base_matches_selection
     #              and base_configs_differing_from_selection
     numerics: dict  # `envs.numerics.info()`

@@ -91,6 +91,10 @@ def test_report_structure_and_definitions(often):
         assert getattr(r, mode)["total_collisions"] == int(per_config.sum())
         assert getattr(r, mode)["zero_collision_trajectories"] == int(np.sum(per_config == 0))
     assert r.edited["success_rate"] == pytest.approx(pd["edited_success"].mean())
+    clean_hit = (pd["base_collisions"] == 0) & (pd["edited_collisions"] > 0)
+    assert r.stats["clean_drones_colliding_edited"] == int(clean_hit.sum())
+    assert r.stats["collisions_of_clean_drones_edited"] == int(
+        pd["edited_collisions"][clean_hit].sum())
     # Per scenario: the kinds add up to the totals, the scenarios to the whole.
     by = r.by_scenario
     assert sum(v["configs"] for v in by.values()) == r.configs
