@@ -3,6 +3,7 @@
     lae demo [--configs N] [--out DIR] [--json]
     lae select-configs [--seed-start S] [--count N] --out FILE [--policy DIR]
     lae evaluate [--configs FILE] [--editor DIR] [--policy DIR] [--json] [--stochastic-runs K]
+                 [--trigger oracle] [--edit true-future|random-direction] [--edit-scale A]
     lae pipeline --out DIR [--policy RUN_DIR] [--collect-configs N] [--set FIELD=VALUE] [--ship]
 
 Several hosts: set LAE_DISTRIBUTED=1 (and JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES,
@@ -24,6 +25,7 @@ from lae_jax.editor import SITES
 from lae_jax.editor_artifact import load_checked_editor
 from lae_jax.eval_configs import read_configs, write_configs
 from lae_jax.lcwm import KINDS
+from lae_jax.probes import EDITS, TRIGGERS, Probe
 from lae_jax.seeds import LAE_EVAL, range_of
 from train import evaluate as evaluation
 from train.pipeline import PipelineConfig
@@ -109,6 +111,16 @@ def add(sub) -> None:
     e.add_argument("--no-figures", action="store_true")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.add_argument("--no-progress", action="store_true")
+    g = e.add_argument_group("probes of the editing step (lae_jax/probes.py; deterministic only)")
+    g.add_argument("--trigger", choices=TRIGGERS, default="learned",
+                   help="oracle: edit where the base run has a collision within --oracle-horizon")
+    g.add_argument("--edit", choices=[x.replace("_", "-") for x in EDITS], default="lcwm",
+                   help="true-future: the base run's latent --future-m steps later; "
+                        "random-direction: the LCWM's change, its direction random")
+    g.add_argument("--edit-scale", type=float, default=1.0, metavar="A",
+                   help="edit Z + A (target - Z); 0 edits nothing")
+    g.add_argument("--oracle-horizon", type=int, default=250, metavar="H")
+    g.add_argument("--future-m", type=int, default=10, metavar="M")
     e.set_defaults(func=run_evaluate)
 
     p = sub.add_parser(
@@ -197,10 +209,20 @@ def run_evaluate(args) -> int:
     if _is_writer() and str(args.out) not in ("", "."):
         check_output_dir(args.out)
     env_cfg = EnvConfig.from_dict(doc["env"])
+    try:
+        probe = Probe(trigger=args.trigger, edit=args.edit.replace("-", "_"),
+                      scale=args.edit_scale, horizon_h=args.oracle_horizon,
+                      lookahead_m=args.future_m)
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
+    if not probe.is_identity and args.stochastic_runs:
+        raise ConfigError("--stochastic-runs with a probe (--trigger/--edit/--edit-scale): "
+                          "probes run deterministic only")
     report = evaluation.evaluate_lae(
         actor, editor_params, editor_cfg, env_cfg, seeds, batch=args.batch,
         stochastic_runs=args.stochastic_runs, noise_seed_start=args.noise_seed_start,
-        expected_base_collisions=expected, progress=not args.no_progress)
+        expected_base_collisions=expected, progress=not args.no_progress,
+        probe=None if probe.is_identity else probe)
     result = report.to_json()
     result["configs_file"] = doc["path"]
     result["editor"] = {**editor_cfg.to_dict(), "dir": str(args.editor or "shipped")}
@@ -260,6 +282,7 @@ def format_report(r: dict) -> str:
           + ("" if v["collision_reduction_pct"] is None
              else f", {-v['collision_reduction_pct']:+.1f}%")
           for name, v in r.get("by_scenario", {}).items()),
+        *([f"  probe: {r['probe']}"] if r.get("probe") else []),
         f"  drones clean in the base run that collide with LAE: "
         f"{s['clean_drones_colliding_edited']:,d} ({s['collisions_of_clean_drones_edited']:,d} "
         "collisions)",

@@ -8,6 +8,8 @@ ride in the carry, so one compiled program serves every policy and editor of the
     edited(editor_cfg, extras=False)  carry: `EditedCarry`;     extras: None or those of
                                       `lae_jax.editor.lae_forward` (z1, z2, z_edited,
                                       flagged, edited, bad_input, bad_output)
+    probed(editor_cfg, probe)         carry: (`EditedCarry`, `lae_jax.probes.ProbeInputs`);
+                                      LAE with a probe of the editing step; extras: None
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import jax.numpy as jnp
 
 from lae_jax import editor as lae_editor
 from lae_jax import policy as lae_policy
+from lae_jax import probes
 from lae_jax.editor import EditorConfig, EditorState
 from lae_jax.policy import PolicyConfig
 
@@ -67,5 +70,25 @@ def edited(editor_cfg: EditorConfig, extras: bool = False):
                                fallback_steps=carry.fallback_steps + (x["bad_input"]
                                                                       | x["bad_output"]))
         return carry, actions, (x if extras else None)
+
+    return act
+
+
+@functools.lru_cache(maxsize=16)
+def probed(editor_cfg: EditorConfig, probe: probes.Probe):
+    """`edited` with a probe of the editing step (`lae_jax.probes`); the carry's ProbeInputs
+    holds the step counter and the base run's references."""
+
+    def act(carry, obs):
+        inner, x = carry
+        part_shape = obs.shape[:-1] + (editor_cfg.edit_dim,)
+        kw = probes.step_keywords(probe, x, part_shape)
+        state, actions, e = lae_editor.lae_forward(inner.actor, inner.editor, inner.state, obs,
+                                                   editor_cfg, **kw)
+        inner = inner._replace(state=state, flagged_steps=inner.flagged_steps + e["flagged"],
+                               edited_steps=inner.edited_steps + e["edited"],
+                               fallback_steps=inner.fallback_steps + (e["bad_input"]
+                                                                      | e["bad_output"]))
+        return (inner, x._replace(t=x.t + 1)), actions, None
 
     return act

@@ -77,24 +77,38 @@ def init_state(batch_shape: tuple[int, ...], cfg: EditorConfig = EditorConfig())
                        jnp.zeros(shape, jnp.int32))
 
 
-def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = EditorConfig()
+def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = EditorConfig(),
+         *, flagged: jax.Array | None = None, target: jax.Array | None = None,
+         scale: float = 1.0, direction: jax.Array | None = None
          ) -> tuple[EditorState, jax.Array, jax.Array, jax.Array]:
     """One step of Algorithm 1 on the site latent z (..., 30).
 
     Returns (state, z_edited (..., 30), flagged (...) bool, edited (...) bool). `edited`
     implies `flagged`; z_edited equals z wherever `edited` is False.
+
+    The keywords are probes of the method (`lae_jax.probes`; the deployed step, and the C
+    runtime, use none): `flagged` (...) bool replaces the classifier's decision, `target`
+    (..., edit_dim) the LCWM's prediction, `scale` a makes the edit Z + a (prediction - Z), and
+    `direction` (..., edit_dim) unit vectors replace the change's direction, its norm kept.
+    Left at their defaults they leave the step's program unchanged.
     """
     if not cfg.enabled:
         none = jnp.zeros(z.shape[:-1], bool)
         return state, z, none, none
     sl = cfg.edit_slice
-    flagged = clf.is_unsafe(params["classifier"], z, cfg.threshold)
+    if flagged is None:
+        flagged = clf.is_unsafe(params["classifier"], z, cfg.threshold)
     part = z[..., sl]
     appended = jnp.concatenate([state.buffer[..., 1:, :], part[..., None, :]], axis=-2)
     buffer = jnp.where(flagged[..., None, None], appended, 0.0)
     count = jnp.where(flagged, jnp.minimum(state.count + 1, cfg.history_n), 0).astype(jnp.int32)
     edited = flagged & (count >= cfg.history_n)
-    pred = lcwm.predict(params["lcwm"], buffer)  # computed for all, kept where edited
+    pred = lcwm.predict(params["lcwm"], buffer) if target is None else target  # kept if edited
+    if direction is not None or scale != 1.0:
+        change = pred - part
+        if direction is not None:
+            change = direction * jnp.sqrt(jnp.sum(change * change, axis=-1, keepdims=True))
+        pred = part + scale * change
     new_part = jnp.where(edited[..., None], pred, part)
     # Barrier: the downstream layers see the same fusion boundary as in the plain policy
     # (see lae_jax.policy._split_point), so an unedited step is bitwise a base step.
@@ -107,10 +121,11 @@ FALLBACK_ACTION = -1.0  # normalised thrust -1 = motor command 0, the C runtime'
 
 
 def lae_forward(policy_params, editor_params: dict, state: EditorState, obs: jax.Array,
-                cfg: EditorConfig = EditorConfig()):
+                cfg: EditorConfig = EditorConfig(), **probe):
     """obs (..., 40) -> (state, actions (..., 4), extras). Extras: z1 (the encoder's Z1, never
     edited), z2 (the mix layer's output, from the possibly edited Z1; before a z2 edit),
-    z_edited (the site latent forwarded), flagged, edited, bad_input, bad_output.
+    z_edited (the site latent forwarded), flagged, edited, bad_input, bad_output. `probe`:
+    the probe keywords of `step`.
 
     As the C runtime's `lae_step`: a drone whose observation holds a NaN or infinity
     (`bad_input`), or whose action comes out non-finite (`bad_output`), gets the fallback
@@ -118,10 +133,10 @@ def lae_forward(policy_params, editor_params: dict, state: EditorState, obs: jax
     z1 = lae_policy.encode(policy_params, obs)
     if cfg.site == "z2_all":
         z2 = lae_policy.mix(policy_params, z1)
-        state, z_site, flagged, edited = step(editor_params, state, z2, cfg)
+        state, z_site, flagged, edited = step(editor_params, state, z2, cfg, **probe)
         actions = lae_policy.act(policy_params, z_site)
     else:
-        state, z_site, flagged, edited = step(editor_params, state, z1, cfg)
+        state, z_site, flagged, edited = step(editor_params, state, z1, cfg, **probe)
         z2 = lae_policy.mix(policy_params, z_site)
         actions = lae_policy.act(policy_params, z2)
     bad_input = ~jnp.all(jnp.isfinite(obs), axis=-1)

@@ -40,7 +40,7 @@ from envs import EnvConfig, numerics
 from envs import env as _env
 from envs.config import SCENARIOS
 from envs.runner import rollout
-from lae_jax import act_fns, lcwm, stats
+from lae_jax import act_fns, lcwm, probes, stats
 from lae_jax import editor as lae_editor
 from lae_jax.artifacts import params_fingerprint
 from lae_jax.seeds import LAE_EVAL, check_eval_seeds
@@ -63,11 +63,13 @@ def policy_fingerprint(actor_params) -> str:
 # ---- one chunk of worlds: one program per mode --------------------------------------------
 @functools.lru_cache(maxsize=16)
 def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | None, steps: int,
-                   mesh):
+                   mesh, probe: probes.Probe | None = None):
     """(actor, editor params, noise seed (), seeds (B,) uint32) -> dict of per-world outputs:
     the per-drone metrics (B, N), flagged_steps / edited_steps / fallback_steps (B, N) int32
     (the last: steps with a non-finite observation or action), the final pos / vel (B, N, 3)
-    and the scenario id (B,). `editor_cfg` None: the base policy."""
+    and the scenario id (B,). `editor_cfg` None: the base policy. `probe` (with an editor): LAE
+    with that probe of the editing step (`lae_jax.probes`), after a recorded base run of the
+    same worlds when the probe needs one."""
 
     def local(actor, eparams, noise, seeds):
         worlds = jax.vmap(lambda s: _env.reset(env_cfg, s, noise))(seeds)
@@ -75,6 +77,20 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
         if editor_cfg is None:
             res = rollout(env_cfg, act_fns.base(), actor, worlds, steps)
             flagged = edited = fallback = zeros
+        elif probe is not None:
+            oracle = future = None
+            if probe.needs_base_run:
+                ref = rollout(env_cfg, act_fns.base(latents=True), actor, worlds, steps,
+                              record=True)
+                z = ref.trace["extras"]["z2" if editor_cfg.site == "z2_all" else "z1"]
+                oracle, future = probes.base_references(ref.trace["events"],
+                                                        z[..., editor_cfg.edit_slice], probe)
+            x = probes.ProbeInputs(jnp.int32(0), oracle, future,
+                                   jax.random.fold_in(jax.random.PRNGKey(probe.seed), noise))
+            carry = (act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape), x)
+            res = rollout(env_cfg, act_fns.probed(editor_cfg, probe), carry, worlds, steps)
+            flagged, edited = res.carry[0].flagged_steps, res.carry[0].edited_steps
+            fallback = res.carry[0].fallback_steps
         else:
             carry = act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape)
             res = rollout(env_cfg, act_fns.edited(editor_cfg), carry, worlds, steps)
@@ -92,7 +108,8 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
 def run_worlds(actor_params, editor_params, editor_cfg: lae_editor.EditorConfig | None,
                env_cfg: EnvConfig, seeds, *, noise_seed: int = 0, steps: int | None = None,
                batch: int = DEFAULT_BATCH, mesh=None, progress: bool = True,
-               desc: str = "worlds") -> tuple[dict[str, np.ndarray], dict[str, float]]:
+               desc: str = "worlds", probe: probes.Probe | None = None
+               ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """Run every world of `seeds` (B,) for `steps` (default: the episode) with the base policy
     (`editor_cfg` None) or with LAE. Returns (outputs, timing): outputs as `_chunk_program`
     with leading axis B on the host, timing as `train.batch_run.run_seeds`."""
@@ -100,7 +117,9 @@ def run_worlds(actor_params, editor_params, editor_cfg: lae_editor.EditorConfig 
     if steps < 1:
         raise ValueError(f"steps: must be >= 1, got {steps}")
     mesh = sharding.world_mesh() if mesh is None else mesh
-    program = _chunk_program(env_cfg, editor_cfg, steps, mesh)
+    if probe is not None and probe.is_identity:
+        probe = None  # the plain LAE step
+    program = _chunk_program(env_cfg, editor_cfg, steps, mesh, probe)
     eparams = {} if editor_cfg is None else editor_params
     return batch_run.run_seeds(program, (actor_params, eparams, np.asarray(noise_seed, np.uint32)),
                                seeds, batch=batch, mesh=mesh, progress=progress, desc=desc)
@@ -297,20 +316,24 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
                  env_cfg: EnvConfig, seeds, *, steps: int | None = None,
                  batch: int = DEFAULT_BATCH, mesh=None, stochastic_runs: int = 0,
                  noise_seed_start: int = 0, expected_base_collisions=None,
-                 progress: bool = True) -> EvaluationReport:
+                 progress: bool = True, probe: probes.Probe | None = None) -> EvaluationReport:
     """Replay configurations `seeds` (B,) of LAE_EVAL with and without LAE, deterministic.
+    `probe`: LAE with that probe of its editing step (`lae_jax.probes`) in the edited run.
 
     Returns an `EvaluationReport` (its fields say what each block holds).
     """
     seeds = check_eval_seeds(seeds)
     check_editor(editor_params, editor_cfg)
+    if probe is not None and stochastic_runs:
+        raise ValueError("evaluate_lae: a probe runs in the deterministic setting only "
+                         "(stochastic_runs must be 0)")
     det = dataclasses.replace(env_cfg, stochastic=False)
     steps = det.episode_steps if steps is None else int(steps)
     mesh = sharding.world_mesh() if mesh is None else mesh
     kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress}
     base, tb = run_worlds(actor_params, None, None, det, seeds, desc="base", **kw)
     edited, te = run_worlds(actor_params, editor_params, editor_cfg, det, seeds,
-                            desc="LAE", **kw)
+                            desc="LAE" if probe is None else "LAE (probe)", probe=probe, **kw)
     per_config = {
         "seeds": seeds, "base_collisions": stats.config_collisions(base["collisions"]),
         "edited_collisions": stats.config_collisions(edited["collisions"]),
@@ -335,7 +358,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
         base=_block(base), edited={**_block(edited), **_edit_block(edited, steps)},
         stats=_compare(base, edited, expected_base_collisions), numerics=numerics.info(),
         by_scenario=_by_scenario(base, edited), timing=timing, per_config=per_config,
-        per_drone=per_drone, stochastic=stochastic)
+        per_drone=per_drone, stochastic=stochastic,
+        probe=None if probe is None else probe.to_dict())
 
 
 METRICS = ("total_collisions", "zero_collision_trajectories", "success_rate")
@@ -373,6 +397,7 @@ class EvaluationReport:
     #                                   edit_fraction, flagged_fraction; (B, N, 3):
     #                                   base_final_pos, edited_final_pos
     stochastic: dict | None = None  # `evaluate_stochastic`, with stochastic_runs >= 1
+    probe: dict | None = None  # `lae_jax.probes.Probe.to_dict()` of a probed edited run
 
     def to_json(self, arrays: bool = False) -> dict:
         out = {k: getattr(self, k) for k in ("configs", "steps", "n_drones", "devices", "base",
@@ -380,6 +405,8 @@ class EvaluationReport:
                                               "timing")}
         if self.stochastic is not None:
             out["stochastic"] = self.stochastic
+        if self.probe is not None:
+            out["probe"] = self.probe
         if arrays:
             out["per_config"] = {k: np.asarray(v).tolist() for k, v in self.per_config.items()}
         return out

@@ -131,7 +131,8 @@ def fig5_pair(report, env_cfg: EnvConfig, actor, editor_params, editor_cfg,
 
 def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg) -> list[Path]:
     """Fig. 3 (and Fig. 4 when the report has stochastic runs) and Fig. 5 into `out`; returns
-    the files written."""
+    the files written. A probed report (`report.probe`) gets Fig. 3 only: Fig. 5 replays the
+    plain editor."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "fig3_base_vs_lae.png"]
@@ -139,6 +140,8 @@ def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg) -> lis
     if report.stochastic is not None:
         files.append(out / "fig4_stochastic.png")
         fig4_bars(report).savefig(files[-1], dpi=130)
+    if report.probe is not None:
+        return files
     fig5 = fig5_pair(report, env_cfg, actor, editor_params, editor_cfg)
     if fig5 is not None:
         files.append(out / "fig5_trajectories.png")

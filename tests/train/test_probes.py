@@ -1,0 +1,124 @@
+"""Probes of the editing step (`lae_jax.probes`): the base run's references, the step's probe
+keywords, and a probed evaluation that must reduce to known runs."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import EnvConfig, make_worlds, rollout
+from envs.state import DRONE, OBSTACLE
+from lae_jax import act_fns, labels, lcwm
+from lae_jax import classifier as clf
+from lae_jax import editor as lae_editor
+from lae_jax.editor import EditorConfig
+from lae_jax.policy import init_policy
+from lae_jax.probes import Probe, base_references
+from lae_jax.seeds import LAE_EVAL
+from train import evaluate as ev
+
+ENV = EnvConfig(episode_steps=200)
+SEEDS = list(range(LAE_EVAL[0], LAE_EVAL[0] + 4))
+ACTOR = init_policy(jax.random.PRNGKey(3))["actor"]
+ECFG = EditorConfig()
+
+
+def _editor(bias=1.3):
+    c = clf.init_classifier(jax.random.PRNGKey(1))
+    c["params"]["logit"]["bias"] = c["params"]["logit"]["bias"] + bias
+    return {"classifier": c, "lcwm": lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", 20)}
+
+
+def test_base_references_match_the_labels_and_the_lcwm_targets():
+    rng = np.random.default_rng(0)
+    t_len, b, n, d = 40, 2, 3, 5
+    events = np.zeros((t_len, b, n, 4), bool)
+    events[..., DRONE] = rng.random((t_len, b, n)) < 0.05
+    events[..., OBSTACLE] = rng.random((t_len, b, n)) < 0.05
+    events[..., 2] = rng.random((t_len, b, n)) < 0.3  # floor: not a collision
+    z = rng.normal(size=(t_len, b, n, d)).astype(np.float32)
+    probe = Probe(trigger="oracle", edit="true_future", horizon_h=6, lookahead_m=4)
+    oracle, future = (np.asarray(x) for x in base_references(jnp.asarray(events),
+                                                             jnp.asarray(z), probe))
+    collided = (events[..., DRONE] | events[..., OBSTACLE]).reshape(t_len, b * n)
+    np.testing.assert_array_equal(oracle.reshape(t_len, -1), labels.unsafe_labels(collided, 6))
+    ahead = labels.steps_to_next_collision(collided)
+    for t in range(t_len):
+        for k in range(b * n):
+            tt = min(t + 4, t + ahead[t, k], t_len - 1)
+            np.testing.assert_array_equal(future[t].reshape(b * n, d)[k],
+                                          z[tt].reshape(b * n, d)[k])
+
+
+def test_step_probe_keywords():
+    params = _editor(10.0)  # flags everything
+    state = lae_editor.init_state((4,), ECFG)
+    z = jax.random.normal(jax.random.PRNGKey(0), (4, 30))
+    for _ in range(ECFG.history_n):
+        plain_state, plain, _, edited = lae_editor.step(params, state, z, ECFG)
+        state = plain_state
+    assert bool(edited.all())
+    st = lae_editor.init_state((4,), ECFG)
+    for _ in range(ECFG.history_n - 1):
+        st, *_ = lae_editor.step(params, st, z, ECFG)
+    part = np.asarray(z[:, 10:30])
+    change = np.asarray(plain[:, 10:30]) - part
+    _, zs, _, _ = lae_editor.step(params, st, z, ECFG, scale=0.0)
+    np.testing.assert_array_equal(np.asarray(zs), np.asarray(z))
+    _, z2, _, _ = lae_editor.step(params, st, z, ECFG, scale=2.0)
+    np.testing.assert_allclose(np.asarray(z2[:, 10:30]), part + 2 * change, rtol=1e-5, atol=1e-6)
+    target = jnp.ones((4, 20))
+    _, zt, _, _ = lae_editor.step(params, st, z, ECFG, target=target)
+    np.testing.assert_array_equal(np.asarray(zt[:, 10:30]), 1.0)
+    u = jnp.zeros((4, 20)).at[:, 0].set(1.0)
+    _, zd, _, _ = lae_editor.step(params, st, z, ECFG, direction=u)
+    norm = np.linalg.norm(change, axis=-1)
+    np.testing.assert_allclose(np.asarray(zd[:, 10]) - part[:, 0], norm, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(zd[:, 11:30]), part[:, 1:], rtol=1e-6)
+    # The oracle's flags replace the classifier's: never flagged, never edited.
+    _, zn, flagged, edited = lae_editor.step(params, st, z, ECFG,
+                                             flagged=jnp.zeros((4,), bool))
+    assert not bool(flagged.any()) and not bool(edited.any())
+    np.testing.assert_array_equal(np.asarray(zn), np.asarray(z))
+
+
+@pytest.fixture(scope="module")
+def oracle_scale0():
+    return ev.evaluate_lae(ACTOR, _editor(), ECFG, ENV, SEEDS, batch=4, progress=False,
+                           probe=Probe(trigger="oracle", scale=0.0))
+
+
+def test_oracle_trigger_with_zero_scale_is_the_base_run_flagging_the_labelled_steps(
+        oracle_scale0):
+    r = oracle_scale0
+    pd = r.per_drone
+    # Z' = Z: the edited run is the base run, bit for bit.
+    np.testing.assert_array_equal(pd["edited_collisions"], pd["base_collisions"])
+    np.testing.assert_array_equal(pd["edited_final_pos"], pd["base_final_pos"])
+    # ... and it flags exactly the drone-steps the base run labels unsafe (eq. 1, H = 250).
+    worlds = make_worlds(ENV, SEEDS)
+    ref = rollout(ENV, act_fns.base(), ACTOR, worlds, ENV.episode_steps, record=True)
+    ev_ = np.asarray(ref.trace["events"])
+    collided = (ev_[..., DRONE] | ev_[..., OBSTACLE]).reshape(ev_.shape[0], -1)
+    unsafe = labels.unsafe_labels(collided, 250).sum(0).reshape(len(SEEDS), -1)
+    assert unsafe.sum() > 0, "the test needs collisions in the base run"
+    np.testing.assert_array_equal(np.round(pd["flagged_fraction"] * ENV.episode_steps), unsafe)
+    assert r.probe["trigger"] == "oracle" and r.to_json()["probe"]["scale"] == 0.0
+
+
+def test_probes_that_change_nothing_are_the_plain_evaluation():
+    plain = ev.evaluate_lae(ACTOR, _editor(), ECFG, ENV, SEEDS, batch=4, progress=False)
+    same = ev.evaluate_lae(ACTOR, _editor(), ECFG, ENV, SEEDS, batch=4, progress=False,
+                           probe=Probe())
+    np.testing.assert_array_equal(plain.per_drone["edited_final_pos"],
+                                  same.per_drone["edited_final_pos"])
+    # A true future with the oracle, and a random direction, do edit (and differ).
+    tf = ev.evaluate_lae(ACTOR, _editor(), ECFG, ENV, SEEDS, batch=4, progress=False,
+                         probe=Probe(edit="random_direction"))
+    assert not np.array_equal(tf.per_drone["edited_final_pos"],
+                              plain.per_drone["edited_final_pos"])
+    with pytest.raises(ValueError, match="deterministic"):
+        ev.evaluate_lae(ACTOR, _editor(), ECFG, ENV, SEEDS, batch=4, progress=False,
+                        probe=Probe(trigger="oracle"), stochastic_runs=1)
+    with pytest.raises(ValueError, match="trigger"):
+        Probe(trigger="psychic")
