@@ -99,20 +99,23 @@ def test_replay_buffer_fills_and_replays_in_the_loop():
 EASY = TrainConfig(
     env=EnvConfig(n_drones=1, obstacle_density=0.0, episode_steps=300, grace_steps=50),
     replay=ReplayConfig(enabled=False),
-    n_worlds=32, rollout_len=50, iters_per_chunk=5, total_agent_steps=32 * 50 * 5 * 8,
+    n_worlds=32, rollout_len=50, iters_per_chunk=5, total_agent_steps=32 * 50 * 5 * 12,
     lr=3e-3, epochs=4, minibatches=4, eval_worlds=16, eval_every=100, checkpoint_every=100,
 )
 
 
 def test_short_training_improves_return_on_easy_world():
-    """One drone, empty room: 64k agent-steps of PPO raise the mean per-step reward."""
+    """One drone, empty room: 96k agent-steps of PPO raise the mean per-step reward (the last
+    three chunks against the first three: the drone starts with its motors at rest and drops,
+    as the reference's, so the first chunks' reward is noisy)."""
     ts = ppo.init_train_state(EASY)
     f = ppo.chunk_fn(EASY)
     rewards = []
     for _ in range(EASY.n_chunks):
         ts, stats = f(ts)
         rewards.append(float(np.mean(stats["mean_reward"])))
-    assert np.mean(rewards[-2:]) > rewards[0] + 0.1 * abs(rewards[0]), rewards
+    first, last = np.mean(rewards[:3]), np.mean(rewards[-3:])
+    assert last > first + 0.1 * abs(first), rewards
 
 
 def test_eval_policy_cli_json_on_a_trained_run(tmp_path, capsys):
