@@ -21,7 +21,7 @@ from lae_jax import classifier as clf
 from lae_jax import lcwm
 from lae_jax.policy import PolicyConfig, param_count
 
-SITE_CODES = {"z1_all": 0, "z1_partial": 1, "z2_all": 2}
+SITE_CODES = {"z1_all": 0, "z1_partial": 1, "z2_all": 2, "z1_neighbour": 3, "z1_obstacle": 4}
 
 
 def _t(kernel) -> np.ndarray:
@@ -63,7 +63,7 @@ def config_header(bundle: ModelBundle, fmt: str = "hex") -> str:
         "\n/* editor sizes and settings */\n",
         d("LAE_CLF_HIDDEN", clf.config_of(bundle.classifier).hidden),
         d("LAE_GRU_HIDDEN", lcwm.config_of(bundle.lcwm).hidden),
-        d("LAE_SITE_Z1_ALL", 0), d("LAE_SITE_Z1_PARTIAL", 1), d("LAE_SITE_Z2_ALL", 2),
+        *(d(f"LAE_SITE_{name.upper()}", code) for name, code in SITE_CODES.items()),
         d("LAE_SITE", SITE_CODES[e.site]), d("LAE_SITE_NAME", e.site),
         d("LAE_EDIT_OFFSET", e.edit_slice.start, comment="first edited index of the site"),
         d("LAE_EDIT_DIM", e.edit_dim, comment="values the buffer holds and the GRU predicts"),

@@ -5,6 +5,7 @@
     lae evaluate [--configs FILE] [--editor DIR] [--policy DIR] [--json] [--stochastic-runs K]
                  [--trigger oracle] [--edit true-future|random-direction] [--edit-scale A]
     lae pipeline --out DIR [--policy RUN_DIR] [--collect-configs N] [--set FIELD=VALUE] [--ship]
+    lae sweep --param P --values V1,V2,... --configs FILE --out DIR [--set FIELD=VALUE]
 
 Several hosts: set LAE_DISTRIBUTED=1 (and JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES,
 JAX_PROCESS_ID unless the cluster provides them) and start the same command on every host; see
@@ -26,7 +27,7 @@ from lae_jax.editor_artifact import load_checked_editor
 from lae_jax.eval_configs import read_configs, write_configs
 from lae_jax.lcwm import KINDS
 from lae_jax.probes import EDITS, TRIGGERS, Probe
-from lae_jax.seeds import LAE_EVAL, range_of
+from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, REPLAY_RANGES, range_of
 from train import evaluate as evaluation
 from train.pipeline import PipelineConfig
 
@@ -79,7 +80,9 @@ def add(sub) -> None:
                        "(LAE_EVAL seeds) in which the base policy collides")
     s.add_argument("--policy", type=Path, default=None, help="policy run dir (default: shipped)")
     s.add_argument("--seed-start", type=int, default=LAE_EVAL[0],
-                   help=f"first seed scanned (default {LAE_EVAL[0]}; must lie in LAE_EVAL)")
+                   help=f"first seed scanned (default {LAE_EVAL[0]}; must lie in LAE_EVAL, or in "
+                   f"LAE_VALIDATION from {LAE_VALIDATION[0]} for the configurations the "
+                   "editor's choices are made on)")
     s.add_argument("--count", type=int, default=evaluation.DEFAULT_COUNT,
                    help="configurations to keep")
     s.add_argument("--out", type=Path, required=True, help="JSON file to write")
@@ -140,6 +143,117 @@ def add(sub) -> None:
                    "package defaults (lae_jax/assets/)")
     p.set_defaults(func=run_pipeline)
 
+    from train.sweep import PARAMS
+
+    w = sub.add_parser(
+        "sweep",
+        help="one editor setting over several values (the paper's ablations), each paired "
+        "with one base run on the validation configurations: table, sweep.json, sweep.png")
+    w.add_argument("--param", required=True, choices=sorted(PARAMS),
+                   help="threshold / edit_scale: the editor evaluated per value; horizon (H), "
+                   "lookahead (m), history (n), site, lcwm, collect_configs: refitted per value")
+    w.add_argument("--values", required=True, help="comma-separated, e.g. 50,100,250")
+    w.add_argument("--configs", type=Path, required=True,
+                   help="configuration file to evaluate on: validation ones (`lae "
+                   f"select-configs --seed-start {LAE_VALIDATION[0]}`)")
+    w.add_argument("--out", type=Path, required=True,
+                   help="directory: sweep.json, sweep.png, and the collected latents and "
+                   "fitted editors of a refitting sweep (reused when rerun)")
+    w.add_argument("--policy", type=Path, default=None, help="policy run dir (default: shipped)")
+    w.add_argument("--editor", type=Path, default=None,
+                   help="editor of a threshold / edit_scale sweep (default: shipped)")
+    w.add_argument("--reference", default=None,
+                   help="the value the others are compared with, paired (default: the current "
+                   "default)")
+    w.add_argument("--cache", type=Path, default=None,
+                   help="where collected latents and fitted editors are kept and reused "
+                   "(default: --out); sweeps sharing it share their fits")
+    w.add_argument("--limit", type=int, default=None, help="only the first N configurations")
+    w.add_argument("--batch", type=int, default=evaluation.DEFAULT_BATCH,
+                   help="worlds per jitted chunk")
+    w.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="PipelineConfig field of a refitting sweep's other settings "
+                   "(repeatable), e.g. --set site=z1_obstacle")
+    w.add_argument("--json", action="store_true", help="print one JSON object")
+    w.add_argument("--no-progress", action="store_true")
+    w.set_defaults(func=run_sweep)
+
+    a = sub.add_parser(
+        "sensitivity",
+        help="how far the frozen policy's action moves when Z1[10:30] is edited (LCWM into "
+        "both tokens, one token, the true future, a random direction), on collected windows")
+    a.add_argument("--dataset", type=Path, required=True,
+                   help="a collected latent dataset (`lae pipeline` writes OUT/dataset)")
+    a.add_argument("--policy", type=Path, default=None, help="policy run dir (default: shipped)")
+    a.add_argument("--editor", type=Path, default=None,
+                   help="a z1_partial editor (default: shipped)")
+    a.add_argument("--windows", type=int, default=20000,
+                   help="LCWM windows drawn (seeded) from the dataset's held-out "
+                   "configurations")
+    a.add_argument("--json", action="store_true", help="print one JSON object")
+    a.set_defaults(func=run_sensitivity)
+
+
+def run_sensitivity(args) -> int:
+    import numpy as np
+
+    from lae_jax.policy_artifact import load_policy
+    from lae_jax.probes import action_sensitivity
+    from train.collect import load_dataset, split_by_seed
+
+    if args.windows < 1:
+        raise ConfigError("--windows must be >= 1")
+    actor, _pcfg, _ = load_policy(args.policy)
+    fp = evaluation.policy_fingerprint(actor)
+    params, ecfg, manifest = load_checked_editor(args.editor, fp)
+    if ecfg.site != "z1_partial":
+        raise ConfigError(f"--editor: a z1_partial editor is needed, this one edits {ecfg.site}")
+    data = load_dataset(args.dataset)
+    if data["manifest"]["config"].get("policy_fingerprint", fp) != fp:
+        raise ConfigError(f"--dataset {args.dataset}: collected with another policy")
+    n = manifest["config"]["dataset"]["history_n"]
+    win = data["win_pos"]
+    held = split_by_seed(data["seg_seed"][win[:, 0]])
+    win = win[held & (win[:, 0] >= n - 1)]
+    if win.size == 0:
+        raise ConfigError(f"--dataset {args.dataset}: no held-out LCWM windows")
+    pick = np.random.default_rng(0).choice(len(win), min(args.windows, len(win)), replace=False)
+    out = action_sensitivity(actor, params["lcwm"], data["seg_z1"], win[np.sort(pick)], n)
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    lc = out["latent_change"]
+    print(f"action change |a' - a| over {out['windows']:,} held-out LCWM windows; latent "
+          f"change |Z' - Z| per token, LCWM: neighbour {lc['neighbour']:.3f}, obstacle "
+          f"{lc['obstacle']:.3f}; true future: {lc['true_future_neighbour']:.3f}, "
+          f"{lc['true_future_obstacle']:.3f}; cosine of the two {lc['cos_lcwm_true_future']:.3f}")
+    print(f"{'edit of Z1':<24} {'|a_edit - a|':>12} {'cos with true future':>21}")
+    for k, v in out.items():
+        if isinstance(v, dict) and "action_change" in v:
+            print(f"{k:<24} {v['action_change']:>12.4f} {v['cos_with_true_future']:>21.3f}")
+    return 0
+
+
+def run_sweep(args) -> int:
+    from train.sweep import format_sweep, parse_values
+    from train.sweep import run_sweep as sweep
+
+    values = parse_values(args.param, args.values)
+    if args.limit is not None and args.limit < 2:
+        raise ConfigError("--limit must be >= 2 (the paired test needs two)")
+    cfg = config_flags.build(PipelineConfig, args, {})
+    check_output_dir(args.out)
+    result = sweep(args.param, values, args.configs, args.out, policy_dir=args.policy,
+                   editor_dir=args.editor, pipeline=cfg, reference=args.reference,
+                   limit=args.limit, batch=args.batch, cache_dir=args.cache,
+                   progress=not args.no_progress)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(format_sweep(result))
+        print(f"files: {args.out}/sweep.json, {args.out}/sweep.png")
+    return 0
+
 
 def _is_writer() -> bool:
     import jax
@@ -155,11 +269,11 @@ def run_select(args) -> int:
     maybe_initialize_distributed()
     if args.count < 1:
         raise ConfigError("--count must be >= 1")
-    lo, hi = LAE_EVAL
-    if not lo <= args.seed_start < hi:
-        raise ConfigError(f"--seed-start {args.seed_start} is outside the "
-                         f"evaluation range LAE_EVAL [{lo}, {hi}) (it would overlap "
-                         f"{range_of(args.seed_start) or 'no named range'})")
+    if range_of(args.seed_start) not in REPLAY_RANGES:
+        raise ConfigError(f"--seed-start {args.seed_start} is outside the evaluation range "
+                          f"LAE_EVAL {list(LAE_EVAL)} and the validation range LAE_VALIDATION "
+                          f"{list(LAE_VALIDATION)} (it would overlap "
+                          f"{range_of(args.seed_start) or 'no named range'})")
     over = {k: v for k, v in (("episode_steps", args.episode_steps), ("n_drones", args.drones),
                               ("obstacle_density", args.density)) if v is not None}
     env_cfg = EnvConfig(**over)

@@ -5,11 +5,12 @@ An act_fn maps (carry, obs (B, N, 40)) -> (carry, actions (B, N, 4), extras). Th
 ride in the carry, so one compiled program serves every policy and editor of the same shapes.
 
     base(policy_cfg, latents=False)   carry: the actor params;  extras: None or {"z1", "z2"}
-    edited(editor_cfg, extras=False)  carry: `EditedCarry`;     extras: None or those of
+    edited(editor_cfg, extras=False)  carry: `EditedCarry`;     extras: None, or those of
                                       `lae_jax.editor.lae_forward` (z1, z2, z_edited,
-                                      flagged, edited, bad_input, bad_output)
-    probed(editor_cfg, probe)         carry: (`EditedCarry`, `lae_jax.probes.ProbeInputs`);
-                                      LAE with a probe of the editing step; extras: None
+                                      flagged, edited, bad_input, bad_output), or the
+                                      named ones of them (extras=("edited",))
+    probed(editor_cfg, probe, extras) carry: (`EditedCarry`, `lae_jax.probes.ProbeInputs`);
+                                      LAE with a probe of the editing step; extras as edited
 """
 
 from __future__ import annotations
@@ -36,6 +37,24 @@ class EditedCarry(NamedTuple):
     flagged_steps: jax.Array  # (B, N) int32 steps flagged unsafe so far
     edited_steps: jax.Array  # (B, N) int32 steps whose latent was replaced so far
     fallback_steps: jax.Array  # (B, N) int32 steps with a non-finite input or action so far
+    t: jax.Array  # () int32 policy steps taken
+    first_edit_step: jax.Array  # (B, N) int32 the step of the drone's first edit, -1 if none
+    first_edit_obs: jax.Array  # (B, N, 4) float32 at that step (`FIRST_EDIT_OBS`), else 0
+
+
+# What `EditedCarry.first_edit_obs` records of the observation at a drone's first edit.
+FIRST_EDIT_OBS = ("speed", "neighbour_distance", "column_distance", "goal_distance")
+
+
+def _situation(obs: jax.Array) -> jax.Array:
+    """obs (..., 40) -> (..., 4): `FIRST_EDIT_OBS` (the drone's speed, the distance to its
+    first-ranked neighbour, the column SDF at its position, the distance to its goal)."""
+    from envs.observation import OBS_LAYOUT as L
+    norm = lambda v: jnp.sqrt(jnp.sum(v * v, axis=-1))
+    nb = L["neighbour_1"].start
+    sdf_centre = L["sdf"].start + 4  # the 3 x 3 grid's middle: the drone's own position
+    return jnp.stack([norm(obs[..., L["vel"]]), norm(obs[..., nb:nb + 3]),
+                      obs[..., sdf_centre], norm(obs[..., L["rel_goal"]])], axis=-1)
 
 
 def edited_carry(actor, editor_params, editor_cfg: EditorConfig,
@@ -43,7 +62,19 @@ def edited_carry(actor, editor_params, editor_cfg: EditorConfig,
     """The carry an edited rollout of (B, N) drones starts from: empty buffers, no counts."""
     zeros = jnp.zeros(batch_shape, jnp.int32)
     return EditedCarry(actor, editor_params, lae_editor.init_state(batch_shape, editor_cfg),
-                       zeros, zeros, zeros)
+                       zeros, zeros, zeros, jnp.int32(0), zeros - 1,
+                       jnp.zeros(tuple(batch_shape) + (len(FIRST_EDIT_OBS),), jnp.float32))
+
+
+def _counted(carry: EditedCarry, state: EditorState, obs: jax.Array, x: dict) -> EditedCarry:
+    """The carry after one edited step: the new buffers, the counts, the first edits."""
+    first = x["edited"] & (carry.first_edit_step < 0)
+    return carry._replace(
+        state=state, flagged_steps=carry.flagged_steps + x["flagged"],
+        edited_steps=carry.edited_steps + x["edited"],
+        fallback_steps=carry.fallback_steps + (x["bad_input"] | x["bad_output"]),
+        t=carry.t + 1, first_edit_step=jnp.where(first, carry.t, carry.first_edit_step),
+        first_edit_obs=jnp.where(first[..., None], _situation(obs), carry.first_edit_obs))
 
 
 @functools.lru_cache(maxsize=16)
@@ -57,25 +88,31 @@ def base(policy_cfg: PolicyConfig = _DEFAULT_POLICY, latents: bool = False):
     return act
 
 
+def _extras(x: dict, extras):
+    """The per-step outputs an act_fn returns: all of them (True), none (False), or only the
+    named ones (a tuple of names)."""
+    if extras is True:
+        return x
+    return {k: x[k] for k in extras} if extras else None
+
+
 @functools.lru_cache(maxsize=16)
-def edited(editor_cfg: EditorConfig, extras: bool = False):
+def edited(editor_cfg: EditorConfig, extras: bool | tuple[str, ...] = False):
     """The base policy with LAE in the loop (Algorithm 1, `lae_jax.editor.lae_forward`),
-    counting each drone's flagged and edited steps in the carry."""
+    counting each drone's flagged and edited steps in the carry. `extras`: True for every
+    output of `lae_forward`, or a tuple of their names."""
 
     def act(carry: EditedCarry, obs):
         state, actions, x = lae_editor.lae_forward(carry.actor, carry.editor, carry.state, obs,
                                                    editor_cfg)
-        carry = carry._replace(state=state, flagged_steps=carry.flagged_steps + x["flagged"],
-                               edited_steps=carry.edited_steps + x["edited"],
-                               fallback_steps=carry.fallback_steps + (x["bad_input"]
-                                                                      | x["bad_output"]))
-        return carry, actions, (x if extras else None)
+        return _counted(carry, state, obs, x), actions, _extras(x, extras)
 
     return act
 
 
 @functools.lru_cache(maxsize=16)
-def probed(editor_cfg: EditorConfig, probe: probes.Probe):
+def probed(editor_cfg: EditorConfig, probe: probes.Probe,
+           extras: bool | tuple[str, ...] = False):
     """`edited` with a probe of the editing step (`lae_jax.probes`); the carry's ProbeInputs
     holds the step counter and the base run's references."""
 
@@ -85,10 +122,6 @@ def probed(editor_cfg: EditorConfig, probe: probes.Probe):
         kw = probes.step_keywords(probe, x, part_shape)
         state, actions, e = lae_editor.lae_forward(inner.actor, inner.editor, inner.state, obs,
                                                    editor_cfg, **kw)
-        inner = inner._replace(state=state, flagged_steps=inner.flagged_steps + e["flagged"],
-                               edited_steps=inner.edited_steps + e["edited"],
-                               fallback_steps=inner.fallback_steps + (e["bad_input"]
-                                                                      | e["bad_output"]))
-        return (inner, x._replace(t=x.t + 1)), actions, None
+        return (_counted(inner, state, obs, e), x._replace(t=x.t + 1)), actions, _extras(e, extras)
 
     return act

@@ -115,3 +115,61 @@ def step_keywords(probe: Probe, x: ProbeInputs, part_shape: tuple[int, ...]) -> 
     if probe.scale != 1.0:
         kw["scale"] = probe.scale
     return kw
+
+
+# ---- how much the action moves under an edit (offline, on collected LCWM windows) ----------
+SENSITIVITY_EDITS = ("lcwm_both", "lcwm_neighbour", "lcwm_obstacle", "true_future_both",
+                     "random_direction_both", "natural_m_steps")
+
+
+def action_sensitivity(actor_params, lcwm_params, seg_z1: jax.Array, win_pos: jax.Array,
+                       history_n: int) -> dict:
+    """For K LCWM windows of a collected dataset (`train.collect`: seg_z1 (L, 30), win_pos
+    (K, 2) flat (t, t*)), the action the frozen policy takes from Z_t as produced and under
+    each edit of Z1[10:30] (a z1_partial LCWM's prediction from [Z_{t-n+1}..Z_t] written into
+    both tokens, only the neighbour token Z1[10:20] or only the obstacle token Z1[20:30]; the
+    true future Z_{t*}; the LCWM's change with a random direction of the same norm), and the
+    action the policy really took at t* (the natural change over m steps).
+
+    Returns {edit: {'action_change' mean |a' - a| (L2 over the 4 motors), 'cos_with_true_future'
+    mean cosine of (a' - a) with the true future's (a_future - a)}} plus 'latent_change'
+    {'neighbour', 'obstacle'}: mean |LCWM - Z| per token, the same of the true future, and the
+    mean cosine of the two changes. Everything per window, then averaged.
+    """
+    from lae_jax import lcwm
+    from lae_jax import policy as lae_policy
+
+    if lcwm.config_of(lcwm_params).d != 20:
+        raise ValueError("action_sensitivity: needs a z1_partial LCWM (d = 20)")
+    seg_z1, win_pos = jnp.asarray(seg_z1), jnp.asarray(win_pos)
+    t, t_star = win_pos[:, 0], win_pos[:, 1]
+    hist = seg_z1[t[:, None] + jnp.arange(-history_n + 1, 1)[None, :]][..., 10:30]
+    z = seg_z1[t]
+    pred = lcwm.predict(lcwm_params, hist)
+    future = seg_z1[t_star]
+    change = pred - z[:, 10:30]
+    g = hash_normal(jax.random.PRNGKey(0), change.shape)
+    rand = z[:, 10:30] + g / jnp.linalg.norm(g, axis=-1, keepdims=True) * jnp.linalg.norm(
+        change, axis=-1, keepdims=True)
+    act = lambda zz: lae_policy.act(actor_params, lae_policy.mix(actor_params, zz))
+    a0 = act(z)
+    variants = {"lcwm_both": z.at[:, 10:30].set(pred),
+                "lcwm_neighbour": z.at[:, 10:20].set(pred[:, :10]),
+                "lcwm_obstacle": z.at[:, 20:30].set(pred[:, 10:]),
+                "true_future_both": z.at[:, 10:30].set(future[:, 10:30]),
+                "random_direction_both": z.at[:, 10:30].set(rand),
+                "natural_m_steps": future}
+    da = {k: act(v) - a0 for k, v in variants.items()}
+    ref = da["true_future_both"]
+    norm = lambda x: jnp.linalg.norm(x, axis=-1)
+    cos = lambda a, b: jnp.sum(a * b, -1) / jnp.maximum(norm(a) * norm(b), 1e-12)
+    out = {k: {"action_change": float(jnp.mean(norm(d))),
+               "cos_with_true_future": float(jnp.mean(cos(d, ref)))} for k, d in da.items()}
+    true_change = future[:, 10:30] - z[:, 10:30]
+    out["latent_change"] = {"neighbour": float(jnp.mean(norm(change[:, :10]))),
+                            "obstacle": float(jnp.mean(norm(change[:, 10:]))),
+                            "true_future_neighbour": float(jnp.mean(norm(true_change[:, :10]))),
+                            "true_future_obstacle": float(jnp.mean(norm(true_change[:, 10:]))),
+                            "cos_lcwm_true_future": float(jnp.mean(cos(change, true_change)))}
+    out["windows"] = int(t.shape[0])
+    return out

@@ -128,3 +128,25 @@ def mean_ci(values, confidence: float = 0.95) -> dict:
     half = float(sps.t.ppf(0.5 + confidence / 2.0, k - 1)) * sd / math.sqrt(k)
     return {"mean": mean, "ci95": [mean - half, mean + half], "sd": sd, "k": int(k),
             "values": v.tolist()}
+
+
+def reduction_ci(base, edited, confidence: float = 0.95, resamples: int = 2000,
+                 seed: int = 0) -> dict:
+    """Collisions removed, 100 (sum base - sum edited) / sum base, over configurations with
+    per-configuration counts base (B,) and edited (B,), with a paired percentile bootstrap CI
+    (configurations resampled with replacement, `resamples` times, seeded):
+    {'reduction_pct', 'ci95' [lo, hi]}; None values when the base has no collision."""
+    b = np.asarray(base, np.float64)
+    e = np.asarray(edited, np.float64)
+    if b.ndim != 1 or b.shape != e.shape or b.size == 0:
+        raise ValueError(f"reduction_ci: expected two 1-D arrays of equal length, got "
+                         f"{b.shape} and {e.shape}")
+    if b.sum() == 0:
+        return {"reduction_pct": None, "ci95": [None, None]}
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, b.size, size=(resamples, b.size))
+    sb, se = b[idx].sum(1), e[idx].sum(1)
+    boot = 100.0 * (sb - se) / np.maximum(sb, 1e-12)
+    a = 100.0 * (1.0 - confidence) / 2.0
+    return {"reduction_pct": float(100.0 * (b.sum() - e.sum()) / b.sum()),
+            "ci95": [float(np.percentile(boot, a)), float(np.percentile(boot, 100.0 - a))]}

@@ -40,10 +40,11 @@ from envs import EnvConfig, numerics
 from envs import env as _env
 from envs.config import SCENARIOS
 from envs.runner import rollout
+from envs.state import DRONE, OBSTACLE
 from lae_jax import act_fns, lcwm, probes, stats
 from lae_jax import editor as lae_editor
 from lae_jax.artifacts import params_fingerprint
-from lae_jax.seeds import LAE_EVAL, check_eval_seeds
+from lae_jax.seeds import LAE_EVAL, check_eval_seeds, replay_range
 from train import batch_run, sharding
 
 DEFAULT_BATCH = 512
@@ -60,6 +61,33 @@ def policy_fingerprint(actor_params) -> str:
     return params_fingerprint(jax.device_get(actor_params))
 
 
+def _first_counted_collision(env_cfg: EnvConfig, events: jax.Array) -> jax.Array:
+    """events (T, B, N, 4) of a recorded rollout -> (B, N) int32: the policy step of each
+    drone's first drone-drone or column collision the metrics count (after the grace period),
+    -1 if none."""
+    t = jnp.arange(events.shape[0])[:, None, None]
+    hit = (events[..., DRONE] | events[..., OBSTACLE]) & (t >= env_cfg.grace_steps)
+    return jnp.where(hit.any(0), jnp.argmax(hit, axis=0), -1).astype(jnp.int32)
+
+
+UNDER_EDIT_STEPS = 10  # a collision "under edit": the drone was edited in the 10 steps before
+
+
+def _collisions_under_edit(env_cfg: EnvConfig, events: jax.Array, edited: jax.Array
+                           ) -> jax.Array:
+    """events (T, B, N, 4) and edited (T, B, N) of a recorded LAE rollout -> (B, N) int32:
+    the counted collisions of each drone that came while it was being edited (an edit in one
+    of the `UNDER_EDIT_STEPS` steps up to and including the colliding one): collisions the
+    edit was there for and did not prevent, as against ones it never saw coming."""
+    t = jnp.arange(events.shape[0])[:, None, None]
+    hit = (events[..., DRONE] | events[..., OBSTACLE]) & (t >= env_cfg.grace_steps)
+    cs = jnp.cumsum(edited.astype(jnp.int32), axis=0)
+    lagged = jnp.concatenate([jnp.zeros((UNDER_EDIT_STEPS,) + cs.shape[1:], cs.dtype),
+                              cs[:-UNDER_EDIT_STEPS]], axis=0)[: cs.shape[0]]
+    recent = (cs - lagged) > 0
+    return jnp.sum(hit & recent, axis=0).astype(jnp.int32)
+
+
 # ---- one chunk of worlds: one program per mode --------------------------------------------
 @functools.lru_cache(maxsize=16)
 def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | None, steps: int,
@@ -67,39 +95,50 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
     """(actor, editor params, noise seed (), seeds (B,) uint32) -> dict of per-world outputs:
     the per-drone metrics (B, N), flagged_steps / edited_steps / fallback_steps (B, N) int32
     (the last: steps with a non-finite observation or action), the final pos / vel (B, N, 3)
-    and the scenario id (B,). `editor_cfg` None: the base policy. `probe` (with an editor): LAE
-    with that probe of the editing step (`lae_jax.probes`), after a recorded base run of the
-    same worlds when the probe needs one."""
+    and the scenario id (B,); the base run adds first_collision_step (B, N) (the first
+    counted collision, -1 if none), an edited run first_edit_step (B, N) (-1 if none) and
+    first_edit_obs (B, N, 4) (`lae_jax.act_fns.FIRST_EDIT_OBS`) and collisions_under_edit
+    (B, N) (`_collisions_under_edit`). `editor_cfg` None: the base
+    policy. `probe` (with an editor): LAE with that probe of the editing step
+    (`lae_jax.probes`), after a recorded base run of the same worlds when the probe needs one."""
 
     def local(actor, eparams, noise, seeds):
         worlds = jax.vmap(lambda s: _env.reset(env_cfg, s, noise))(seeds)
         zeros = jnp.zeros((seeds.shape[0], env_cfg.n_drones), jnp.int32)
+        extra = {}
         if editor_cfg is None:
-            res = rollout(env_cfg, act_fns.base(), actor, worlds, steps)
+            res = rollout(env_cfg, act_fns.base(), actor, worlds, steps, record=True)
             flagged = edited = fallback = zeros
-        elif probe is not None:
-            oracle = future = None
-            if probe.needs_base_run:
-                ref = rollout(env_cfg, act_fns.base(latents=True), actor, worlds, steps,
-                              record=True)
-                z = ref.trace["extras"]["z2" if editor_cfg.site == "z2_all" else "z1"]
-                oracle, future = probes.base_references(ref.trace["events"],
-                                                        z[..., editor_cfg.edit_slice], probe)
-            x = probes.ProbeInputs(jnp.int32(0), oracle, future,
-                                   jax.random.fold_in(jax.random.PRNGKey(probe.seed), noise))
-            carry = (act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape), x)
-            res = rollout(env_cfg, act_fns.probed(editor_cfg, probe), carry, worlds, steps)
-            flagged, edited = res.carry[0].flagged_steps, res.carry[0].edited_steps
-            fallback = res.carry[0].fallback_steps
+            extra["first_collision_step"] = _first_counted_collision(env_cfg,
+                                                                     res.trace["events"])
         else:
-            carry = act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape)
-            res = rollout(env_cfg, act_fns.edited(editor_cfg), carry, worlds, steps)
-            flagged, edited = res.carry.flagged_steps, res.carry.edited_steps
-            fallback = res.carry.fallback_steps
+            if probe is not None:
+                oracle = future = None
+                if probe.needs_base_run:
+                    ref = rollout(env_cfg, act_fns.base(latents=True), actor, worlds, steps,
+                                  record=True)
+                    z = ref.trace["extras"]["z2" if editor_cfg.site == "z2_all" else "z1"]
+                    oracle, future = probes.base_references(
+                        ref.trace["events"], z[..., editor_cfg.edit_slice], probe)
+                x = probes.ProbeInputs(jnp.int32(0), oracle, future,
+                                       jax.random.fold_in(jax.random.PRNGKey(probe.seed), noise))
+                carry = (act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape), x)
+                res = rollout(env_cfg, act_fns.probed(editor_cfg, probe, ("edited",)), carry,
+                              worlds, steps, record=True)
+                ec = res.carry[0]
+            else:
+                carry = act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape)
+                res = rollout(env_cfg, act_fns.edited(editor_cfg, ("edited",)), carry, worlds,
+                              steps, record=True)
+                ec = res.carry
+            flagged, edited, fallback = ec.flagged_steps, ec.edited_steps, ec.fallback_steps
+            extra.update(first_edit_step=ec.first_edit_step, first_edit_obs=ec.first_edit_obs,
+                         collisions_under_edit=_collisions_under_edit(
+                             env_cfg, res.trace["events"], res.trace["extras"]["edited"]))
         w = res.state.pipeline_state
         out = {k: res.metrics[k] for k in _PER_DRONE[:-2]}
         out.update(flagged_steps=flagged, edited_steps=edited, fallback_steps=fallback,
-                   final_pos=w.pos, final_vel=w.vel, scenario=w.scenario)
+                   final_pos=w.pos, final_vel=w.vel, scenario=w.scenario, **extra)
         return out
 
     return batch_run.worlds_program(local, mesh, n_replicated=3)
@@ -143,15 +182,13 @@ class Selection:
 def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
            count: int = DEFAULT_COUNT, *, batch: int = DEFAULT_BATCH, mesh=None,
            max_scan: int | None = None, progress: bool = True) -> Selection:
-    """Scan seeds seed_start, seed_start + 1, ... of LAE_EVAL with the deterministic base
-    policy; keep the first `count` whose configuration has >= 1 collision. Raises if the range
-    (or `max_scan` seeds, default 200 x count) runs out first."""
+    """Scan seeds seed_start, seed_start + 1, ... of LAE_EVAL (or of LAE_VALIDATION, where
+    the editor's choices are made) with the deterministic base policy; keep the first `count`
+    whose configuration has >= 1 collision. Raises if the range (or `max_scan` seeds, default
+    200 x count) runs out first."""
     if count < 1:
         raise ValueError(f"count: must be >= 1, got {count}")
-    lo, hi = LAE_EVAL
-    if not lo <= seed_start < hi:
-        raise ValueError(f"seed_start {seed_start} lies outside the evaluation range LAE_EVAL "
-                         f"[{lo}, {hi})")
+    _lo, hi = replay_range(seed_start)
     env_cfg = dataclasses.replace(env_cfg, stochastic=False)
     max_scan = 200 * count if max_scan is None else int(max_scan)
     stop = min(hi, seed_start + max_scan)
@@ -259,6 +296,36 @@ def _edit_block(out: dict[str, np.ndarray], steps: int) -> dict:
             "fallback_steps": int(np.sum(out["fallback_steps"]))}
 
 
+def _first_edits(base: dict, edited: dict) -> dict:
+    """When LAE first edits each drone that collides in the base run, against that collision:
+    lead = first base collision step - first edit step (> 0: edited before it), and what the
+    drone saw at its first edit (`act_fns.FIRST_EDIT_OBS`), split by whether it still collides
+    with LAE (was the collision left one the policy had no time or room to avoid?); and how
+    many of the collisions left with LAE came while the drone was being edited
+    (`_collisions_under_edit`: the edit was there and did not prevent it)."""
+    t_c, t_e = base["first_collision_step"], edited["first_edit_step"]
+    hit = t_c >= 0
+    before = hit & (t_e >= 0) & (t_e <= t_c)
+    still = edited["collisions"] > 0
+    lead = (t_c - t_e)[before]
+    q = lambda a: ({"p10": float(np.percentile(a, 10)), "p25": float(np.percentile(a, 25)),
+                    "median": float(np.median(a)), "p75": float(np.percentile(a, 75))}
+                   if a.size else None)
+    out = {"edited_collisions": int(edited["collisions"].sum()),
+           "edited_collisions_under_edit": int(edited["collisions_under_edit"].sum()),
+           "base_colliding_drones": int(hit.sum()),
+           "edited_before_first_collision": int(before.sum()),
+           "never_edited_before_first_collision": int((hit & ~before).sum()),
+           "lead_steps": q(lead),
+           "lead_steps_still_colliding": q((t_c - t_e)[before & still]),
+           "lead_steps_avoided": q((t_c - t_e)[before & ~still])}
+    obs = edited["first_edit_obs"]
+    for i, name in enumerate(act_fns.FIRST_EDIT_OBS):
+        out[f"{name}_at_first_edit"] = {"still_colliding": q(obs[before & still][:, i]),
+                                        "avoided": q(obs[before & ~still][:, i])}
+    return out
+
+
 def _compare(base: dict, edited: dict, expected_base_collisions=None) -> dict:
     """Paired test plus the consistency checks of one base/edited pair of runs."""
     b = stats.config_collisions(base["collisions"])
@@ -316,9 +383,13 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
                  env_cfg: EnvConfig, seeds, *, steps: int | None = None,
                  batch: int = DEFAULT_BATCH, mesh=None, stochastic_runs: int = 0,
                  noise_seed_start: int = 0, expected_base_collisions=None,
-                 progress: bool = True, probe: probes.Probe | None = None) -> EvaluationReport:
-    """Replay configurations `seeds` (B,) of LAE_EVAL with and without LAE, deterministic.
-    `probe`: LAE with that probe of its editing step (`lae_jax.probes`) in the edited run.
+                 progress: bool = True, probe: probes.Probe | None = None,
+                 base_run: tuple[dict, dict] | None = None) -> EvaluationReport:
+    """Replay configurations `seeds` (B,) of LAE_EVAL (or LAE_VALIDATION) with and without
+    LAE, deterministic. `probe`: LAE with that probe of its editing step (`lae_jax.probes`) in
+    the edited run. `base_run`: the (outputs, timing) of `run_worlds` for the base policy on
+    these seeds and steps, when the caller already has them (a sweep compares many editors
+    with one base run); otherwise it is run here.
 
     Returns an `EvaluationReport` (its fields say what each block holds).
     """
@@ -331,7 +402,12 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
     steps = det.episode_steps if steps is None else int(steps)
     mesh = sharding.world_mesh() if mesh is None else mesh
     kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress}
-    base, tb = run_worlds(actor_params, None, None, det, seeds, desc="base", **kw)
+    if base_run is None:
+        base_run = run_worlds(actor_params, None, None, det, seeds, desc="base", **kw)
+    base, tb = base_run
+    if base["collisions"].shape != (seeds.size, det.n_drones):
+        raise ValueError(f"base_run: outputs for {base['collisions'].shape[0]} worlds, "
+                         f"expected {seeds.size}")
     edited, te = run_worlds(actor_params, editor_params, editor_cfg, det, seeds,
                             desc="LAE" if probe is None else "LAE (probe)", probe=probe, **kw)
     per_config = {
@@ -344,7 +420,9 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
         "base_success": base["success"], "edited_success": edited["success"],
         "edit_fraction": edited["edited_steps"] / steps,
         "flagged_fraction": edited["flagged_steps"] / steps,
-        "base_final_pos": base["final_pos"], "edited_final_pos": edited["final_pos"]}
+        "base_final_pos": base["final_pos"], "edited_final_pos": edited["final_pos"],
+        "base_first_collision_step": base["first_collision_step"],
+        "first_edit_step": edited["first_edit_step"]}
     timing = {"seconds_base": tb["run_s"], "seconds_edited": te["run_s"],
               "compile_s": tb["compile_s"] + te["compile_s"],
               "edit_overhead_ratio": te["run_s"] / tb["run_s"], "chunk_size": tb["chunk_size"]}
@@ -357,7 +435,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
         configs=int(seeds.size), steps=steps, n_drones=det.n_drones, devices=tb["devices"],
         base=_block(base), edited={**_block(edited), **_edit_block(edited, steps)},
         stats=_compare(base, edited, expected_base_collisions), numerics=numerics.info(),
-        by_scenario=_by_scenario(base, edited), timing=timing, per_config=per_config,
+        by_scenario=_by_scenario(base, edited), first_edits=_first_edits(base, edited),
+        timing=timing, per_config=per_config,
         per_drone=per_drone, stochastic=stochastic,
         probe=None if probe is None else probe.to_dict())
 
@@ -391,18 +470,22 @@ class EvaluationReport:
     #                    collisions, zero_collision_trajectories, success_rate},
     #                    collision_reduction_pct
     timing: dict  # seconds_base, seconds_edited, compile_s, edit_overhead_ratio, chunk_size
+    first_edits: dict  # `_first_edits`: lead of each base-colliding drone's first edit before
+    #                    its first base collision (steps; quantiles), and its speed, neighbour
+    #                    and column distance at that edit, avoided vs still colliding
     per_config: dict[str, np.ndarray]  # (B,): seeds, base_collisions, edited_collisions,
     #                                    flagged_steps, edited_steps
     per_drone: dict[str, np.ndarray]  # (B, N): base/edited_collisions, base/edited_success,
-    #                                   edit_fraction, flagged_fraction; (B, N, 3):
-    #                                   base_final_pos, edited_final_pos
+    #                                   edit_fraction, flagged_fraction,
+    #                                   base_first_collision_step, first_edit_step (-1: none);
+    #                                   (B, N, 3): base_final_pos, edited_final_pos
     stochastic: dict | None = None  # `evaluate_stochastic`, with stochastic_runs >= 1
     probe: dict | None = None  # `lae_jax.probes.Probe.to_dict()` of a probed edited run
 
     def to_json(self, arrays: bool = False) -> dict:
         out = {k: getattr(self, k) for k in ("configs", "steps", "n_drones", "devices", "base",
-                                              "edited", "stats", "by_scenario", "numerics",
-                                              "timing")}
+                                              "edited", "stats", "by_scenario", "first_edits",
+                                              "numerics", "timing")}
         if self.stochastic is not None:
             out["stochastic"] = self.stochastic
         if self.probe is not None:

@@ -147,3 +147,42 @@ def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg) -> lis
         files.append(out / "fig5_trajectories.png")
         fig5.savefig(files[-1], dpi=130)
     return files
+
+
+def sweep_figure(sweep: dict, path) -> Path:
+    """`lae sweep`'s figure: per value, the collisions removed against the base run (95%
+    bootstrap CI) beside the paper's where it gives them, and the zero-collision fraction and
+    success rate."""
+    rows = sweep["rows"]
+    x = np.arange(len(rows))
+    labels = [str(r["value"]) for r in rows]
+    fig = Figure(figsize=(10, 3.6), layout="constrained")
+    ax = fig.add_subplot(1, 2, 1)
+    red = np.array([np.nan if r["reduction_pct"] is None else r["reduction_pct"] for r in rows])
+    ci = np.array([[np.nan if c is None else c for c in r["reduction_ci95"]] for r in rows])
+    ax.errorbar(x, red, yerr=np.stack([red - ci[:, 0], ci[:, 1] - red]), fmt="o-",
+                capsize=5, color="tab:blue", label=f"ours ({sweep['configs']} configs)")
+    paper = [(i, r["paper"]["reduction_pct"]) for i, r in enumerate(rows)
+             if r.get("paper", {}).get("reduction_pct") is not None]
+    if paper:
+        px, py = zip(*paper, strict=True)
+        ax.plot(px, np.clip(py, -10, 100), "s", color="tab:orange", label="paper (clipped at -10)")
+    ax.axhline(90, color="tab:green", ls=":", lw=1, label="target 90%")
+    ax.set_xticks(x, labels)
+    ax.set_xlabel(sweep["param"])
+    ax.set_ylabel("collisions fewer than base (%)")
+    ax.legend(fontsize=8)
+    ax2 = fig.add_subplot(1, 2, 2)
+    ax2.plot(x, [r["zero_collision_fraction"] for r in rows], "o-", label="zero-collision fraction")
+    ax2.plot(x, [r["success_rate"] for r in rows], "s-", label="success rate")
+    ax2.axhline(sweep["base"]["success_rate"], color="tab:gray", ls="--", lw=1,
+                label="base success")
+    ax2.set_xticks(x, labels)
+    ax2.set_xlabel(sweep["param"])
+    ax2.set_ylim(0, 1)
+    ax2.legend(fontsize=8)
+    fig.suptitle(f"lae sweep {sweep['param']} (reference {sweep['reference']}), "
+                 f"{sweep['seed_range_name']} configurations")
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    return path

@@ -174,6 +174,38 @@ def test_selection_keeps_the_first_colliding_configurations():
         list(sel.seeds)
 
 
+def test_first_edits_and_first_collisions_agree_with_the_counts(mixed):
+    """Each drone's first edit step is set exactly when it was edited, its first base collision
+    exactly when it collided (after the grace period); the lead-time block counts every
+    colliding drone once."""
+    pd = mixed.per_drone
+    assert np.array_equal(pd["first_edit_step"] >= 0, pd["edit_fraction"] > 0)
+    assert np.array_equal(pd["base_first_collision_step"] >= 0, pd["base_collisions"] > 0)
+    hit = pd["base_first_collision_step"][pd["base_collisions"] > 0]
+    assert hit.size and np.all((hit >= ENV.grace_steps) & (hit < ENV.episode_steps))
+    assert np.all(pd["first_edit_step"] < ENV.episode_steps)
+    fe = mixed.first_edits
+    assert fe["base_colliding_drones"] == int((pd["base_collisions"] > 0).sum())
+    assert (fe["edited_before_first_collision"] + fe["never_edited_before_first_collision"]
+            == fe["base_colliding_drones"])
+    t_c, t_e = pd["base_first_collision_step"], pd["first_edit_step"]
+    before = (t_c >= 0) & (t_e >= 0) & (t_e <= t_c)
+    assert fe["edited_before_first_collision"] == int(before.sum())
+    if before.any():
+        assert fe["lead_steps"]["median"] == float(np.median((t_c - t_e)[before]))
+
+
+def test_validation_configurations_are_replayable_but_ranges_do_not_mix():
+    from lae_jax.seeds import LAE_VALIDATION
+
+    val = list(range(LAE_VALIDATION[0], LAE_VALIDATION[0] + 3))
+    assert ev.check_eval_seeds(val).tolist() == val
+    sel = ev.select(ACTOR, ENV, LAE_VALIDATION[0], count=1, batch=BATCH, progress=False)
+    assert LAE_VALIDATION[0] <= sel.seeds[0] < LAE_VALIDATION[1]
+    with pytest.raises(ValueError, match="LAE_VALIDATION"):
+        ev.check_eval_seeds([val[0], LAE_EVAL[0]])
+
+
 def test_selection_and_evaluation_refuse_seeds_outside_the_evaluation_range():
     with pytest.raises(ValueError, match="LAE_EVAL"):
         ev.select(ACTOR, ENV, LATENT_COLLECT[0], count=2, progress=False)
@@ -310,3 +342,17 @@ def test_selection_mismatch_warning_names_the_count_and_cause(monkeypatch):
     assert "another EnvConfig" in ev.selection_warning(block, {"portable": True})
     monkeypatch.setattr(ev.numerics, "info", lambda: {"portable": False})
     assert "does not run the portable numerics" in ev.selection_warning(block, {"portable": True})
+
+
+def test_collisions_under_edit_counts_collisions_after_a_recent_edit():
+    """Hand-built trace: a drone edited at steps 3-4 collides at 6 (under edit) and at 20
+    (not: its last edit was 16 steps before), counted after the grace period only."""
+    env = EnvConfig(episode_steps=200, grace_steps=5)
+    events = np.zeros((30, 1, 2, 4), bool)
+    edited = np.zeros((30, 1, 2), bool)
+    edited[3:5, 0, 0] = True
+    events[[2, 6, 20], 0, 0, 1] = True  # column contacts; the one at 2 is in the grace period
+    events[6, 0, 1, 0] = True  # the other drone, never edited, hits a drone
+    out = np.asarray(ev._collisions_under_edit(env, events, edited))
+    assert out.tolist() == [[1, 0]]
+    assert np.asarray(ev._first_counted_collision(env, events)).tolist() == [[6, 6]]

@@ -122,3 +122,31 @@ def test_probes_that_change_nothing_are_the_plain_evaluation():
                         probe=Probe(trigger="oracle"), stochastic_runs=1)
     with pytest.raises(ValueError, match="trigger"):
         Probe(trigger="psychic")
+
+
+def test_action_sensitivity_reads_the_policy_on_each_edit():
+    """Hand-checkable cases: with the true future equal to Z_t (t* = t) every true-future change
+    is zero; an edit writing only one token moves the action as the policy's own forward pass
+    says; a site of another width is refused."""
+    from lae_jax import policy as lae_policy
+    from lae_jax.probes import action_sensitivity
+
+    rng = np.random.default_rng(0)
+    seg = rng.normal(size=(50, 30)).astype(np.float32)
+    win = np.stack([np.arange(5, 25), np.arange(5, 25) + 3], -1)
+    lc = lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", 20)
+    out = action_sensitivity(ACTOR, lc, seg, win, history_n=3)
+    assert out["windows"] == 20
+    z, hist = seg[win[:, 0]], np.stack([seg[win[:, 0] + k][:, 10:30] for k in (-2, -1, 0)], 1)
+    pred = np.asarray(lcwm.predict(lc, jnp.asarray(hist)))
+    act = lambda zz: np.asarray(lae_policy.act(ACTOR, lae_policy.mix(ACTOR, jnp.asarray(zz))))
+    zo = z.copy()
+    zo[:, 20:30] = pred[:, 10:]
+    want = np.mean(np.linalg.norm(act(zo) - act(z), axis=-1))
+    assert out["lcwm_obstacle"]["action_change"] == pytest.approx(want, rel=1e-4)
+    assert out["latent_change"]["obstacle"] == pytest.approx(
+        np.mean(np.linalg.norm(pred[:, 10:] - z[:, 20:30], axis=-1)), rel=1e-5)
+    same = action_sensitivity(ACTOR, lc, seg, np.stack([win[:, 0], win[:, 0]], -1), 3)
+    assert same["true_future_both"]["action_change"] == 0.0
+    with pytest.raises(ValueError, match="z1_partial"):
+        action_sensitivity(ACTOR, lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", 30), seg, win, 3)
