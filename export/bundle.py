@@ -152,6 +152,8 @@ def load_bundle(policy_dir, classifier_dir, lcwm_dir=None, editor: EditorConfig 
         lcwm_params, l_info = _load(lcwm_dir)
     if editor is None:
         conf = {**c_info["config"], **l_info["config"]}
+        if isinstance(conf.get("editor"), dict):  # an editor artifact nests its settings
+            conf = conf["editor"]
         fields = {f.name for f in dataclasses.fields(EditorConfig)}
         editor = EditorConfig(**{k: v for k, v in conf.items() if k in fields})
     sources = {"policy": p_info["fingerprint"], "classifier": c_info["fingerprint"],

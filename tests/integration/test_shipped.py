@@ -34,3 +34,26 @@ def test_lae_demo_on_the_first_shipped_configurations(tmp_path, capsys):
     # Replaying the shipped configurations reproduces the selection's base collisions exactly.
     assert out["stats"]["base_matches_selection"] is True
     assert (tmp_path / "fig3_base_vs_lae.png").exists()
+
+
+def test_export_bundle_takes_the_editor_settings_from_an_editor_artifact(tmp_path):
+    """An editor directory nests its settings under config.editor: the C export must use them
+    (a threshold or site other than the defaults), not the defaults."""
+    import jax
+
+    from export.bundle import load_bundle
+    from lae_jax import artifacts, lcwm
+    from lae_jax import classifier as clf
+    from lae_jax.editor import EditorConfig
+    from lae_jax.editor_artifact import save_editor
+    from lae_jax.policy import PolicyConfig, init_policy
+
+    artifacts.save_params(tmp_path / "policy", init_policy(jax.random.PRNGKey(3)))
+    artifacts.write_manifest(tmp_path / "policy", "policy",
+                             {"policy": PolicyConfig().to_dict()}, {})
+    cfg = EditorConfig(site="z1_obstacle", history_n=2, threshold=0.7)
+    e = {"classifier": clf.init_classifier(jax.random.PRNGKey(1)),
+         "lcwm": lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", 10, 2)}
+    save_editor(tmp_path / "editor", e, cfg, clf.ClassifierConfig(), lcwm.config_of(e["lcwm"]),
+                "0" * 64, {"horizon_h": 60, "history_n": 2, "lookahead_m": 10})
+    assert load_bundle(tmp_path / "policy", tmp_path / "editor").editor == cfg
