@@ -90,7 +90,8 @@ def test_gru_2000_step_rollout_does_not_drift(runtime):
     assert errs[-500:].max() <= 4 * max(errs[:500].max(), 1e-7)  # no growth over the run
 
 
-@pytest.mark.parametrize("site,n", [("z1_partial", 3), ("z1_all", 4), ("z2_all", 2)])
+@pytest.mark.parametrize("site,n", [("z1_partial", 3), ("z1_all", 4), ("z2_all", 2),
+                                    ("z1_obstacle", 3)])
 def test_algorithm_1_sequences_match_jax(tmp_path, site, n):
     walk = random_walk_observations(jax.random.PRNGKey(5), 120)
     bundle = random_bundle(6, ed.EditorConfig(site=site, history_n=n), calibration_obs=walk)
