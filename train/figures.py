@@ -166,7 +166,13 @@ def sweep_figure(sweep: dict, path) -> Path:
              if r.get("paper", {}).get("reduction_pct") is not None]
     if paper:
         px, py = zip(*paper, strict=True)
-        ax.plot(px, np.clip(py, -10, 100), "s", color="tab:orange", label="paper (clipped at -10)")
+        floor = min(0.0, float(np.nanmin(ci[:, 0]))) - 10.0  # beyond: drawn at the floor
+        ax.plot(px, np.maximum(py, floor), "s", color="tab:orange",
+                label="paper (2,600 configs; its base 5,623)")
+        for i, v in paper:
+            if v < floor:
+                ax.annotate(f"paper {v:,.0f}%", (i, floor), textcoords="offset points",
+                            xytext=(0, 6), ha="center", fontsize=8, color="tab:orange")
     ax.axhline(90, color="tab:green", ls=":", lw=1, label="target 90%")
     ax.set_xticks(x, labels)
     ax.set_xlabel(sweep["param"])
