@@ -68,6 +68,7 @@ def config_header(bundle: ModelBundle, fmt: str = "hex") -> str:
         d("LAE_EDIT_OFFSET", e.edit_slice.start, comment="first edited index of the site"),
         d("LAE_EDIT_DIM", e.edit_dim, comment="values the buffer holds and the GRU predicts"),
         d("LAE_HISTORY_N", e.history_n, comment="buffer length n (Algorithm 1)"),
+        d("LAE_EDIT_GAIN", np.float32(e.gain), fmt, "edit = z + gain (LCWM - z); 1: the LCWM's"),
         d("LAE_THRESHOLD", np.float32(t), fmt, "P(unsafe) threshold"),
         d("LAE_LOGIT_THRESHOLD", clf.logit_threshold(t), fmt,
           "unsafe iff logit > this = log(t / (1 - t))"),

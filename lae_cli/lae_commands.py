@@ -3,7 +3,7 @@
     lae demo [--configs N] [--out DIR] [--json]
     lae select-configs [--seed-start S] [--count N] --out FILE [--policy DIR]
     lae evaluate [--configs FILE] [--editor DIR] [--policy DIR] [--json] [--stochastic-runs K]
-                 [--trigger oracle] [--edit true-future|random-direction] [--edit-scale A]
+                 [--gain G] [--trigger oracle] [--edit true-future|random-direction]
     lae pipeline --out DIR [--policy RUN_DIR] [--collect-configs N] [--set FIELD=VALUE] [--ship]
     lae sweep --param P --values V1,V2,... --configs FILE --out DIR [--set FIELD=VALUE]
 
@@ -107,6 +107,8 @@ def add(sub) -> None:
                    help="also K runs with motor/sensor noise (the paper's Fig. 4: K = 10)")
     e.add_argument("--noise-seed-start", type=int, default=0)
     e.add_argument("--threshold", type=float, default=None, help="override the classifier's")
+    e.add_argument("--gain", type=float, default=None, metavar="G",
+                   help="override the editor's gain: edit Z + G (target - Z); 0 edits nothing")
     e.add_argument("--batch", type=int, default=evaluation.DEFAULT_BATCH,
                    help="worlds per jitted chunk")
     e.add_argument("--out", type=Path, default=Path("out"),
@@ -120,8 +122,6 @@ def add(sub) -> None:
     g.add_argument("--edit", choices=[x.replace("_", "-") for x in EDITS], default="lcwm",
                    help="true-future: the base run's latent --future-m steps later; "
                         "random-direction: the LCWM's change, its direction random")
-    g.add_argument("--edit-scale", type=float, default=1.0, metavar="A",
-                   help="edit Z + A (target - Z); 0 edits nothing")
     g.add_argument("--oracle-horizon", type=int, default=250, metavar="H")
     g.add_argument("--future-m", type=int, default=10, metavar="M")
     e.set_defaults(func=run_evaluate)
@@ -150,7 +150,7 @@ def add(sub) -> None:
         help="one editor setting over several values (the paper's ablations), each paired "
         "with one base run on the validation configurations: table, sweep.json, sweep.png")
     w.add_argument("--param", required=True, choices=sorted(PARAMS),
-                   help="threshold / edit_scale: the editor evaluated per value; horizon (H), "
+                   help="threshold / gain: the editor evaluated per value; horizon (H), "
                    "lookahead (m), history (n), site, lcwm, collect_configs: refitted per value")
     w.add_argument("--values", required=True, help="comma-separated, e.g. 50,100,250")
     w.add_argument("--configs", type=Path, required=True,
@@ -161,7 +161,7 @@ def add(sub) -> None:
                    "fitted editors of a refitting sweep (reused when rerun)")
     w.add_argument("--policy", type=Path, default=None, help="policy run dir (default: shipped)")
     w.add_argument("--editor", type=Path, default=None,
-                   help="editor of a threshold / edit_scale sweep (default: shipped)")
+                   help="editor of a threshold / gain sweep (default: shipped)")
     w.add_argument("--reference", default=None,
                    help="the value the others are compared with, paired (default: the current "
                    "default)")
@@ -310,8 +310,12 @@ def run_evaluate(args) -> int:
     actor, _pcfg, _ = load_policy(args.policy)
     fp = evaluation.policy_fingerprint(actor)
     doc = read_configs(args.configs, policy_fingerprint=fp)
-    over = {} if args.threshold is None else {"threshold": args.threshold}
-    editor_params, editor_cfg, _ = load_checked_editor(args.editor, fp, **over)
+    over = {k: v for k, v in (("threshold", args.threshold), ("gain", args.gain))
+            if v is not None}
+    try:
+        editor_params, editor_cfg, _ = load_checked_editor(args.editor, fp, **over)
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
     seeds, expected = list(doc["seeds"]), doc.get("base_collisions")
     if args.limit is not None:
         if args.limit < 2:
@@ -325,12 +329,11 @@ def run_evaluate(args) -> int:
     env_cfg = EnvConfig.from_dict(doc["env"])
     try:
         probe = Probe(trigger=args.trigger, edit=args.edit.replace("-", "_"),
-                      scale=args.edit_scale, horizon_h=args.oracle_horizon,
-                      lookahead_m=args.future_m)
+                      horizon_h=args.oracle_horizon, lookahead_m=args.future_m)
     except ValueError as e:
         raise ConfigError(str(e)) from e
     if not probe.is_identity and args.stochastic_runs:
-        raise ConfigError("--stochastic-runs with a probe (--trigger/--edit/--edit-scale): "
+        raise ConfigError("--stochastic-runs with a probe (--trigger/--edit): "
                           "probes run deterministic only")
     report = evaluation.evaluate_lae(
         actor, editor_params, editor_cfg, env_cfg, seeds, batch=args.batch,

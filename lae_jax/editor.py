@@ -21,6 +21,8 @@ Reading of the paper, fixed here and mirrored exactly by `c_runtime/`:
   docs/lae-diagnosis.md).
 * Decision. Unsafe iff logit > log(t / (1 - t)) (the classifier's `logit_threshold`),
   i.e. sigmoid(logit) > t.
+* Gain. The edited part becomes Z + g (LCWM - Z), computed as written (subtract, multiply, add:
+  the C runtime does the same); g = 1 (the paper's, the default) writes the prediction itself.
 
 Parameters are {'classifier': classifier variables, 'lcwm': LCWM params}. The state is an
 `EditorState` with arrays shaped by the caller's batch (e.g. (B, N) worlds x drones).
@@ -29,6 +31,7 @@ Parameters are {'classifier': classifier variables, 'lcwm': LCWM params}. The st
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import jax
@@ -51,8 +54,13 @@ class EditorConfig:
     history_n: int = 3
     threshold: float = 0.5
     enabled: bool = True  # False: the base policy alone (nothing classified, nothing edited)
+    # The edit is Z + gain (LCWM - Z) on the edited part; 1 is the paper's (Z replaced by the
+    # prediction), 0 edits nothing.
+    gain: float = 1.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.gain) and self.gain >= 0.0):
+            raise ValueError(f"EditorConfig.gain: must be finite and >= 0, got {self.gain}")
         if self.site not in SITES:
             raise ValueError(f"EditorConfig.site: must be one of {SITES}, got {self.site!r}")
         if self.history_n < 1:
@@ -86,7 +94,7 @@ def init_state(batch_shape: tuple[int, ...], cfg: EditorConfig = EditorConfig())
 
 def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = EditorConfig(),
          *, flagged: jax.Array | None = None, target: jax.Array | None = None,
-         scale: float = 1.0, direction: jax.Array | None = None
+         direction: jax.Array | None = None
          ) -> tuple[EditorState, jax.Array, jax.Array, jax.Array]:
     """One step of Algorithm 1 on the site latent z (..., 30).
 
@@ -95,9 +103,9 @@ def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = Edi
 
     The keywords are probes of the method (`lae_jax.probes`; the deployed step, and the C
     runtime, use none): `flagged` (...) bool replaces the classifier's decision, `target`
-    (..., edit_dim) the LCWM's prediction, `scale` a makes the edit Z + a (prediction - Z), and
-    `direction` (..., edit_dim) unit vectors replace the change's direction, its norm kept.
-    Left at their defaults they leave the step's program unchanged.
+    (..., edit_dim) the LCWM's prediction, and `direction` (..., edit_dim) unit vectors replace
+    the change's direction, its norm kept (the change scaled by `cfg.gain`). Left at their
+    defaults they leave the step's program unchanged.
     """
     if not cfg.enabled:
         none = jnp.zeros(z.shape[:-1], bool)
@@ -111,11 +119,11 @@ def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = Edi
     count = jnp.where(flagged, jnp.minimum(state.count + 1, cfg.history_n), 0).astype(jnp.int32)
     edited = flagged & (count >= cfg.history_n)
     pred = lcwm.predict(params["lcwm"], buffer) if target is None else target  # kept if edited
-    if direction is not None or scale != 1.0:
+    if direction is not None or cfg.gain != 1.0:
         change = pred - part
         if direction is not None:
             change = direction * jnp.sqrt(jnp.sum(change * change, axis=-1, keepdims=True))
-        pred = part + scale * change
+        pred = part + jnp.float32(cfg.gain) * change
     new_part = jnp.where(edited[..., None], pred, part)
     # Barrier: the downstream layers see the same fusion boundary as in the plain policy
     # (see lae_jax.policy._split_point), so an unedited step is bitwise a base step.

@@ -11,7 +11,7 @@ Never shipped, never exported: `lae evaluate --trigger ... --edit ...` runs them
   a drone's first edit; stale once the edited flight has left the base one.
 - edit "random_direction": the LCWM's change with its norm kept and its direction drawn
   uniformly at random (a control: does the direction matter, or only that Z moves?).
-- scale a: the edit is Z + a (target - Z); a = 0 leaves every latent as the policy made it.
+(The edit's size, Z + g (target - Z), is the editor's own `EditorConfig.gain`.)
 
 The base run's quantities come from `base_references`, computed on the device from a recorded
 base rollout of the same worlds.
@@ -36,7 +36,6 @@ EDITS = ("lcwm", "true_future", "random_direction")
 class Probe:
     trigger: str = "learned"
     edit: str = "lcwm"
-    scale: float = 1.0
     horizon_h: int = 250  # the oracle's H (the classifier's labels use the same)
     lookahead_m: int = 10  # the true future's m
     seed: int = 0  # random directions
@@ -112,8 +111,6 @@ def step_keywords(probe: Probe, x: ProbeInputs, part_shape: tuple[int, ...]) -> 
     if probe.edit == "random_direction":
         g = hash_normal(jax.random.fold_in(x.key, x.t), part_shape)
         kw["direction"] = g / jnp.sqrt(jnp.sum(g * g, axis=-1, keepdims=True) + 1e-30)
-    if probe.scale != 1.0:
-        kw["scale"] = probe.scale
     return kw
 
 

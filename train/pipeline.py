@@ -45,6 +45,7 @@ class PipelineConfig:
     history_n: int = 3
     lookahead_m: int = 10
     threshold: float = 0.5
+    gain: float = 1.0  # EditorConfig.gain: the edit is Z + gain (LCWM - Z)
     safe_fraction: float = 0.02
     collect_seed_start: int = LATENT_COLLECT[0]
     eval_seed_start: int = LAE_EVAL[0]
@@ -59,7 +60,8 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         CollectConfig(horizon_h=self.horizon_h, history_n=self.history_n,
                       lookahead_m=self.lookahead_m)  # validates H, n, m (H >= m)
-        EditorConfig(site=self.site, history_n=self.history_n, threshold=self.threshold)
+        EditorConfig(site=self.site, history_n=self.history_n, threshold=self.threshold,
+                     gain=self.gain)
         if self.collect_rounds not in (1, 2):
             raise ConfigError(f"PipelineConfig.collect_rounds: must be 1 or 2, got "
                               f"{self.collect_rounds}")
@@ -77,7 +79,8 @@ def fit_editor(data: dict, cfg: PipelineConfig, policy_fingerprint: str, out_dir
                                        threshold=cfg.threshold, progress=progress)
     lcwm_params, lcwm_rep = fit_lcwm(data, cfg.site, cfg.lcwm_kind, cfg.lcwm_fit,
                                      history_n=cfg.history_n, progress=progress)
-    editor_cfg = EditorConfig(site=cfg.site, history_n=cfg.history_n, threshold=cfg.threshold)
+    editor_cfg = EditorConfig(site=cfg.site, history_n=cfg.history_n, threshold=cfg.threshold,
+                              gain=cfg.gain)
     params = {"classifier": clf_vars, "lcwm": lcwm_params}
     metrics = {"classifier": _drop_history(clf_rep), "lcwm": _drop_history(lcwm_rep)}
     save_editor(out_dir, params, editor_cfg, ClassifierConfig(in_dim=30),

@@ -5,7 +5,7 @@ on the same configurations and compared, paired, with one base run and with a re
     lae sweep --param horizon --values 50,100,150,200,250,300 --configs VAL.json --out DIR
 
 Two kinds of setting:
-- evaluation settings (`threshold`, `edit_scale`): the editor (`--editor`, default the shipped
+- evaluation settings (`threshold`, `gain`): the editor (`--editor`, default the shipped
   one) is evaluated once per value;
 - fitted settings (`horizon` H, `lookahead` m, `history` n, `site`, `lcwm`, `collect_configs`,
   `collect_rounds`):
@@ -37,7 +37,6 @@ import numpy as np
 
 from envs import ConfigError, EnvConfig
 from lae_jax import stats
-from lae_jax.probes import Probe
 from train import evaluate as evaluation
 from train.pipeline import PipelineConfig
 
@@ -57,7 +56,7 @@ class Param:
 
 PARAMS: dict[str, Param] = {
     "threshold": Param("eval", float, "threshold"),
-    "edit_scale": Param("eval", float, None),
+    "gain": Param("eval", float, "gain"),
     "horizon": Param("fit", int, "horizon_h", {50: (1124, 1755, None), 100: (714, None, None),
                                                 250: (583, 2175, 0.64)}),
     "lookahead": Param("fit", int, "lookahead_m", {5: (None, 1931, 0.63),
@@ -183,8 +182,8 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
               cache_dir=None, progress: bool = True) -> dict:
     """Evaluate `param` = each of `values` on the configurations of `configs_file`, paired with
     one base run; writes out_dir/sweep.json and sweep.png and returns the JSON. `reference`:
-    the value the others are compared with (default: the current default: the editor's
-    threshold, scale 1, or `pipeline`'s field). `cache_dir` (default out_dir): where collected
+    the value the others are compared with (default: the current one: the editor's threshold
+    or gain, or `pipeline`'s field). `cache_dir` (default out_dir): where collected
     latents (datasets/) and fitted editors (editors/, named by a digest of their settings) are
     kept and reused, so sweeps sharing it share their fits."""
     from lae_jax.editor_artifact import load_checked_editor
@@ -210,7 +209,7 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
     env_cfg = dataclasses.replace(EnvConfig.from_dict(doc["env"]), stochastic=False)
     if spec.kind == "eval":
         eparams, ecfg0, _ = load_checked_editor(editor_dir, fp)
-        default = ecfg0.threshold if param == "threshold" else 1.0
+        default = getattr(ecfg0, spec.field)
     else:
         if editor_dir is not None:
             raise ConfigError(f"--editor: a '{param}' sweep fits its own editors")
@@ -223,10 +222,8 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
         try:
             if spec.kind == "fit":
                 settings[v] = dataclasses.replace(pipeline, **{spec.field: v})
-            elif param == "threshold":
-                settings[v] = (dataclasses.replace(ecfg0, threshold=v), None)
             else:
-                settings[v] = (ecfg0, Probe(scale=v))
+                settings[v] = (dataclasses.replace(ecfg0, **{spec.field: v}), None)
         except (ValueError, ConfigError) as e:
             raise ConfigError(f"{param} = {v}: {e}") from e
     base_run = evaluation.run_worlds(actor, None, None, env_cfg, seeds, batch=batch,

@@ -209,7 +209,14 @@ static uint32_t edit_site(lae_state_t *state, float z[LAE_Z_DIM], float *logit_o
     }
     float pred[LAE_EDIT_DIM];
     lae_lcwm_predict(&state->buffer[0][0], pred);
-    memcpy(z + LAE_EDIT_OFFSET, pred, sizeof pred);
+    if (LAE_EDIT_GAIN == 1.0f) {
+        memcpy(z + LAE_EDIT_OFFSET, pred, sizeof pred);
+    } else { /* as the JAX step: subtract, multiply, add */
+        for (int i = 0; i < LAE_EDIT_DIM; ++i) {
+            const float part = z[LAE_EDIT_OFFSET + i];
+            z[LAE_EDIT_OFFSET + i] = part + LAE_EDIT_GAIN * (pred[i] - part);
+        }
+    }
     return LAE_FLAG_UNSAFE | LAE_FLAG_EDITED;
 }
 

@@ -90,11 +90,12 @@ def test_gru_2000_step_rollout_does_not_drift(runtime):
     assert errs[-500:].max() <= 4 * max(errs[:500].max(), 1e-7)  # no growth over the run
 
 
-@pytest.mark.parametrize("site,n", [("z1_partial", 3), ("z1_all", 4), ("z2_all", 2),
-                                    ("z1_obstacle", 3)])
-def test_algorithm_1_sequences_match_jax(tmp_path, site, n):
+@pytest.mark.parametrize("site,n,gain", [("z1_partial", 3, 1.0), ("z1_all", 4, 1.0),
+                                         ("z2_all", 2, 1.0), ("z1_obstacle", 3, 2.0)])
+def test_algorithm_1_sequences_match_jax(tmp_path, site, n, gain):
     walk = random_walk_observations(jax.random.PRNGKey(5), 120)
-    bundle = random_bundle(6, ed.EditorConfig(site=site, history_n=n), calibration_obs=walk)
+    bundle = random_bundle(6, ed.EditorConfig(site=site, history_n=n, gain=gain),
+                           calibration_obs=walk)
     lib = runtime_for(bundle, tmp_path)
     cfg = bundle.editor
     fwd = jax.jit(lambda s, o: ed.lae_forward(bundle.actor, bundle.editor_params, s, o, cfg))

@@ -63,9 +63,9 @@ def test_step_probe_keywords():
         st, *_ = lae_editor.step(params, st, z, ECFG)
     part = np.asarray(z[:, 10:30])
     change = np.asarray(plain[:, 10:30]) - part
-    _, zs, _, _ = lae_editor.step(params, st, z, ECFG, scale=0.0)
+    _, zs, _, _ = lae_editor.step(params, st, z, EditorConfig(gain=0.0))
     np.testing.assert_array_equal(np.asarray(zs), np.asarray(z))
-    _, z2, _, _ = lae_editor.step(params, st, z, ECFG, scale=2.0)
+    _, z2, _, _ = lae_editor.step(params, st, z, EditorConfig(gain=2.0))
     np.testing.assert_allclose(np.asarray(z2[:, 10:30]), part + 2 * change, rtol=1e-5, atol=1e-6)
     target = jnp.ones((4, 20))
     _, zt, _, _ = lae_editor.step(params, st, z, ECFG, target=target)
@@ -83,14 +83,14 @@ def test_step_probe_keywords():
 
 
 @pytest.fixture(scope="module")
-def oracle_scale0():
-    return ev.evaluate_lae(ACTOR, _editor(), ECFG, ENV, SEEDS, batch=4, progress=False,
-                           probe=Probe(trigger="oracle", scale=0.0))
+def oracle_gain0():
+    return ev.evaluate_lae(ACTOR, _editor(), EditorConfig(gain=0.0), ENV, SEEDS, batch=4,
+                           progress=False, probe=Probe(trigger="oracle"))
 
 
-def test_oracle_trigger_with_zero_scale_is_the_base_run_flagging_the_labelled_steps(
-        oracle_scale0):
-    r = oracle_scale0
+def test_oracle_trigger_with_zero_gain_is_the_base_run_flagging_the_labelled_steps(
+        oracle_gain0):
+    r = oracle_gain0
     pd = r.per_drone
     # Z' = Z: the edited run is the base run, bit for bit.
     np.testing.assert_array_equal(pd["edited_collisions"], pd["base_collisions"])
@@ -103,7 +103,7 @@ def test_oracle_trigger_with_zero_scale_is_the_base_run_flagging_the_labelled_st
     unsafe = labels.unsafe_labels(collided, 250).sum(0).reshape(len(SEEDS), -1)
     assert unsafe.sum() > 0, "the test needs collisions in the base run"
     np.testing.assert_array_equal(np.round(pd["flagged_fraction"] * ENV.episode_steps), unsafe)
-    assert r.probe["trigger"] == "oracle" and r.to_json()["probe"]["scale"] == 0.0
+    assert r.probe["trigger"] == "oracle" and r.to_json()["probe"]["edit"] == "lcwm"
 
 
 def test_probes_that_change_nothing_are_the_plain_evaluation():
