@@ -21,7 +21,7 @@ from lae_jax import classifier as clf
 from lae_jax import lcwm
 from lae_jax.policy import PolicyConfig, param_count
 
-SITE_CODES = {"z1_all": 0, "z1_partial": 1, "z2_all": 2, "z1_neighbour": 3, "z1_obstacle": 4}
+SITE_CODES = {"z1_all": 0, "z1_partial": 1, "z2_all": 2}
 
 
 def _t(kernel) -> np.ndarray:

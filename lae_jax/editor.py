@@ -16,9 +16,6 @@ Reading of the paper, fixed here and mirrored exactly by `c_runtime/`:
   `z1_partial`: the classifier sees all of Z1 (30; it needs the self part to judge the
   situation, and this keeps the paper's ~2k classifier), the buffer and the LCWM hold only the
   neighbour-and-obstacle part Z1[10:30] (d = 20), and the self part Z1[0:10] is never touched.
-  `z1_neighbour` / `z1_obstacle`: the same with only the neighbour token Z1[10:20] or only the
-  obstacle token Z1[20:30] (d = 10) held and rewritten (the diagnosis's variants,
-  docs/lae-diagnosis.md).
 * Decision. Unsafe iff logit > log(t / (1 - t)) (the classifier's `logit_threshold`),
   i.e. sigmoid(logit) > t.
 * Gain. The edited part becomes Z + g (LCWM - Z), computed as written (subtract, multiply, add:
@@ -41,11 +38,7 @@ from lae_jax import classifier as clf
 from lae_jax import lcwm
 from lae_jax import policy as lae_policy
 
-SITES = ("z1_all", "z1_partial", "z2_all", "z1_neighbour", "z1_obstacle")
-# The part of the site latent each site's buffer holds and its LCWM rewrites.
-_EDIT_SLICES = {"z1_all": slice(0, 30), "z2_all": slice(0, 30),
-                "z1_partial": lae_policy.Z1_PARTIAL, "z1_neighbour": lae_policy.Z1_NEIGH,
-                "z1_obstacle": lae_policy.Z1_OBST}
+SITES = ("z1_all", "z1_partial", "z2_all")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +62,7 @@ class EditorConfig:
     @property
     def edit_slice(self) -> slice:
         """Which part of the site latent the buffer holds and the LCWM rewrites."""
-        return _EDIT_SLICES[self.site]
+        return lae_policy.Z1_PARTIAL if self.site == "z1_partial" else slice(0, 30)
 
     @property
     def edit_dim(self) -> int:

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 from pathlib import Path
 
 import jax
@@ -111,11 +110,8 @@ def reduce_chunk(z1, z2, events, seeds, cfg: CollectConfig, chunk_seed: int) -> 
 
 def collect_latents(actor_params, env_cfg: EnvConfig, out_dir, seeds,
                     cfg: CollectConfig = CollectConfig(), policy_fingerprint: str | None = None,
-                    progress: bool = True, editor: tuple | None = None) -> dict:
-    """Roll the policy out on `seeds` and write the dataset to `out_dir`. Returns its summary.
-    `editor` (params, EditorConfig, its fingerprint): fly the policy with LAE in the loop
-    instead (a second collection round: the latents and collisions of the edited flight; Z1
-    is recorded as the encoder made it, before any edit)."""
+                    progress: bool = True) -> dict:
+    """Roll the policy out on `seeds` and write the dataset to `out_dir`. Returns its summary."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     for old in out_dir.glob("shard_*.npz"):
@@ -155,73 +151,34 @@ def collect_latents(actor_params, env_cfg: EnvConfig, out_dir, seeds,
                         mb=round(total_bytes / 1e6))
         return None
 
-    program = _latents_program(env_cfg, sharding.world_mesh(),
-                               None if editor is None else editor[1])
-    args = (actor_params,) if editor is None else (actor_params, editor[0])
+    program = _latents_program(env_cfg, sharding.world_mesh())
     with bar:
-        batch_run.run_seeds(program, args, seeds, batch=w, exact=True, progress=False,
-                            consume=write)
+        batch_run.run_seeds(program, (actor_params,), seeds, batch=w, exact=True,
+                            progress=False, consume=write)
     stopped_early = state["stopped_early"]
     summary = {**totals, "bytes": total_bytes, "configs": state["configs"],
                "stopped_early": stopped_early, "seed_first": int(seeds[0]),
                "seed_last": int(seeds[-1])}
     config = {"collect": cfg.to_dict(), "env": env_cfg.to_dict(),
-              "policy_fingerprint": policy_fingerprint,
-              "editor": None if editor is None else {**editor[1].to_dict(),
-                                                     "fingerprint": editor[2]}}
+              "policy_fingerprint": policy_fingerprint}
     artifacts.write_manifest(out_dir, KIND, config, summary)
     return summary
 
 
 @functools.lru_cache(maxsize=8)
-def _latents_program(env_cfg: EnvConfig, mesh, editor_cfg=None):
-    """(actor, [editor params,] seeds (B,)) -> the policy's Z1, Z2 (B, T, N, 30) and collision
-    events (B, T, N, 4) of a whole deterministic episode; with `editor_cfg`, flown with LAE in
-    the loop (Z1 as encoded, Z2 from the possibly edited Z1)."""
+def _latents_program(env_cfg: EnvConfig, mesh):
+    """(actor, seeds (B,)) -> the policy's Z1, Z2 (B, T, N, 30) and collision events
+    (B, T, N, 4) of a whole deterministic episode."""
 
-    def record(res):
+    def local(actor, seeds):
+        worlds = jax.vmap(lambda s: reset(env_cfg, s, jnp.uint32(0)))(seeds)
+        res = rollout(env_cfg, act_fns.base(latents=True), actor, worlds,
+                      env_cfg.episode_steps, record=True)
         ex = res.trace["extras"]
         return {"z1": jnp.swapaxes(ex["z1"], 0, 1), "z2": jnp.swapaxes(ex["z2"], 0, 1),
                 "events": jnp.swapaxes(res.trace["events"], 0, 1)}
 
-    def worlds(seeds):
-        return jax.vmap(lambda s: reset(env_cfg, s, jnp.uint32(0)))(seeds)
-
-    if editor_cfg is None:
-        def local(actor, seeds):
-            return record(rollout(env_cfg, act_fns.base(latents=True), actor, worlds(seeds),
-                                  env_cfg.episode_steps, record=True))
-
-        return batch_run.worlds_program(local, mesh, n_replicated=1)
-
-    def local_edited(actor, eparams, seeds):
-        carry = act_fns.edited_carry(actor, eparams, editor_cfg,
-                                     (seeds.shape[0], env_cfg.n_drones))
-        return record(rollout(env_cfg, act_fns.edited(editor_cfg, ("z1", "z2")), carry,
-                              worlds(seeds), env_cfg.episode_steps, record=True))
-
-    return batch_run.worlds_program(local_edited, mesh, n_replicated=2)
-
-
-def concat_datasets(a: dict, b: dict) -> dict:
-    """Two loaded datasets of the same collection settings as one (`load_dataset`'s arrays;
-    b's window positions shifted past a's segments); 'manifest' is a's with the configuration
-    count summed and b's manifest under 'also'."""
-    if a["manifest"]["config"]["collect"] != b["manifest"]["config"]["collect"]:
-        raise ValueError("concat_datasets: the two datasets were collected with different "
-                         "settings")
-    out = {}
-    for k in a:
-        if k == "manifest":
-            continue
-        vb = b[k] + len(a["seg_z1"]) if k == "win_pos" else b[k]
-        out[k] = np.concatenate([a[k], vb]) if np.ndim(a[k]) else np.asarray([a[k], vb])
-    m = json.loads(json.dumps(a["manifest"]))
-    m["metrics"]["configs"] = a["manifest"]["metrics"]["configs"] + \
-        b["manifest"]["metrics"]["configs"]
-    m["also"] = b["manifest"]
-    out["manifest"] = m
-    return out
+    return batch_run.worlds_program(local, mesh, n_replicated=1)
 
 
 def load_dataset(out_dir) -> dict:

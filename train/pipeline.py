@@ -3,8 +3,6 @@
 Stages (each with its own progress bar, the whole under one stage bar):
   1. collect  latents of the frozen policy on LATENT_COLLECT seeds -> out/dataset/
   2. fit      the behaviour classifier and the LCWM                -> out/editor/
-              (collect_rounds 2: then collect with that editor in the loop -> out/dataset_round2/
-              and refit on both)
   3. select   the first N colliding configurations of LAE_EVAL     -> out/eval_configs.json
   4. evaluate base vs LAE on them                                  -> out/report.json
   5. figures  Fig. 3 (bars) and Fig. 5 (one configuration twice)   -> out/*.png, out/report.md
@@ -53,18 +51,12 @@ class PipelineConfig:
     classifier_fit: FitConfig = FitConfig(lr=1e-3, batch_size=1024, max_epochs=30, patience=4)
     lcwm_fit: FitConfig = FitConfig(lr=2e-3, batch_size=512, max_epochs=40, patience=5)
     batch: int = 512  # worlds per jitted chunk
-    # 2: after the first fit, collect again on the next collect_configs seeds with that editor
-    # in the loop, and refit on both collections (`second_round`); 1: the paper's.
-    collect_rounds: int = 1
 
     def __post_init__(self) -> None:
         CollectConfig(horizon_h=self.horizon_h, history_n=self.history_n,
                       lookahead_m=self.lookahead_m)  # validates H, n, m (H >= m)
         EditorConfig(site=self.site, history_n=self.history_n, threshold=self.threshold,
                      gain=self.gain)
-        if self.collect_rounds not in (1, 2):
-            raise ConfigError(f"PipelineConfig.collect_rounds: must be 1 or 2, got "
-                              f"{self.collect_rounds}")
         if self.collect_configs < 2 or self.eval_configs < 1:
             raise ConfigError("PipelineConfig: need >= 2 collection and >= 1 evaluation configs")
 
@@ -98,27 +90,6 @@ def collect_config(cfg: PipelineConfig) -> CollectConfig:
     return CollectConfig(horizon_h=cfg.horizon_h, history_n=cfg.history_n,
                          lookahead_m=cfg.lookahead_m, safe_fraction=cfg.safe_fraction,
                          worlds_per_chunk=min(128, cfg.collect_configs))
-
-
-def second_round(actor, data: dict, editor_params: dict, editor_cfg: EditorConfig,
-                 cfg: PipelineConfig, policy_fingerprint: str, dataset_dir, editor_dir,
-                 progress: bool = True) -> tuple[dict, EditorConfig, dict]:
-    """Collect on the next `collect_configs` seeds with LAE (this editor) in the loop, so the
-    LCWM also sees the approaches the edited policy still makes, and refit the editor on both
-    collections (saved to `editor_dir`)."""
-    from lae_jax.artifacts import params_fingerprint
-    from train.collect import concat_datasets
-
-    start = cfg.collect_seed_start + cfg.collect_configs
-    if (dataset_dir / "manifest.json").is_file():
-        print(f"lae pipeline: reusing the second-round latents in {dataset_dir}", file=sys.stderr)
-    else:
-        collect_latents(actor, EnvConfig(episode_steps=cfg.episode_steps), dataset_dir,
-                        np.arange(start, start + cfg.collect_configs), collect_config(cfg),
-                        policy_fingerprint=policy_fingerprint, progress=progress,
-                        editor=(editor_params, editor_cfg, params_fingerprint(editor_params)))
-    both = concat_datasets(data, load_dataset(dataset_dir))
-    return fit_editor(both, cfg, policy_fingerprint, editor_dir, progress)
 
 
 def _drop_history(rep: dict) -> dict:
@@ -202,10 +173,6 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
         data = load_dataset(out / "dataset")
         editor_params, editor_cfg, fit_metrics = fit_editor(data, cfg, fingerprint,
                                                              out / "editor", progress)
-        if cfg.collect_rounds == 2:
-            editor_params, editor_cfg, fit_metrics = second_round(
-                actor, data, editor_params, editor_cfg, cfg, fingerprint,
-                out / "dataset_round2", out / "editor", progress)
         del data
         _mark_done(out, record, done := ["collect", "fit"])
     stages.update()

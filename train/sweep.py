@@ -7,8 +7,7 @@ on the same configurations and compared, paired, with one base run and with a re
 Two kinds of setting:
 - evaluation settings (`threshold`, `gain`): the editor (`--editor`, default the shipped
   one) is evaluated once per value;
-- fitted settings (`horizon` H, `lookahead` m, `history` n, `site`, `lcwm`, `collect_configs`,
-  `collect_rounds`):
+- fitted settings (`horizon` H, `lookahead` m, `history` n, `site`, `lcwm`, `collect_configs`):
   per value, latents are collected (`train.collect`, cached under CACHE/datasets/, shared by
   the values that need the same collection) and the classifier and LCWM refitted
   (`train.pipeline.fit_editor`, cached under CACHE/editors/), the rest of the pipeline's
@@ -68,7 +67,6 @@ PARAMS: dict[str, Param] = {
     "lcwm": Param("fit", str, "lcwm_kind", {"gru": (583, 2175, 0.64),
                                             "transformer": (612, 2062, 0.63)}),
     "collect_configs": Param("fit", int, "collect_configs"),
-    "collect_rounds": Param("fit", int, "collect_rounds"),
 }
 
 
@@ -108,7 +106,7 @@ def _fitted_editor(actor, fingerprint: str, cfg: PipelineConfig, out: Path,
     metrics, seconds spent here)."""
     from lae_jax.editor_artifact import load_checked_editor
     from train.collect import collect_latents, load_dataset
-    from train.pipeline import collect_config, fit_editor, second_round
+    from train.pipeline import collect_config, fit_editor
 
     t0 = time.perf_counter()
     edir = out / "editors" / _editor_name(cfg, fingerprint)
@@ -121,14 +119,7 @@ def _fitted_editor(actor, fingerprint: str, cfg: PipelineConfig, out: Path,
         collect_latents(actor, EnvConfig(episode_steps=cfg.episode_steps), ddir, seeds,
                         collect_config(cfg), policy_fingerprint=fingerprint, progress=progress)
     data = load_dataset(ddir)
-    if cfg.collect_rounds == 1:
-        params, ecfg, metrics = fit_editor(data, cfg, fingerprint, edir, progress)
-    else:  # the first round's editor (cached as that setting), then the second round
-        first = dataclasses.replace(cfg, collect_rounds=1)
-        params, ecfg, _m, _s = _fitted_editor(actor, fingerprint, first, out, progress)
-        params, ecfg, metrics = second_round(
-            actor, data, params, ecfg, cfg, fingerprint,
-            out / "datasets" / f"round2_{_editor_name(cfg, fingerprint)}", edir, progress)
+    params, ecfg, metrics = fit_editor(data, cfg, fingerprint, edir, progress)
     return params, ecfg, metrics, time.perf_counter() - t0
 
 

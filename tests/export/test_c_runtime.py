@@ -91,7 +91,7 @@ def test_gru_2000_step_rollout_does_not_drift(runtime):
 
 
 @pytest.mark.parametrize("site,n,gain", [("z1_partial", 3, 1.0), ("z1_all", 4, 1.0),
-                                         ("z2_all", 2, 1.0), ("z1_obstacle", 3, 2.0)])
+                                         ("z2_all", 2, 1.0), ("z1_partial", 3, 2.0)])
 def test_algorithm_1_sequences_match_jax(tmp_path, site, n, gain):
     walk = random_walk_observations(jax.random.PRNGKey(5), 120)
     bundle = random_bundle(6, ed.EditorConfig(site=site, history_n=n, gain=gain),

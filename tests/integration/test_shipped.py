@@ -51,9 +51,9 @@ def test_export_bundle_takes_the_editor_settings_from_an_editor_artifact(tmp_pat
     artifacts.save_params(tmp_path / "policy", init_policy(jax.random.PRNGKey(3)))
     artifacts.write_manifest(tmp_path / "policy", "policy",
                              {"policy": PolicyConfig().to_dict()}, {})
-    cfg = EditorConfig(site="z1_obstacle", history_n=2, threshold=0.7)
+    cfg = EditorConfig(site="z1_all", history_n=2, threshold=0.7, gain=1.5)
     e = {"classifier": clf.init_classifier(jax.random.PRNGKey(1)),
-         "lcwm": lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", 10, 2)}
+         "lcwm": lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", 30, 2)}
     save_editor(tmp_path / "editor", e, cfg, clf.ClassifierConfig(), lcwm.config_of(e["lcwm"]),
                 "0" * 64, {"horizon_h": 60, "history_n": 2, "lookahead_m": 10})
     assert load_bundle(tmp_path / "policy", tmp_path / "editor").editor == cfg

@@ -85,12 +85,9 @@ def test_hand_made_flag_sequences(site):
     assert not edited[:, 0].any() and not edited[:, 4].any()
     # unedited steps pass Z_t bitwise; the self part is never touched at z1_partial
     np.testing.assert_array_equal(z_e[~edited], zs[~edited])
-    if site.startswith("z1_") and site != "z1_all":  # only the edited part is touched
-        sl = cfg.edit_slice
-        keep = np.ones(30, bool)
-        keep[sl] = False
-        np.testing.assert_array_equal(z_e[..., keep], zs[..., keep])
-        assert not np.allclose(z_e[edited][:, sl], zs[edited][:, sl])
+    if site == "z1_partial":
+        np.testing.assert_array_equal(z_e[..., :10], zs[..., :10])
+        assert not np.allclose(z_e[edited][:, 10:], zs[edited][:, 10:])
 
 
 @pytest.mark.parametrize("site,n,kind", [("z1_partial", 3, "gru"), ("z1_all", 1, "gru"),

@@ -86,7 +86,7 @@ def test_fitted_sweep_refits_per_value_and_reuses_its_fits(dirs, tmp_path):
 def test_bad_sweeps_are_clear_errors(dirs, tmp_path):
     d, _a, _e = dirs
     with pytest.raises(ConfigError, match="--param"):
-        sweep.parse_values("gain", "1,2")
+        sweep.parse_values("edit_scale", "1,2")
     with pytest.raises(ConfigError, match="--values"):
         sweep.parse_values("horizon", "50,abc")
     with pytest.raises(ConfigError, match="repeats"):
@@ -104,41 +104,3 @@ def test_reduction_ci():
     assert stats.reduction_ci([0, 0], [1, 0])["reduction_pct"] is None
     with pytest.raises(ValueError):
         stats.reduction_ci([1, 2], [1])
-
-
-def test_second_collection_round_flies_the_first_editor_and_fits_on_both(dirs, tmp_path):
-    from lae_jax.editor_artifact import load_editor
-    from train.collect import load_dataset
-
-    d, _actor, _e = dirs
-    cfg = PipelineConfig(collect_configs=8, episode_steps=200, horizon_h=60, lookahead_m=10,
-                         safe_fraction=0.05, batch=8)
-    r = sweep.run_sweep("collect_rounds", [2], d / "val.json", tmp_path / "a", policy_dir=d /
-                        "policy", pipeline=cfg, batch=4, progress=False)
-    assert r["values"] == [1, 2]
-    editors = {json.loads((p / "manifest.json").read_text())["config"]["dataset"]["configs"]
-               for p in (tmp_path / "a" / "editors").iterdir()}
-    assert editors == {8, 16}  # the first round's editor, and the one fitted on both rounds
-    (second,) = (tmp_path / "a" / "datasets").glob("round2_*")
-    data = load_dataset(second)
-    assert data["manifest"]["config"]["editor"]["site"] == "z1_partial"
-    assert data["manifest"]["metrics"]["seed_first"] == cfg.collect_seed_start + 8
-    for p in (tmp_path / "a" / "editors").iterdir():
-        load_editor(p)
-
-
-def test_concat_datasets_shifts_the_windows():
-    from train.collect import concat_datasets
-
-    def ds(n_seg, wins, configs):
-        return {"seg_z1": np.zeros((n_seg, 30)), "win_pos": np.asarray(wins),
-                "clf_unsafe": np.ones(3, bool),
-                "manifest": {"config": {"collect": {"h": 1}}, "metrics": {"configs": configs}}}
-
-    both = concat_datasets(ds(5, [[2, 4]], 3), ds(4, [[1, 3]], 2))
-    assert both["win_pos"].tolist() == [[2, 4], [6, 8]] and len(both["seg_z1"]) == 9
-    assert both["manifest"]["metrics"]["configs"] == 5 and len(both["clf_unsafe"]) == 6
-    other = ds(4, [[1, 3]], 2)
-    other["manifest"]["config"]["collect"] = {"h": 2}
-    with pytest.raises(ValueError, match="different"):
-        concat_datasets(ds(5, [[2, 4]], 3), other)
