@@ -146,6 +146,11 @@ def load_bundle(policy_dir, classifier_dir, lcwm_dir=None, editor: EditorConfig 
     actor = policy["actor"] if isinstance(policy, dict) and "actor" in policy else policy
     c_tree, c_info = _load(classifier_dir)
     if lcwm_dir is None:
+        if "lcwm" not in c_tree:
+            other = sorted(set(c_tree) - {"classifier"})
+            raise ValueError(f"{classifier_dir}: the C runtime runs the GRU LCWM only; this "
+                             f"editor rewrites latents with {other[0] if other else 'nothing'} "
+                             "(a Table I strategy, evaluated in JAX only)")
         variables, lcwm_params, l_info = c_tree["classifier"], c_tree["lcwm"], c_info
     else:
         variables = c_tree

@@ -6,6 +6,7 @@
                  [--gain G] [--trigger oracle] [--edit true-future|random-direction]
     lae pipeline --out DIR [--policy RUN_DIR] [--collect-configs N] [--set FIELD=VALUE] [--ship]
     lae sweep --param P --values V1,V2,... --configs FILE --out DIR [--set FIELD=VALUE]
+    lae table1 [--configs FILE] [--limit N] [--out DIR] [--json]
 
 Several hosts: set LAE_DISTRIBUTED=1 (and JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES,
 JAX_PROCESS_ID unless the cluster provides them) and start the same command on every host; see
@@ -178,6 +179,27 @@ def add(sub) -> None:
     w.add_argument("--no-progress", action="store_true")
     w.set_defaults(func=run_sweep)
 
+    t = sub.add_parser(
+        "table1",
+        help="the paper's Table I: every edit strategy (KD-tree, SAE, UMAP, Barlow Twins, AE, "
+        "the two LCWMs) on the same configurations beside the paper's numbers: table, "
+        "table1.json, table1.png")
+    t.add_argument("--configs", type=Path, default=None,
+                   help="configuration file (default: the shipped 2,600 evaluation ones)")
+    t.add_argument("--out", type=Path, default=Path("table1"),
+                   help="directory: table1.json, table1.png, strategies.json, and the "
+                   "collected latents and fitted editors (reused when rerun; default ./table1)")
+    t.add_argument("--limit", type=int, default=None, help="only the first N configurations")
+    t.add_argument("--policy", type=Path, default=None, help="policy run dir (default: shipped)")
+    t.add_argument("--batch", type=int, default=evaluation.DEFAULT_BATCH,
+                   help="worlds per jitted chunk")
+    t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="PipelineConfig field over the shipped editor's settings (repeatable), "
+                   "e.g. --set strategies.sae.scale=2")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=run_table1)
+
     a = sub.add_parser(
         "sensitivity",
         help="how far the frozen policy's action moves when Z1[10:30] is edited (LCWM into "
@@ -218,6 +240,9 @@ def run_sensitivity(args) -> int:
     if win.size == 0:
         raise ConfigError(f"--dataset {args.dataset}: no held-out LCWM windows")
     pick = np.random.default_rng(0).choice(len(win), min(args.windows, len(win)), replace=False)
+    if "lcwm" not in params:
+        raise ConfigError("--editor: an LCWM editor is needed (this one rewrites with "
+                          f"{sorted(set(params) - {'classifier'})[0]})")
     out = action_sensitivity(actor, params["lcwm"], data["seg_z1"], win[np.sort(pick)], n)
     if args.json:
         print(json.dumps(out))
@@ -252,6 +277,25 @@ def run_sweep(args) -> int:
     else:
         print(format_sweep(result))
         print(f"files: {args.out}/sweep.json, {args.out}/sweep.png")
+    return 0
+
+
+def run_table1(args) -> int:
+    from train.table1 import format_table1, shipped_pipeline
+    from train.table1 import run_table1 as table1
+
+    if args.limit is not None and args.limit < 2:
+        raise ConfigError("--limit must be >= 2 (the paired test needs two)")
+    cfg = config_flags.build(PipelineConfig, args, {}, base=shipped_pipeline())
+    check_output_dir(args.out)
+    result = table1(args.out, args.configs, limit=args.limit, policy_dir=args.policy,
+                    pipeline=cfg, batch=args.batch, progress=not args.no_progress)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(format_table1(result))
+        print(f"files: {args.out}/table1.json, {args.out}/table1.png, "
+              f"{args.out}/strategies.json")
     return 0
 
 

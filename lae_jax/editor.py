@@ -21,7 +21,9 @@ Reading of the paper, fixed here and mirrored exactly by `c_runtime/`:
 * Gain. The edited part becomes Z + g (LCWM - Z), computed as written (subtract, multiply, add:
   the C runtime does the same); g = 1 (the paper's, the default) writes the prediction itself.
 
-Parameters are {'classifier': classifier variables, 'lcwm': LCWM params}. The state is an
+Parameters are {'classifier': classifier variables, 'lcwm': LCWM params}, or for another of
+the paper's edit strategies (Table I) {'classifier', <strategy>: its params} (`lae_jax.strategies`:
+the rewrite of the flagged latent is the only difference). The state is an
 `EditorState` with arrays shaped by the caller's batch (e.g. (B, N) worlds x drones).
 """
 
@@ -35,8 +37,8 @@ import jax
 import jax.numpy as jnp
 
 from lae_jax import classifier as clf
-from lae_jax import lcwm
 from lae_jax import policy as lae_policy
+from lae_jax import strategies
 
 SITES = ("z1_all", "z1_partial", "z2_all")
 
@@ -111,7 +113,8 @@ def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = Edi
     buffer = jnp.where(flagged[..., None, None], appended, 0.0)
     count = jnp.where(flagged, jnp.minimum(state.count + 1, cfg.history_n), 0).astype(jnp.int32)
     edited = flagged & (count >= cfg.history_n)
-    pred = lcwm.predict(params["lcwm"], buffer) if target is None else target  # kept if edited
+    # kept if edited: the LCWM's prediction, or another strategy's rewrite (lae_jax.strategies)
+    pred = strategies.edit(params, buffer, part) if target is None else target
     if direction is not None or cfg.gain != 1.0:
         change = pred - part
         if direction is not None:

@@ -1,22 +1,26 @@
-"""The editor artifact: classifier + LCWM + editing settings, bound to one policy.
+"""The editor artifact: classifier + LCWM (or another edit strategy) + editing settings, bound
+to one policy.
 
     save_editor(run_dir, params, editor_cfg, clf_cfg, lcwm_cfg, policy_fingerprint, ...)
     params, editor_cfg, manifest = load_editor(run_dir, policy_fingerprint=fp)
 
 A run directory holds `manifest.json` (kind "lae_editor") and the Orbax `params`
-{'classifier': {'params', 'batch_stats'}, 'lcwm': ...}. The manifest's config records the
-editor settings, both networks' configs, the dataset parameters (horizon H, history n,
-lookahead m) and the fingerprint of the policy whose latents it was fitted on: an editor is
-meaningless on another policy's latents, so loading checks that fingerprint.
+{'classifier': {'params', 'batch_stats'}, 'lcwm': ...} (or, for another of Table I's
+strategies, its params under its name: `lae_jax.strategies`). The manifest's config records
+the editor settings, both networks' configs (config 'lcwm', or 'strategy': name, d, config),
+the dataset parameters (horizon H, history n, lookahead m) and the fingerprint of the policy
+whose latents it was fitted on: an editor is meaningless on another policy's latents, so
+loading checks that fingerprint.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import jax
 
-from lae_jax import artifacts
+from lae_jax import artifacts, strategies
 from lae_jax.artifacts import ArtifactError
 from lae_jax.assets import shipped
 from lae_jax.classifier import ClassifierConfig, init_classifier
@@ -27,20 +31,29 @@ KIND = "lae_editor"
 
 
 def save_editor(run_dir, params: dict, editor_cfg: EditorConfig, clf_cfg: ClassifierConfig,
-                lcwm_cfg: LCWMConfig, policy_fingerprint: str, dataset: dict,
-                metrics: dict | None = None) -> dict:
-    """Write the artifact. `dataset`: at least horizon_h, history_n, lookahead_m."""
+                lcwm_cfg: LCWMConfig | None, policy_fingerprint: str, dataset: dict,
+                metrics: dict | None = None, strategy_cfg=None) -> dict:
+    """Write the artifact. `dataset`: at least horizon_h, history_n, lookahead_m. An editor of
+    another strategy than the LCWM passes lcwm_cfg None and its `strategy_cfg`
+    (`lae_jax.strategies.StrategySettings.of(name)`)."""
     for k in ("horizon_h", "history_n", "lookahead_m"):
         if k not in dataset:
             raise ValueError(f"save_editor: dataset needs '{k}'")
-    if lcwm_cfg.d != editor_cfg.edit_dim:
-        raise ValueError(f"save_editor: LCWM d={lcwm_cfg.d} but site {editor_cfg.site} edits "
-                         f"{editor_cfg.edit_dim} values")
+    name = strategies.name_of(params)
+    if (name == "lcwm") != (lcwm_cfg is not None) or (name != "lcwm") != (strategy_cfg
+                                                                          is not None):
+        raise ValueError(f"save_editor: params of strategy {name!r} need "
+                         f"{'lcwm_cfg' if name == 'lcwm' else 'strategy_cfg'} (and only it)")
+    d = strategies.dim_of(params)
+    if d != editor_cfg.edit_dim:
+        raise ValueError(f"save_editor: the {name} edits d={d} values but site "
+                         f"{editor_cfg.site} edits {editor_cfg.edit_dim}")
     artifacts.save_params(run_dir, params)
     config = {
         "editor": editor_cfg.to_dict(),
         "classifier": clf_cfg.to_dict(),
-        "lcwm": lcwm_cfg.to_dict(),
+        **({"lcwm": lcwm_cfg.to_dict()} if lcwm_cfg is not None else
+           {"strategy": {"name": name, "d": d, "config": dataclasses.asdict(strategy_cfg)}}),
         "dataset": dict(dataset),
         "policy_fingerprint": policy_fingerprint,
     }
@@ -68,13 +81,19 @@ def load_editor(run_dir=None, policy_fingerprint: str | None = None,
         )
     editor_cfg = EditorConfig(**{**cfg["editor"], **editor_overrides})
     clf_cfg = ClassifierConfig(**cfg["classifier"])
-    lcwm_cfg = LCWMConfig(**cfg["lcwm"])
     key = jax.random.PRNGKey(0)
-    sizes = {k: v for k, v in lcwm_cfg.to_dict().items() if k not in ("kind", "d")}
-    like = {
-        "classifier": init_classifier(key, clf_cfg),
-        "lcwm": init_lcwm(key, lcwm_cfg.kind, lcwm_cfg.d, cfg["dataset"]["history_n"], **sizes),
-    }
+    n = cfg["dataset"]["history_n"]
+    like = {"classifier": init_classifier(key, clf_cfg)}
+    if "strategy" in cfg:
+        s = cfg["strategy"]
+        if s.get("name") not in strategies.CONFIGS:
+            raise ArtifactError(f"{run_dir}: unknown edit strategy {s.get('name')!r}")
+        like[s["name"]] = strategies.init_params(
+            s["name"], key, s["d"], n, strategies.CONFIGS[s["name"]](**s["config"]))
+    else:
+        lcwm_cfg = LCWMConfig(**cfg["lcwm"])
+        sizes = {k: v for k, v in lcwm_cfg.to_dict().items() if k not in ("kind", "d")}
+        like["lcwm"] = init_lcwm(key, lcwm_cfg.kind, lcwm_cfg.d, n, **sizes)
     params = artifacts.load_params(run_dir, like=like)
     return params, editor_cfg, manifest
 

@@ -41,7 +41,7 @@ from envs import env as _env
 from envs.config import SCENARIOS
 from envs.runner import rollout
 from envs.state import DRONE, OBSTACLE
-from lae_jax import act_fns, lcwm, probes, stats
+from lae_jax import act_fns, probes, stats, strategies
 from lae_jax import editor as lae_editor
 from lae_jax.artifacts import params_fingerprint
 from lae_jax.seeds import LAE_EVAL, check_eval_seeds, replay_range
@@ -228,11 +228,13 @@ def select_configs(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[
 # ---- evaluation ----------------------------------------------------------------------------
 def check_editor(editor_params: dict, editor_cfg: lae_editor.EditorConfig) -> None:
     """Raise a clear error when the editor parameters cannot run at `editor_cfg.site`."""
-    if not isinstance(editor_params, dict) or {"classifier", "lcwm"} - set(editor_params):
-        raise ValueError("editor_params: expected {'classifier': ..., 'lcwm': ...}")
-    d = lcwm.config_of(editor_params["lcwm"]).d
+    if not isinstance(editor_params, dict) or "classifier" not in editor_params:
+        raise ValueError("editor_params: expected {'classifier': ..., 'lcwm': ...} (or another "
+                         "strategy of lae_jax.strategies for 'lcwm')")
+    name = strategies.name_of(editor_params)
+    d = strategies.dim_of(editor_params)
     if d != editor_cfg.edit_dim:
-        raise ValueError(f"editor: the LCWM predicts {d} values but site {editor_cfg.site!r} "
+        raise ValueError(f"editor: the {name} rewrites {d} values but site {editor_cfg.site!r} "
                          f"edits {editor_cfg.edit_dim}")
     k = editor_params["classifier"]["params"]["hidden"]["kernel"]
     if k.shape[0] != 30:

@@ -45,7 +45,7 @@ class FitConfig:
         return dataclasses.asdict(self)
 
 
-def _site_latents(data: dict, site: str, which: str) -> np.ndarray:
+def site_latents(data: dict, site: str, which: str) -> np.ndarray:
     """The latent a site's classifier ('clf') or LCWM ('seg') works on."""
     if site not in SITES:
         raise ValueError(f"site: must be one of {SITES}, got {site!r}")
@@ -55,7 +55,7 @@ def _site_latents(data: dict, site: str, which: str) -> np.ndarray:
     return np.ascontiguousarray(z, np.float32)
 
 
-def _fit_loop(loss_fn: Callable, params, opt_state, optimizer, train_args: tuple,
+def fit_loop(loss_fn: Callable, params, opt_state, optimizer, train_args: tuple,
               n_train: int, val_loss: Callable, cfg: FitConfig, desc: str, progress: bool):
     """Generic early-stopped minibatch loop. `loss_fn(params, key, batch_idx, *train_args)`
     -> (loss, aux_params) where aux_params replaces non-trained state (batch stats)."""
@@ -106,7 +106,7 @@ def fit_classifier(data: dict, site: str, cfg: FitConfig = FitConfig(),
                    clf_cfg: clf.ClassifierConfig | None = None, threshold: float = 0.5,
                    progress: bool = True) -> tuple[dict, dict]:
     """-> (classifier variables {'params', 'batch_stats'}, report)."""
-    z = _site_latents(data, site, "clf")
+    z = site_latents(data, site, "clf")
     y = np.asarray(data["clf_unsafe"], bool)
     val = split_by_seed(data["clf_seed"], cfg.val_every)
     if val.all() or not val.any():
@@ -147,7 +147,7 @@ def fit_classifier(data: dict, site: str, cfg: FitConfig = FitConfig(),
     def val_loss(v):
         return bce(clf.apply_eval(v, zv_j, clf_cfg), yv_j, wv_j)
 
-    variables, report = _fit_loop(
+    variables, report = fit_loop(
         loss_fn, variables, opt_state, optimizer,
         (jnp.asarray(zt), jnp.asarray(yt), jnp.asarray(weights)), len(zt), val_loss, cfg,
         "fit classifier", progress)
@@ -188,7 +188,7 @@ def fit_lcwm(data: dict, site: str, kind: str = "gru", cfg: FitConfig = FitConfi
         raise ValueError(f"fit_lcwm: history n = {n} exceeds the {collected_n} latents of "
                          "history the dataset's windows hold; collect with history_n >= "
                          f"{n} (lae pipeline --history {n})")
-    seg = _site_latents(data, site, "seg")
+    seg = site_latents(data, site, "seg")
     pos = np.asarray(data["win_pos"], np.int64)
     if len(pos) == 0:
         raise ValueError("fit_lcwm: the dataset has no collision windows (no collisions "
@@ -221,7 +221,7 @@ def fit_lcwm(data: dict, site: str, kind: str = "gru", cfg: FitConfig = FitConfi
     def val_loss(params):
         return mse(params, pos_v, seg_j)
 
-    params, report = _fit_loop(loss_fn, params, optimizer.init(params), optimizer,
+    params, report = fit_loop(loss_fn, params, optimizer.init(params), optimizer,
                                (jnp.asarray(pos[~val]), seg_j), int((~val).sum()), val_loss,
                                cfg, f"fit LCWM ({kind})", progress)
     # Reference points for the held-out error: predicting "no change" (Z_t itself).

@@ -29,6 +29,8 @@ from lae_jax.editor_artifact import save_editor
 from lae_jax.eval_configs import write_configs
 from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
+from lae_jax.strategies import NAMES as STRATEGY_NAMES
+from lae_jax.strategies import StrategySettings
 from train.collect import CollectConfig, collect_latents, load_dataset
 from train.fit import FitConfig, fit_classifier, fit_lcwm
 
@@ -39,6 +41,9 @@ class PipelineConfig:
     eval_configs: int = 2600
     site: str = "z1_partial"
     lcwm_kind: str = "gru"
+    # What replaces a flagged latent (Table I): the LCWM (the paper's method) or another of
+    # `lae_jax.strategies.NAMES`, with its hyper-parameters in `strategies`.
+    strategy: str = "lcwm"
     horizon_h: int = 250
     history_n: int = 3
     lookahead_m: int = 10
@@ -50,6 +55,8 @@ class PipelineConfig:
     episode_steps: int = 1500
     classifier_fit: FitConfig = FitConfig(lr=1e-3, batch_size=1024, max_epochs=30, patience=4)
     lcwm_fit: FitConfig = FitConfig(lr=2e-3, batch_size=512, max_epochs=40, patience=5)
+    strategies: StrategySettings = StrategySettings()
+    strategy_fit: FitConfig = FitConfig(lr=1e-3, batch_size=512, max_epochs=40, patience=5)
     batch: int = 512  # worlds per jitted chunk
 
     def __post_init__(self) -> None:
@@ -57,6 +64,9 @@ class PipelineConfig:
                       lookahead_m=self.lookahead_m)  # validates H, n, m (H >= m)
         EditorConfig(site=self.site, history_n=self.history_n, threshold=self.threshold,
                      gain=self.gain)
+        if self.strategy not in STRATEGY_NAMES:
+            raise ConfigError(f"PipelineConfig.strategy: must be one of {STRATEGY_NAMES}, "
+                              f"got {self.strategy!r}")
         if self.collect_configs < 2 or self.eval_configs < 1:
             raise ConfigError("PipelineConfig: need >= 2 collection and >= 1 evaluation configs")
 
@@ -66,23 +76,33 @@ class PipelineConfig:
 
 def fit_editor(data: dict, cfg: PipelineConfig, policy_fingerprint: str, out_dir,
                progress: bool = True) -> tuple[dict, EditorConfig, dict]:
-    """Fit classifier + LCWM on a loaded dataset and save the editor artifact."""
+    """Fit the classifier and the edit (the LCWM, or `cfg.strategy`) on a loaded dataset and
+    save the editor artifact."""
+    from train.fit_strategies import fit_strategy
+
     clf_vars, clf_rep = fit_classifier(data, cfg.site, cfg.classifier_fit,
                                        threshold=cfg.threshold, progress=progress)
-    lcwm_params, lcwm_rep = fit_lcwm(data, cfg.site, cfg.lcwm_kind, cfg.lcwm_fit,
-                                     history_n=cfg.history_n, progress=progress)
+    lcwm_cfg = strategy_cfg = None
+    if cfg.strategy == "lcwm":
+        edit_params, edit_rep = fit_lcwm(data, cfg.site, cfg.lcwm_kind, cfg.lcwm_fit,
+                                         history_n=cfg.history_n, progress=progress)
+        lcwm_cfg = lcwm_config_of(edit_params)
+    else:
+        edit_params, strategy_cfg, edit_rep = fit_strategy(
+            data, cfg.site, cfg.strategy, cfg.strategies, cfg.strategy_fit, progress)
     editor_cfg = EditorConfig(site=cfg.site, history_n=cfg.history_n, threshold=cfg.threshold,
                               gain=cfg.gain)
-    params = {"classifier": clf_vars, "lcwm": lcwm_params}
-    metrics = {"classifier": _drop_history(clf_rep), "lcwm": _drop_history(lcwm_rep)}
-    save_editor(out_dir, params, editor_cfg, ClassifierConfig(in_dim=30),
-                lcwm_config_of(lcwm_params), policy_fingerprint,
+    params = {"classifier": clf_vars, cfg.strategy: edit_params}
+    metrics = {"classifier": _drop_history(clf_rep), cfg.strategy: _drop_history(edit_rep)}
+    save_editor(out_dir, params, editor_cfg, ClassifierConfig(in_dim=30), lcwm_cfg,
+                policy_fingerprint,
                 {"horizon_h": cfg.horizon_h, "history_n": cfg.history_n,
                  "lookahead_m": cfg.lookahead_m, "safe_fraction": cfg.safe_fraction,
                  "configs": data["manifest"]["metrics"]["configs"]},
-                metrics)
+                metrics, strategy_cfg=strategy_cfg)
     (Path(out_dir) / "fit_history.json").write_text(json.dumps(
-        {"classifier": clf_rep["history"], "lcwm": lcwm_rep["history"]}, indent=1))
+        {"classifier": clf_rep["history"], cfg.strategy: edit_rep.get("history", [])},
+        indent=1))
     return params, editor_cfg, metrics
 
 

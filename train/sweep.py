@@ -7,7 +7,8 @@ on the same configurations and compared, paired, with one base run and with a re
 Two kinds of setting:
 - evaluation settings (`threshold`, `gain`): the editor (`--editor`, default the shipped
   one) is evaluated once per value;
-- fitted settings (`horizon` H, `lookahead` m, `history` n, `site`, `lcwm`, `collect_configs`):
+- fitted settings (`horizon` H, `lookahead` m, `history` n, `site`, `lcwm`, `collect_configs`,
+  `strategy`: Table I's edit strategies by their stable names, `STRATEGY_ROWS`):
   per value, latents are collected (`train.collect`, cached under CACHE/datasets/, shared by
   the values that need the same collection) and the classifier and LCWM refitted
   (`train.pipeline.fit_editor`, cached under CACHE/editors/), the rest of the pipeline's
@@ -51,6 +52,37 @@ class Param:
     # The paper's (collisions, zero-collision trajectories, success) for a value, None = not
     # given (Sec. V-D and Table I; 2,600 configurations, base 5,623 collisions).
     paper: dict = dataclasses.field(default_factory=dict)
+    # fit params without a single field: value -> the PipelineConfig fields it sets, and the
+    # current value of a PipelineConfig
+    settings: Callable | None = None
+    current: Callable | None = None
+
+
+# Table I's edit strategies (Sec. V-C) by their stable names: the LCWM in its two variants and
+# the five alternatives of `lae_jax.strategies`.
+STRATEGY_ROWS = ("kdtree", "sae", "umap", "barlow", "ae", "lcwm_transformer", "lcwm_gru")
+TABLE1_PAPER = {"kdtree": (2678, 1307, 0.61), "sae": (2896, 1320, 0.62),
+                "umap": (3766, 491, 0.59), "barlow": (3355, 919, 0.61),
+                "ae": (37749, 215, 0.59), "lcwm_transformer": (612, 2062, 0.63),
+                "lcwm_gru": (583, 2175, 0.64)}
+
+
+def _strategy(name: str) -> str:
+    if name not in STRATEGY_ROWS:
+        raise ValueError(f"strategy: must be one of {STRATEGY_ROWS}, got {name!r}")
+    return name
+
+
+def strategy_settings(name: str) -> dict:
+    """A Table I row's PipelineConfig fields: lcwm_gru -> strategy lcwm, lcwm_kind gru."""
+    if name.startswith("lcwm_"):
+        return {"strategy": "lcwm", "lcwm_kind": name[len("lcwm_"):]}
+    return {"strategy": name}
+
+
+def strategy_row(cfg: PipelineConfig) -> str:
+    """The Table I row name of a PipelineConfig's strategy."""
+    return f"lcwm_{cfg.lcwm_kind}" if cfg.strategy == "lcwm" else cfg.strategy
 
 
 PARAMS: dict[str, Param] = {
@@ -67,6 +99,7 @@ PARAMS: dict[str, Param] = {
     "lcwm": Param("fit", str, "lcwm_kind", {"gru": (583, 2175, 0.64),
                                             "transformer": (612, 2062, 0.63)}),
     "collect_configs": Param("fit", int, "collect_configs"),
+    "strategy": Param("fit", _strategy, None, TABLE1_PAPER, strategy_settings, strategy_row),
 }
 
 
@@ -154,10 +187,14 @@ def _row(value, report, ref_edited, fit_s: float, fit_metrics: dict | None, pape
                                "p_text": t["p_text"],
                                "collisions_fewer": int(ref_edited.sum() - e.sum())}
     if fit_metrics:
-        c, m = fit_metrics.get("classifier", {}), fit_metrics.get("lcwm", {})
+        c = fit_metrics.get("classifier", {})
+        edit = next((v for k, v in fit_metrics.items() if k != "classifier"), {})
         row["fit"] = {"classifier_val_accuracy_all_steps": c.get("val_accuracy_all_steps"),
-                      "lcwm_val_mse": m.get("best_val_loss"),
-                      "lcwm_val_mse_persistence": m.get("val_mse_persistence")}
+                      "edit_val_loss": edit.get("best_val_loss"),
+                      "edit_val_loss_initial": edit.get("initial_val_loss")}
+        if "lcwm" in fit_metrics:
+            row["fit"].update(lcwm_val_mse=edit.get("best_val_loss"),
+                              lcwm_val_mse_persistence=edit.get("val_mse_persistence"))
     if paper is not None:
         coll, zero, succ = paper
         row["paper"] = {"total_collisions": coll, "zero_collision_trajectories": zero,
@@ -170,13 +207,17 @@ def _row(value, report, ref_edited, fit_s: float, fit_metrics: dict | None, pape
 def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=None,
               editor_dir=None, pipeline: PipelineConfig | None = None, reference=None,
               limit: int | None = None, batch: int = evaluation.DEFAULT_BATCH,
-              cache_dir=None, progress: bool = True) -> dict:
+              cache_dir=None, progress: bool = True, name: str = "sweep",
+              warn_unless_validation: bool = True) -> dict:
     """Evaluate `param` = each of `values` on the configurations of `configs_file`, paired with
     one base run; writes out_dir/sweep.json and sweep.png and returns the JSON. `reference`:
     the value the others are compared with (default: the current one: the editor's threshold
     or gain, or `pipeline`'s field). `cache_dir` (default out_dir): where collected
     latents (datasets/) and fitted editors (editors/, named by a digest of their settings) are
-    kept and reused, so sweeps sharing it share their fits."""
+    kept and reused, so sweeps sharing it share their fits. `name`: the JSON is
+    out_dir/<name>.json (the figure sweep.png is drawn for "sweep" only: `train.table1` draws
+    its own); `warn_unless_validation` False for a run that reports on evaluation
+    configurations on purpose (Table I, its choices made beforehand)."""
     from lae_jax.editor_artifact import load_checked_editor
     from lae_jax.eval_configs import read_configs
     from lae_jax.policy_artifact import load_policy
@@ -192,7 +233,7 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
     actor, _pcfg, _ = load_policy(policy_dir)
     fp = evaluation.policy_fingerprint(actor)
     doc = read_configs(configs_file, policy_fingerprint=fp)
-    if doc.get("seed_range_name") != "lae_validation":
+    if doc.get("seed_range_name") != "lae_validation" and warn_unless_validation:
         print(f"lae sweep: WARNING: {doc['path']} holds {doc.get('seed_range_name')} "
               "configurations, not validation ones (LAE_VALIDATION): choices made on them are "
               "tuned on what is reported", file=sys.stderr)
@@ -204,7 +245,8 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
     else:
         if editor_dir is not None:
             raise ConfigError(f"--editor: a '{param}' sweep fits its own editors")
-        default = getattr(pipeline, spec.field)
+        default = (spec.current(pipeline) if spec.current is not None
+                   else getattr(pipeline, spec.field))
     reference = default if reference is None else spec.parse(str(reference))
     if reference not in values:
         values = [reference, *values]
@@ -212,7 +254,8 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
     for v in values:
         try:
             if spec.kind == "fit":
-                settings[v] = dataclasses.replace(pipeline, **{spec.field: v})
+                fields = spec.settings(v) if spec.settings is not None else {spec.field: v}
+                settings[v] = dataclasses.replace(pipeline, **fields)
             else:
                 settings[v] = (dataclasses.replace(ecfg0, **{spec.field: v}), None)
         except (ValueError, ConfigError) as e:
@@ -242,10 +285,11 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
               "base": any_r.base, "base_seconds": round(base_run[1]["run_s"], 1),
               "paper_base_collisions": PAPER_BASE_COLLISIONS, "rows": rows,
               "seconds_total": round(time.perf_counter() - t_start, 1)}
-    (out / "sweep.json").write_text(json.dumps(result, indent=1, default=_json) + "\n")
-    from train.figures import sweep_figure
+    (out / f"{name}.json").write_text(json.dumps(result, indent=1, default=_json) + "\n")
+    if name == "sweep":
+        from train.figures import sweep_figure
 
-    sweep_figure(result, out / "sweep.png")
+        sweep_figure(result, out / "sweep.png")
     return result
 
 
