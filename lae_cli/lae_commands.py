@@ -150,9 +150,11 @@ def add(sub) -> None:
         "sweep",
         help="one editor setting over several values (the paper's ablations), each paired "
         "with one base run on the validation configurations: table, sweep.json, sweep.png")
-    w.add_argument("--param", required=True, choices=sorted(PARAMS),
-                   help="threshold / gain: the editor evaluated per value; horizon (H), "
-                   "lookahead (m), history (n), site, lcwm, collect_configs: refitted per value")
+    w.add_argument("--param", required=True,
+                   help=f"one of {', '.join(sorted(PARAMS))}. threshold / gain: the editor "
+                   "evaluated per value; horizon (H), lookahead (m), history (n), site, lcwm, "
+                   "collect_configs, strategy (Table I's): refitted per value; or a strategy's "
+                   "hyper-parameter strategies.NAME.FIELD with --set strategy=NAME")
     w.add_argument("--values", required=True, help="comma-separated, e.g. 50,100,250")
     w.add_argument("--configs", type=Path, required=True,
                    help="configuration file to evaluate on: validation ones (`lae "

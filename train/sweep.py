@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from envs import ConfigError, EnvConfig
-from lae_jax import stats
+from lae_jax import overrides, stats
 from train import evaluate as evaluation
 from train.pipeline import PipelineConfig
 
@@ -52,8 +52,8 @@ class Param:
     # The paper's (collisions, zero-collision trajectories, success) for a value, None = not
     # given (Sec. V-D and Table I; 2,600 configurations, base 5,623 collisions).
     paper: dict = dataclasses.field(default_factory=dict)
-    # fit params without a single field: value -> the PipelineConfig fields it sets, and the
-    # current value of a PipelineConfig
+    # fit params without a single field: (PipelineConfig, value) -> the PipelineConfig of that
+    # value, and PipelineConfig -> its current value
     settings: Callable | None = None
     current: Callable | None = None
 
@@ -99,19 +99,48 @@ PARAMS: dict[str, Param] = {
     "lcwm": Param("fit", str, "lcwm_kind", {"gru": (583, 2175, 0.64),
                                             "transformer": (612, 2062, 0.63)}),
     "collect_configs": Param("fit", int, "collect_configs"),
-    "strategy": Param("fit", _strategy, None, TABLE1_PAPER, strategy_settings, strategy_row),
+    "strategy": Param("fit", _strategy, None, TABLE1_PAPER,
+                      lambda cfg, v: dataclasses.replace(cfg, **strategy_settings(v)),
+                      strategy_row),
 }
+
+
+def _strategy_field(param: str):
+    """The type of a dotted `strategies.<name>.<field>` of PipelineConfig, else None."""
+    import typing
+
+    parts = param.split(".")
+    if len(parts) != 3 or parts[0] != "strategies":
+        return None
+    owner = typing.get_type_hints(PipelineConfig)["strategies"]
+    sub = typing.get_type_hints(owner).get(parts[1])
+    if sub is None or not dataclasses.is_dataclass(sub):
+        return None
+    return typing.get_type_hints(sub).get(parts[2])
+
+
+def param_spec(param: str) -> Param:
+    """The sweep of `param`: one of PARAMS, or a strategy's hyper-parameter
+    `strategies.<name>.<field>` (fitted per value; pair it with `--set strategy=<name>`)."""
+    if param in PARAMS:
+        return PARAMS[param]
+    kind = _strategy_field(param)
+    if kind not in (int, float, str):
+        raise ConfigError(f"--param: must be one of {sorted(PARAMS)} or a strategy's "
+                          f"hyper-parameter strategies.<name>.<field> (e.g. "
+                          f"strategies.sae.scale), got {param!r}")
+    get = lambda cfg: getattr(getattr(cfg.strategies, param.split(".")[1]), param.split(".")[2])
+    return Param("fit", kind, None, {}, lambda cfg, v: overrides.apply(cfg, {param: v}), get)
 
 
 def parse_values(param: str, text: str) -> list:
     """'5,10,15' -> [5, 10, 15] for `param`; a clear error on an unknown param or bad value."""
-    if param not in PARAMS:
-        raise ConfigError(f"--param: must be one of {sorted(PARAMS)}, got {param!r}")
+    spec = param_spec(param)
     parts = [v.strip() for v in str(text).split(",") if v.strip()]
     if not parts:
         raise ConfigError("--values: give at least one value, comma-separated")
     try:
-        values = [PARAMS[param].parse(v) for v in parts]
+        values = [spec.parse(v) for v in parts]
     except ValueError as e:
         raise ConfigError(f"--values: {e}") from e
     if len(set(values)) != len(values):
@@ -128,7 +157,18 @@ def _editor_name(cfg: PipelineConfig, fingerprint: str) -> str:
     """The cache name of an editor: its pipeline settings' and policy's digest."""
     import hashlib
 
-    body = json.dumps({"cfg": cfg.to_dict(), "policy": fingerprint}, sort_keys=True)
+    d = cfg.to_dict()
+    # only the settings the editor depends on: an LCWM editor does not change with another
+    # strategy's hyper-parameters, nor one strategy's editor with another's
+    if cfg.strategy == "lcwm":
+        d.pop("strategies"), d.pop("strategy_fit")
+    else:
+        d.pop("lcwm_kind"), d.pop("lcwm_fit")
+        d["strategies"] = {cfg.strategy: d["strategies"][cfg.strategy],
+                           "max_samples": d["strategies"]["max_samples"]}
+    for k in ("eval_configs", "eval_seed_start", "batch"):
+        d.pop(k)
+    body = json.dumps({"cfg": d, "policy": fingerprint}, sort_keys=True)
     return hashlib.sha256(body.encode()).hexdigest()[:16]
 
 
@@ -222,9 +262,7 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
     from lae_jax.eval_configs import read_configs
     from lae_jax.policy_artifact import load_policy
 
-    if param not in PARAMS:
-        raise ConfigError(f"param: must be one of {sorted(PARAMS)}, got {param!r}")
-    spec = PARAMS[param]
+    spec = param_spec(param)
     pipeline = PipelineConfig() if pipeline is None else pipeline
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -254,8 +292,8 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
     for v in values:
         try:
             if spec.kind == "fit":
-                fields = spec.settings(v) if spec.settings is not None else {spec.field: v}
-                settings[v] = dataclasses.replace(pipeline, **fields)
+                settings[v] = (spec.settings(pipeline, v) if spec.settings is not None
+                               else dataclasses.replace(pipeline, **{spec.field: v}))
             else:
                 settings[v] = (dataclasses.replace(ecfg0, **{spec.field: v}), None)
         except (ValueError, ConfigError) as e:

@@ -210,3 +210,15 @@ def test_table1_writes_a_row_per_strategy(setup, tmp_path):
     assert all(again["rows"][k]["fit_seconds"] == 0 for k in ROWS)
     assert all(again["rows"][k]["total_collisions"] == r["rows"][k]["total_collisions"]
                for k in ROWS)
+
+
+def test_a_strategy_hyper_parameter_is_a_sweep_param():
+    spec = sweep.param_spec("strategies.sae.scale")
+    assert sweep.parse_values("strategies.sae.scale", "0,2.5") == [0.0, 2.5]
+    cfg = spec.settings(PipelineConfig(strategy="sae", threshold=0.7), 2.5)
+    assert cfg.strategies.sae.scale == 2.5 and cfg.threshold == 0.7 and spec.current(cfg) == 2.5
+    assert cfg.strategies.umap == st.UMAPConfig()
+    with pytest.raises(ConfigError, match="strategies.<name>.<field>"):
+        sweep.parse_values("strategies.sae.bogus", "1")
+    with pytest.raises(ConfigError, match="strategies.<name>.<field>"):
+        sweep.parse_values("strategies.max_samples", "1")
