@@ -195,34 +195,37 @@ def sweep_figure(sweep: dict, path) -> Path:
 
 
 def table1_figure(table: dict, path) -> Path:
-    """`lae table1`'s figure: per strategy, ours beside the paper's: collisions (log scale),
-    the zero-collision fraction and the success rate."""
+    """`lae table1`'s figure: per strategy, ours beside the paper's: collisions as a share of
+    the base run's (log scale: the paper's autoencoder made 6.7x its base), the zero-collision
+    fraction and the success rate."""
     from train.table1 import LABELS
 
     names = list(table["rows"])
     rows = [table["rows"][k] for k in names]
     x = np.arange(len(names))
     n, n_paper = table["configs"], table["paper_configs"]
+    base, base_paper = rows[0]["total_collisions"], rows[0]["paper"]["total_collisions"]
     fig = Figure(figsize=(13, 4.2), layout="constrained")
-    panels = [("total collisions", lambda r: r["total_collisions"], True),
-              ("zero-collision fraction", lambda r: r["zero_collision_trajectories"], False),
-              ("success rate", lambda r: r["success_rate"], False)]
-    for i, (title, get, log) in enumerate(panels):
+    panels = [("collisions, % of the base run's",
+               lambda r: 100.0 * r["total_collisions"] / base,
+               lambda r: 100.0 * r["paper"]["total_collisions"] / base_paper),
+              ("zero-collision fraction", lambda r: r["zero_collision_trajectories"] / n,
+               lambda r: r["paper"]["zero_collision_trajectories"] / n_paper),
+              ("success rate", lambda r: r["success_rate"], lambda r: r["paper"]["success_rate"])]
+    for i, (title, ours, paper) in enumerate(panels):
         ax = fig.add_subplot(1, 3, i + 1)
-        ours = np.array([get(r) for r in rows], float)
-        paper = np.array([get(r["paper"]) for r in rows], float)
-        if title.startswith("zero"):
-            ours, paper = ours / n, paper / n_paper
-        ax.bar(x - 0.2, ours, 0.4, label=f"ours ({n:,} configs)", color="tab:blue")
-        ax.bar(x + 0.2, paper, 0.4, label=f"paper ({n_paper:,})", color="tab:orange")
-        if log:
+        ax.bar(x - 0.2, [ours(r) for r in rows], 0.4, label=f"ours ({n:,} configs)",
+               color="tab:blue")
+        ax.bar(x + 0.2, [paper(r) for r in rows], 0.4, label=f"paper ({n_paper:,}, its policy)",
+               color="tab:orange")
+        if i == 0:
             ax.set_yscale("log")
+            ax.axhline(100.0, color="tab:gray", ls="--", lw=1)
+            ax.legend(fontsize=8)
         else:
             ax.set_ylim(0, 1)
         ax.set_xticks(x, [LABELS[k] for k in names], rotation=40, ha="right", fontsize=8)
         ax.set_title(title)
-        if i == 0:
-            ax.legend(fontsize=8)
     fig.suptitle(f"Table I: edit strategies, {table['seed_range_name']} configurations")
     path = Path(path)
     fig.savefig(path, dpi=110)
