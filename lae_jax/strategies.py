@@ -61,7 +61,7 @@ class SAEConfig:
 
 @dataclasses.dataclass(frozen=True)
 class UMAPConfig:
-    code: int = 2  # UMAP's usual embedding dimension
+    code: int = 8  # chosen on validation: UMAP's usual 2 doubled the collisions (docs/table1.md)
     hidden: int = 64
     neighbours: int = 15  # k of the k-NN graph (UMAP's default)
     negatives: int = 5  # negative samples per positive edge (UMAP's default)
