@@ -206,9 +206,10 @@ def table1_figure(table: dict, path) -> Path:
     n, n_paper = table["configs"], table["paper_configs"]
     base, base_paper = rows[0]["total_collisions"], rows[0]["paper"]["total_collisions"]
     fig = Figure(figsize=(13, 4.2), layout="constrained")
+    share = lambda c, b: 100.0 * c / b if b else float("nan")  # no base collision: undefined
     panels = [("collisions, % of the base run's",
-               lambda r: 100.0 * r["total_collisions"] / base,
-               lambda r: 100.0 * r["paper"]["total_collisions"] / base_paper),
+               lambda r: share(r["total_collisions"], base),
+               lambda r: share(r["paper"]["total_collisions"], base_paper)),
               ("zero-collision fraction", lambda r: r["zero_collision_trajectories"] / n,
                lambda r: r["paper"]["zero_collision_trajectories"] / n_paper),
               ("success rate", lambda r: r["success_rate"], lambda r: r["paper"]["success_rate"])]
