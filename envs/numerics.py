@@ -89,6 +89,10 @@ def pin() -> dict:
         return info()
     _state["mode"] = m = mode()
     _state["pinned"] = False
+    if m == "native":
+        warnings.warn("LAE_NUMERICS=native: XLA's host-tuned numerics; results are this "
+                      "machine's, not the portable ones every x86-64 CPU reproduces "
+                      "(docs/determinism.md)", RuntimeWarning, stacklevel=3)
     if m == "portable" and _x86():
         current = os.environ.get("XLA_FLAGS", "")
         missing = [f for f in PORTABLE_XLA_FLAGS if f not in current.split()]

@@ -18,6 +18,7 @@ from envs import EnvConfig, make_worlds, rollout
 from envs.plots import plot_pair, world_trace
 from experiments import paper
 from lae_jax import act_fns
+from lae_jax.artifacts import save_figure
 
 _PANELS = (("total_collisions", "total collisions", "{:,.0f}"),
            ("zero_collision_trajectories", "zero-collision trajectories", "{:,.0f}"),
@@ -137,16 +138,16 @@ def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg) -> lis
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "fig3_base_vs_lae.png"]
-    fig3_bars(report).savefig(files[-1], dpi=130)
+    save_figure(fig3_bars(report), files[-1], dpi=130)
     if report.stochastic is not None:
         files.append(out / "fig4_stochastic.png")
-        fig4_bars(report).savefig(files[-1], dpi=130)
+        save_figure(fig4_bars(report), files[-1], dpi=130)
     if report.probe is not None:
         return files
     fig5 = fig5_pair(report, env_cfg, actor, editor_params, editor_cfg)
     if fig5 is not None:
         files.append(out / "fig5_trajectories.png")
-        fig5.savefig(files[-1], dpi=130)
+        save_figure(fig5, files[-1], dpi=130)
     return files
 
 
@@ -191,8 +192,7 @@ def sweep_figure(sweep: dict, path) -> Path:
     fig.suptitle(f"lae sweep {sweep['param']} (reference {sweep['reference']}), "
                  f"{sweep['seed_range_name']} configurations")
     path = Path(path)
-    fig.savefig(path, dpi=110)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def table1_figure(table: dict, path) -> Path:
@@ -228,5 +228,4 @@ def table1_figure(table: dict, path) -> Path:
         ax.set_title(title)
     fig.suptitle(f"Table I: edit strategies, {table['seed_range_name']} configurations")
     path = Path(path)
-    fig.savefig(path, dpi=110)
-    return path
+    return save_figure(fig, path, dpi=110)

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
 import sys
 import time
@@ -26,17 +25,17 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from envs import ConfigError, EnvConfig
+from envs.checks import check, field
 from experiments import figures, report
+from lae_jax.artifacts import write_atomic
 from lae_jax.assets import assets_dir
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_checked_editor, save_editor
 from lae_jax.eval_configs import read_configs, write_configs
-from lae_jax.lcwm import KINDS as LCWM_KINDS
 from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
-from lae_jax.strategies import NAMES as STRATEGY_NAMES
 from lae_jax.strategies import StrategySettings
 from train import evaluate as evaluation
 from train.collect import CollectConfig, collect_latents, load_dataset
@@ -55,34 +54,24 @@ class PipelineConfig:
     # `lae_jax.strategies.NAMES`, with its hyper-parameters in `strategies`.
     strategy: Literal["lcwm", "kdtree", "sae", "umap", "barlow", "ae"] = "lcwm"
     lcwm_kind: Literal["gru", "transformer"] = "gru"
-    collect_configs: int = 2000  # collection configurations (the shipped editor's 2,000)
-    eval_configs: int = 2600  # colliding evaluation configurations selected
+    # collection configurations (the shipped editor's 2,000)
+    collect_configs: int = field(2000, ge=2)
+    eval_configs: int = field(2600, ge=1)  # colliding evaluation configurations selected
     collect_seed_start: int = LATENT_COLLECT[0]
     eval_seed_start: int = LAE_EVAL[0]
     classifier_fit: FitConfig = FitConfig(lr=1e-3, batch_size=1024, max_epochs=30, patience=4)
     lcwm_fit: FitConfig = FitConfig(lr=2e-3, batch_size=512, max_epochs=40, patience=5)
     strategies: StrategySettings = StrategySettings()
     strategy_fit: FitConfig = FitConfig(lr=1e-3, batch_size=512, max_epochs=40, patience=5)
-    batch: int = 512  # worlds per jitted chunk of the selection and the evaluation
+    batch: int = field(512, ge=1)  # worlds per jitted chunk of the selection and evaluation
 
     def __post_init__(self) -> None:
-        if self.strategy not in STRATEGY_NAMES:
-            raise ConfigError(f"PipelineConfig.strategy: must be one of {STRATEGY_NAMES}, "
-                              f"got {self.strategy!r}")
-        if self.lcwm_kind not in LCWM_KINDS:
-            raise ConfigError(f"PipelineConfig.lcwm_kind: must be one of {LCWM_KINDS}, got "
-                              f"{self.lcwm_kind!r}")
+        check(self)
         if self.editing.history_n > self.collect.history_n:
             raise ConfigError(
                 f"PipelineConfig.editing.history_n: {self.editing.history_n} exceeds the "
                 f"{self.collect.history_n} latents of history the collection keeps; set "
                 f"--collect.history_n {self.editing.history_n} too")
-        if self.collect_configs < 2:
-            raise ConfigError(f"PipelineConfig.collect_configs: must be >= 2 (a held-out "
-                              f"split), got {self.collect_configs}")
-        if self.eval_configs < 1:
-            raise ConfigError(f"PipelineConfig.eval_configs: must be >= 1, got "
-                              f"{self.eval_configs}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -162,9 +151,7 @@ def done_stages(out: Path, record: dict) -> list[str]:
 
 
 def _mark_done(out: Path, record: dict, done: list[str]) -> None:
-    tmp = out / (STAGES_FILE + ".tmp")
-    tmp.write_text(json.dumps({**record, "done": done}, indent=1) + "\n")
-    os.replace(tmp, out / STAGES_FILE)
+    write_atomic(out / STAGES_FILE, json.dumps({**record, "done": done}, indent=1) + "\n")
 
 
 def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),

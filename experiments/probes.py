@@ -28,7 +28,7 @@ from typing import Any, Literal, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from envs import ConfigError
+from envs.checks import check, field
 from envs.ops import hash_normal
 from envs.state import DRONE, OBSTACLE
 from lae_jax import act_fns, lcwm, strategies, triggers
@@ -67,19 +67,12 @@ class Probe:
     # true_future: the base run's latent lookahead_m steps later; random_direction: the LCWM's
     # change, its direction random
     edit: Literal["lcwm", "true_future", "random_direction"] = "lcwm"
-    horizon_h: int = 250  # the oracle's H (the classifier's labels use the same)
-    lookahead_m: int = 10  # the true future's m
+    horizon_h: int = field(250, ge=0)  # the oracle's H (the classifier's labels use the same)
+    lookahead_m: int = field(10, ge=1)  # the true future's m
     seed: int = 0  # random directions
 
     def __post_init__(self) -> None:
-        if self.trigger not in TRIGGERS:
-            raise ConfigError(f"Probe.trigger: must be one of {TRIGGERS}, got {self.trigger!r}")
-        if self.edit not in EDITS:
-            raise ConfigError(f"Probe.edit: must be one of {EDITS}, got {self.edit!r}")
-        if self.horizon_h < 0:
-            raise ConfigError(f"Probe.horizon_h: must be >= 0, got {self.horizon_h}")
-        if self.lookahead_m < 1:
-            raise ConfigError(f"Probe.lookahead_m: must be >= 1, got {self.lookahead_m}")
+        check(self)
 
     @property
     def needs_base_run(self) -> bool:

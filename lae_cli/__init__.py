@@ -4,46 +4,55 @@ train, export <- experiments <- lae_cli; nothing imports this package).
     lae --help
     lae COMMAND --help
 
-The flags of every command are generated from its dataclasses (`lae_cli.cli`): a command's own
-options and, for `train-policy`, `pipeline`, `sweep` and `table1`, the library config it runs.
-Every bad input -- an unknown flag, a value of the wrong type or out of range, a missing or
-mismatched artifact, a seed outside its range, an unreadable file -- ends here: one line naming
-the flag or file, exit code 2, no traceback. A failure of the run itself keeps its traceback
-(exit 1).
+This module stays light so that what goes wrong while the packages load -- a bad environment
+variable such as LAE_NUMERICS -- is one line too; the command itself is `lae_cli.app`.
 """
 
 from __future__ import annotations
 
 import sys
-
-from envs import ConfigError
-from lae_cli import lae_commands, policy_commands, tools
-from lae_cli.cli import UsageError, build_parser, parse
-from lae_jax.artifacts import ArtifactError
-
-COMMANDS = (*lae_commands.COMMANDS, *policy_commands.COMMANDS, *tools.COMMANDS)
-DESCRIPTION = ("Latent Activation Editing for multi-quadrotor policies (JAX): train a base "
-               "policy, fit the editor on its latents, and evaluate the edited policy against it.")
+import warnings
 
 
-def parser(only: str | None = None):
-    """The `lae` parser (with `only`, that command's flags alone: `lae_cli.cli.build_parser`)."""
-    return build_parser(COMMANDS, description=DESCRIPTION,
-                        epilog="`lae COMMAND --help` describes each command.", only=only)
+def _one_line(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"lae: warning: {' '.join(str(message).split())}", file=file or sys.stderr)
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    names = [c.name for c in COMMANDS]
-    name = next((a for a in argv if a in names), None)
+def main(argv: list[str] | None = None, parser_=None) -> int:
+    """`lae ARGV`'s exit code (`lae_cli.app.main`)."""
+    warnings.showwarning = _one_line  # a library warning is one line on stderr
     try:
-        command, options, config = parse(COMMANDS, argv, parser(only=name))
-        return int((command.run(options) if command.config is None
-                    else command.run(options, config)) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except (UsageError, ArtifactError, ConfigError, FileNotFoundError, NotADirectoryError,
-            PermissionError) as e:  # bad input: one clear line
-        print(f"lae{' ' + name if name else ''}: {e}", file=sys.stderr)
+        from lae_cli import app
+    except ValueError as e:  # the packages refuse the environment (envs.numerics)
+        print(f"lae: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C while the packages load
+        print("lae: interrupted before it began; nothing was written", file=sys.stderr)
+        return 130
+    return app.main(argv, parser_)
+
+
+def entry() -> None:
+    """The console script: `main`, then out without the interpreter's teardown after Ctrl-C or
+    a write error (XLA's and Orbax's threads can crash or print tracebacks while it runs)."""
+    code = main()
+    if code in (1, 130):  # interrupted, or a write failed: threads may still be winding down
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
+def __getattr__(name: str):
+    """What `lae_cli.app` holds (COMMANDS, parser, parse, ...), read from there on first use."""
+    if name.startswith("__") or name == "app":
+        raise AttributeError(f"module 'lae_cli' has no attribute {name!r}")
+    import importlib
+
+    app = importlib.import_module("lae_cli.app")
+    try:
+        return getattr(app, name)
+    except AttributeError:
+        raise AttributeError(f"module 'lae_cli' has no attribute {name!r}") from None

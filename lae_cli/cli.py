@@ -38,6 +38,11 @@ class Command:
     run: Callable[..., int]  # run(options) or run(options, config) -> exit code
     options: type  # a dataclass: the command's own flags
     config: type | None = None  # a library config dataclass whose fields are flags too
+    # the output the command writes, locked while it runs (one writer per output): a directory,
+    # or a file (its lock lives beside it); None: it writes nothing
+    writes: Callable[[Any], Any] | None = None
+    # after Ctrl-C: what of the run is kept and how to go on, one sentence
+    kept: Callable[[Any], str] | None = None
 
 
 class UsageError(ValueError):
@@ -188,6 +193,8 @@ def build(cls: type, ns: Any, path: str = "") -> Any:
         return ns
     if isinstance(ns, dict):
         ns = Namespace(**ns)
+    if "class_path" in ns and "init_args" in ns:  # a field whose default is an instance
+        ns = ns["init_args"]
     hints = typing.get_type_hints(cls)
     kw = {}
     for f in dataclasses.fields(cls):
@@ -232,10 +239,10 @@ def one_line(message: str) -> str:
     if required:  # jsonargparse names them cmd.field
         flags = [f"--{k.strip().split('.', 1)[-1]}" for k in required.group(1).split(",")]
         return f"missing {', '.join(flags)} (required)"
-    m = _KEY.search(message)
-    if not m:
+    keys = _KEY.findall(message)  # a nested dataclass names its key, then the field's
+    if not keys:
         return " ".join(part.strip() for part in message.splitlines() if part.strip())
-    flag = f"--{m.group(1)}"
+    flag = "--" + ".".join(keys)
     sub = re.search(r"Subtypes:\s*\[(.*?)\]", message)
     literal = re.search(r"Literal\[(.*?)\]", message)
     if literal:

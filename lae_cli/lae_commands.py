@@ -15,11 +15,12 @@ import time
 from pathlib import Path
 
 from envs import ConfigError, EnvConfig
+from envs.checks import Checked, field
 from experiments import demo, pipeline, report, sensitivity, sweep, table1
 from experiments.pipeline import PipelineConfig
 from experiments.probes import Probe
 from lae_cli.cli import Command
-from lae_jax.artifacts import check_output_dir
+from lae_jax.artifacts import check_output_dir, check_output_file
 from lae_jax.eval_configs import write_configs
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, REPLAY_RANGES, range_of
@@ -33,24 +34,19 @@ def _is_writer() -> bool:
     return jax.process_index() == 0
 
 
-def _paired(limit: int | None, flag: str = "--limit") -> None:
-    if limit is not None and limit < 2:
-        raise ConfigError(f"{flag}: must be >= 2 (the paired test needs two), got {limit}")
-
-
 # ---- demo ----------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class DemoOptions:
+class DemoOptions(Checked):
     """The flags of `lae demo`."""
 
-    limit: int | None = None  # only the first N shipped configurations (default: all 2,600)
+    # only the first N shipped configurations (default: all 2,600; two for the paired test)
+    limit: int | None = field(None, ge=2)
     out: Path = Path("out")  # figures and demo_report.json
     json: bool = False  # print one JSON object
     progress: bool = True  # progress bars on stderr
 
 
 def run_demo(o: DemoOptions) -> int:
-    _paired(o.limit)
     check_output_dir(o.out)
     result = demo.run_demo(o.limit, o.out, progress=o.progress)
     if result.get("selection_warning"):
@@ -69,7 +65,7 @@ def run_demo(o: DemoOptions) -> int:
 
 # ---- select-configs ------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class SelectOptions:
+class SelectOptions(Checked):
     """The flags of `lae select-configs`."""
 
     out: Path  # the evaluation-configuration file (JSON) to write
@@ -77,25 +73,24 @@ class SelectOptions:
     # first seed scanned: in LAE_EVAL [9e8, 1e9) for evaluation configurations, or in
     # LAE_VALIDATION [8e8, 9e8) for those the editor's choices are made on
     seed_start: int = LAE_EVAL[0]
-    count: int = evaluation.DEFAULT_COUNT  # colliding configurations to keep
+    count: int = field(evaluation.DEFAULT_COUNT, ge=1)  # colliding configurations to keep
     env: EnvConfig = EnvConfig()  # the world (deterministic)
-    batch: int = evaluation.DEFAULT_BATCH  # worlds per jitted chunk
-    max_scan: int | None = None  # give up after this many seeds (default 200 x count)
+    batch: int = field(evaluation.DEFAULT_BATCH, ge=1)  # worlds per jitted chunk
+    # give up after this many seeds (default 200 x count)
+    max_scan: int | None = field(None, ge=1)
     json: bool = False  # print one JSON object
     progress: bool = True  # progress bars on stderr
 
 
 def run_select(o: SelectOptions) -> int:
     sharding.maybe_initialize_distributed()
-    if o.count < 1:
-        raise ConfigError(f"--count: must be >= 1, got {o.count}")
     if range_of(o.seed_start) not in REPLAY_RANGES:
         raise ConfigError(f"--seed_start {o.seed_start}: outside the evaluation range LAE_EVAL "
                           f"{list(LAE_EVAL)} and the validation range LAE_VALIDATION "
                           f"{list(LAE_VALIDATION)} (it would overlap "
                           f"{range_of(o.seed_start) or 'no named range'})")
     env_cfg = dataclasses.replace(o.env, stochastic=False)
-    check_output_dir(Path(o.out).parent)
+    check_output_file(o.out)
     run = load(o.policy, with_editor=False, with_configs=False)
     t0 = time.perf_counter()
     sel = evaluation.select(run.actor, env_cfg, o.seed_start, o.count, batch=o.batch,
@@ -119,18 +114,19 @@ def run_select(o: SelectOptions) -> int:
 
 # ---- evaluate ------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class EvaluateOptions:
+class EvaluateOptions(Checked):
     """The flags of `lae evaluate`."""
 
     configs: Path | None = None  # evaluation-configuration file (default: the shipped one)
     editor: Path | None = None  # editor directory (default: the shipped editor)
     policy: Path | None = None  # policy run directory (default: the shipped policy)
-    limit: int | None = None  # only the first N configurations
+    limit: int | None = field(None, ge=2)  # only the first N configurations (at least two)
     stochastic_runs: int = 0  # also K runs with motor and sensor noise (the paper's Fig. 4: 10)
     noise_seed_start: int = 0  # the first of the K noise seeds
-    threshold: float | None = None  # replace the classifier's threshold
-    gain: float | None = None  # replace the editor's gain: edits Z + G (target - Z); 0: none
-    batch: int = evaluation.DEFAULT_BATCH  # worlds per jitted chunk
+    threshold: float | None = field(None, ge=0.0, le=1.0)  # replace the classifier's threshold
+    # replace the editor's gain: edits Z + G (target - Z); 0: none
+    gain: float | None = field(None, ge=0.0)
+    batch: int = field(evaluation.DEFAULT_BATCH, ge=1)  # worlds per jitted chunk
     out: Path = Path("out")  # evaluation.json (with per-configuration arrays) and figures
     figures: bool = True  # write Fig. 3 (and 4, 5) into --out
     json: bool = False  # print one JSON object
@@ -142,9 +138,6 @@ class EvaluateOptions:
 def run_evaluate(o: EvaluateOptions) -> int:
     sharding.maybe_initialize_distributed()
     t0 = time.perf_counter()
-    _paired(o.limit)
-    if o.stochastic_runs < 0:
-        raise ConfigError(f"--stochastic_runs: must be >= 0, got {o.stochastic_runs}")
     if not o.probe.is_identity and o.stochastic_runs:
         raise ConfigError("--stochastic_runs with a probe (--probe.trigger/--probe.edit): "
                           "probes run deterministic only")
@@ -185,7 +178,7 @@ def _write_outputs(o: EvaluateOptions, rep, run) -> list[str]:
 
 # ---- pipeline ------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class PipelineOptions:
+class PipelineOptions(Checked):
     """The flags of `lae pipeline` besides its PipelineConfig."""
 
     out: Path  # the report directory to write
@@ -214,7 +207,7 @@ def run_pipeline(o: PipelineOptions, cfg: PipelineConfig) -> int:
 
 # ---- sweep ---------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class SweepOptions:
+class SweepOptions(Checked):
     """The flags of `lae sweep` besides the PipelineConfig of a refitting sweep."""
 
     # threshold / gain (the editor evaluated per value), horizon (H), lookahead (m), history
@@ -234,14 +227,13 @@ class SweepOptions:
     # where collected latents and fitted editors are kept and reused (default: --out);
     # sweeps sharing it share their fits
     cache: Path | None = None
-    limit: int | None = None  # only the first N configurations
+    limit: int | None = field(None, ge=2)  # only the first N configurations
     json: bool = False  # print one JSON object
     progress: bool = True  # progress bars on stderr
 
 
 def run_sweep(o: SweepOptions, cfg: PipelineConfig) -> int:
     values = sweep.parse_values(o.param, o.values)
-    _paired(o.limit)
     check_output_dir(o.out)
     result = sweep.run_sweep(o.param, values, o.configs, o.out, policy_dir=o.policy,
                              editor_dir=o.editor, pipeline=cfg, reference=o.reference,
@@ -256,21 +248,20 @@ def run_sweep(o: SweepOptions, cfg: PipelineConfig) -> int:
 
 # ---- table1 --------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class Table1Options:
+class Table1Options(Checked):
     """The flags of `lae table1` besides the PipelineConfig every row shares."""
 
     configs: Path | None = None  # configuration file (default: the shipped 2,600)
     # table1.json, table1.png, strategies.json, and the collected latents and fitted editors
     # (reused when rerun)
     out: Path = Path("table1")
-    limit: int | None = None  # only the first N configurations
+    limit: int | None = field(None, ge=2)  # only the first N configurations
     policy: Path | None = None  # policy run directory (default: the shipped policy)
     json: bool = False  # print one JSON object
     progress: bool = True  # progress bars on stderr
 
 
 def run_table1(o: Table1Options, cfg: PipelineConfig) -> int:
-    _paired(o.limit)
     check_output_dir(o.out)
     result = table1.run_table1(o.out, o.configs, limit=o.limit, policy_dir=o.policy,
                                pipeline=cfg, progress=o.progress)
@@ -284,13 +275,14 @@ def run_table1(o: Table1Options, cfg: PipelineConfig) -> int:
 
 # ---- sensitivity ---------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class SensitivityOptions:
+class SensitivityOptions(Checked):
     """The flags of `lae sensitivity`."""
 
     dataset: Path  # a collected latent dataset (lae pipeline writes OUT/dataset)
     policy: Path | None = None  # policy run directory (default: the shipped policy)
     editor: Path | None = None  # a z1_partial LCWM editor (default: the shipped editor)
-    windows: int = 20000  # LCWM windows drawn (seeded) from the held-out configurations
+    # LCWM windows drawn (seeded) from the held-out configurations
+    windows: int = field(20000, ge=1)
     json: bool = False  # print one JSON object
 
 
@@ -300,25 +292,39 @@ def run_sensitivity(o: SensitivityOptions) -> int:
     return 0
 
 
+def _out(o) -> Path:
+    return o.out
+
+
+def _pipeline_kept(o) -> str:
+    return (f"the stages completed in {o.out} are kept ({o.out}/pipeline_stages.json): the same "
+            "command resumes after them")
+
+
+def _cache_kept(o) -> str:
+    return (f"the collected latents and fitted editors under {getattr(o, 'cache', None) or o.out}"
+            " are kept: the same command reuses them")
+
+
 COMMANDS = (
     Command("demo", "base policy vs LAE on the shipped evaluation configurations, with the "
             "shipped policy and editor: the results table and the figures", run_demo,
-            DemoOptions),
+            DemoOptions, writes=_out),
     Command("pipeline", "from a policy to a report: collect latents, fit the classifier and "
             "the LCWM, select colliding configurations, evaluate base vs LAE, figures",
-            run_pipeline, PipelineOptions, PipelineConfig),
+            run_pipeline, PipelineOptions, PipelineConfig, writes=_out, kept=_pipeline_kept),
     Command("select-configs", "the first N configurations of a seed range in which the base "
             "policy collides (LAE_EVAL, or LAE_VALIDATION for the editor's choices)",
-            run_select, SelectOptions),
+            run_select, SelectOptions, writes=_out),
     Command("evaluate", "replay configurations with and without LAE: the paper's metrics, "
             "the paired t-test, per scenario and kind; probes of the editing step",
-            run_evaluate, EvaluateOptions),
+            run_evaluate, EvaluateOptions, writes=_out),
     Command("sweep", "one editor setting over several values (the paper's ablations), each "
             "paired with one base run: table, sweep.json, sweep.png", run_sweep, SweepOptions,
-            PipelineConfig),
+            PipelineConfig, writes=_out, kept=_cache_kept),
     Command("table1", "the paper's Table I: every edit strategy on the same configurations "
             "beside the paper's numbers: table1.json, table1.png", run_table1, Table1Options,
-            PipelineConfig),
+            PipelineConfig, writes=_out, kept=_cache_kept),
     Command("sensitivity", "how far the frozen policy's action moves under each edit of "
             "Z1[10:30], on collected LCWM windows", run_sensitivity, SensitivityOptions),
 )

@@ -16,8 +16,9 @@ import time
 from pathlib import Path
 
 from envs import ConfigError, EnvConfig
+from envs.checks import Checked, field
 from lae_cli.cli import Command
-from lae_jax.artifacts import check_output_dir
+from lae_jax.artifacts import ArtifactError, check_output_dir, check_output_file
 from lae_jax.loading import load
 from lae_jax.seeds import POLICY_EVAL, range_of
 from train.config import TrainConfig
@@ -25,7 +26,7 @@ from train.config import TrainConfig
 
 # ---- train-policy --------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class TrainOptions:
+class TrainOptions(Checked):
     """The flags of `lae train-policy` besides its TrainConfig."""
 
     out: Path  # the run directory to write
@@ -38,6 +39,13 @@ def run_train_policy(o: TrainOptions, cfg: TrainConfig) -> int:
     from lae_jax.policy import init_policy, param_count
     from train.loop import finalise_from_checkpoint, train
 
+    if o.finalise and o.resume:
+        raise ConfigError("--resume and --finalise: give one (--resume trains on from the last "
+                          "checkpoint, --finalise ends the run there)")
+    if (o.finalise or o.resume) and not (o.out / "config.json").is_file():
+        flag = "--finalise" if o.finalise else "--resume"
+        raise ArtifactError(f"{o.out}: no run here to {flag[2:]} (no config.json); start one "
+                            f"with lae train-policy --out {o.out}")
     if o.finalise:
         m = finalise_from_checkpoint(o.out)
         print(json.dumps({k: m.get(k) for k in ("agent_steps", "wall_s", "val_success_rate",
@@ -62,13 +70,14 @@ def run_train_policy(o: TrainOptions, cfg: TrainConfig) -> int:
 
 # ---- pick-checkpoint -----------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class PickOptions:
+class PickOptions(Checked):
     """The flags of `lae pick-checkpoint`."""
 
     run: Path  # the policy run directory (with checkpoints/)
-    count: int = 1000  # validation configurations (the reserved top of POLICY_TRAIN)
+    count: int = field(1000, ge=1)  # validation configurations (the top of POLICY_TRAIN)
     out: Path | None = None  # the finished run to write (default: RUN/selected)
-    max_minutes: float | None = None  # only checkpoints written within this much training time
+    # only checkpoints written within this much training time
+    max_minutes: float | None = field(None, gt=0.0)
     # validation worlds (the top of the range) on which each checkpoint's hover offset is
     # measured and trimmed before scoring; 0 = no trim
     trim_configs: int = 200
@@ -95,24 +104,28 @@ def run_pick_checkpoint(o: PickOptions) -> int:
 
 # ---- eval-policy ---------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class EvalPolicyOptions:
+class EvalPolicyOptions(Checked):
     """The flags of `lae eval-policy`."""
 
     policy: Path | None = None  # policy run directory (default: the shipped policy)
-    count: int = 1000  # configurations, from --seed_start on
+    count: int = field(1000, ge=1)  # configurations, from --seed_start on
     seed_start: int = POLICY_EVAL[0]  # the first configuration seed (default: POLICY_EVAL)
     env: EnvConfig = EnvConfig()  # the world (deterministic)
     json: bool = False  # print one JSON object
     # a figure of the first --figure_configs configurations' trajectories ('' for none)
     figure: str = "out/eval_policy_trajectories.png"
-    figure_configs: int = 3
+    figure_configs: int = field(3, ge=1)
 
 
 def run_eval_policy(o: EvalPolicyOptions) -> int:
     from train.eval_policy import JSON_KEYS, evaluate_policy, trajectory_figure
 
-    if o.count < 1:
-        raise ConfigError(f"--count: must be >= 1, got {o.count}")
+    if o.figure:
+        check_output_file(Path(o.figure))
+    if range_of(o.seed_start) in ("lae_eval", "lae_validation"):
+        print(f"lae eval-policy: warning: --seed_start {o.seed_start} lies in "
+              f"{range_of(o.seed_start)}, the configurations LAE is chosen and reported on; the "
+              f"policy's own held-out range starts at {POLICY_EVAL[0]}", file=sys.stderr)
     run = load(o.policy, with_editor=False, with_configs=False)
     env_cfg = dataclasses.replace(o.env, stochastic=False)  # deterministic evaluation
     own = world_differences(run.policy_manifest["config"].get("env"), env_cfg)
@@ -162,7 +175,7 @@ def world_differences(trained: dict | None, env_cfg: EnvConfig) -> list[str]:
 
 # ---- ship-policy ---------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class ShipOptions:
+class ShipOptions(Checked):
     """The flags of `lae ship-policy`."""
 
     run: Path  # a finished policy run (e.g. RUN/selected)
@@ -189,15 +202,27 @@ def run_ship_policy(o: ShipOptions) -> int:
     return 0
 
 
+def _train_kept(o: TrainOptions) -> str:
+    from train.checkpoint import checkpoint_dirs
+
+    last = checkpoint_dirs(o.out)
+    if not last:
+        return f"no checkpoint was written yet in {o.out}: nothing to resume"
+    return (f"the last checkpoint is {last[-1].name} in {o.out}/checkpoints: resume with "
+            f"`lae train-policy --out {o.out} --resume`")
+
+
 COMMANDS = (
     Command("train-policy", "independent PPO for the base policy on the CPU (--resume "
-            "continues a killed run bitwise)", run_train_policy, TrainOptions, TrainConfig),
+            "continues a killed run bitwise)", run_train_policy, TrainOptions, TrainConfig,
+            writes=lambda o: o.out, kept=_train_kept),
     Command("pick-checkpoint", "hover-trims each retained checkpoint of a run, scores it on "
             "the reserved validation configurations and writes the best as a finished run",
-            run_pick_checkpoint, PickOptions),
+            run_pick_checkpoint, PickOptions, writes=lambda o: o.out or o.run / "selected"),
     Command("ship-policy", "install a finished policy run as the package default "
             "(lae_jax/assets/policy); refit the editor on it with lae pipeline --ship",
-            run_ship_policy, ShipOptions),
+            run_ship_policy, ShipOptions, writes=lambda o: o.dest),
     Command("eval-policy", "deterministic evaluation of a policy on N configurations and a "
-            "trajectory figure", run_eval_policy, EvalPolicyOptions),
+            "trajectory figure", run_eval_policy, EvalPolicyOptions,
+            writes=lambda o: Path(o.figure) if o.figure else None),
 )

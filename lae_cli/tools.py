@@ -14,15 +14,16 @@ from pathlib import Path
 from typing import Literal
 
 from envs import ConfigError, EnvConfig
+from envs.checks import Checked, field
 from lae_cli.cli import Command
-from lae_jax.artifacts import check_output_dir
+from lae_jax.artifacts import check_output_dir, save_figure
 
 
 @dataclasses.dataclass(frozen=True)
-class SimulateOptions:
+class SimulateOptions(Checked):
     """The flags of `lae simulate`."""
 
-    count: int = 64  # worlds, from --seed_start on
+    count: int = field(64, ge=1)  # worlds, from --seed_start on
     seed_start: int = 0  # the first configuration seed
     env: EnvConfig = EnvConfig()  # the world; its episode_steps is the rollout's length
     out: Path = Path("out")  # the trajectory figure simulate_rollout.png
@@ -35,8 +36,6 @@ def run_simulate(o: SimulateOptions) -> int:
     from envs import controller_act_fn, make_worlds, rollout, summarise
     from envs.plots import plot_rollout, world_trace
 
-    if o.count < 1:
-        raise ConfigError(f"--count: must be >= 1, got {o.count}")
     config, steps = o.env, o.env.episode_steps
     check_output_dir(o.out)
     seeds = [o.seed_start + i for i in range(o.count)]
@@ -51,8 +50,8 @@ def run_simulate(o: SimulateOptions) -> int:
                    seconds_including_jit=round(elapsed, 3))
     fig_path = o.out / "simulate_rollout.png"
     tr = world_trace(result, 0, worlds)
-    plot_rollout(config, tr, title=f"geometric controller, configuration {seeds[0]}").savefig(
-        fig_path, dpi=120)
+    save_figure(plot_rollout(config, tr, title=f"geometric controller, configuration {seeds[0]}"),
+                fig_path, dpi=120)
     summary["figure"] = str(fig_path)
     if o.json:
         print(json.dumps(summary))
@@ -65,7 +64,7 @@ def run_simulate(o: SimulateOptions) -> int:
 
 
 @dataclasses.dataclass(frozen=True)
-class ExportOptions:
+class ExportOptions(Checked):
     """The flags of `lae export`."""
 
     out: Path  # the directory for lae_config.h, lae_params.h and lae_golden.h
@@ -77,11 +76,11 @@ class ExportOptions:
     random_seed: int | None = None  # export seeded random stand-ins instead of artifacts
     # editing settings (default: from the manifests, else the defaults)
     site: Literal["z1_all", "z1_partial", "z2_all"] | None = None
-    history_n: int | None = None
-    threshold: float | None = None
+    history_n: int | None = field(None, ge=1)
+    threshold: float | None = field(None, ge=0.0, le=1.0)
     format: Literal["hex", "dec"] = "hex"  # float literals: hexfloat, or %.9g
-    golden_n: int = 8  # single-shot golden vectors
-    golden_t: int = 64  # golden Algorithm-1 sequence steps
+    golden_n: int = field(8, ge=1)  # single-shot golden vectors
+    golden_t: int = field(64, ge=1)  # golden Algorithm-1 sequence steps
     golden_seed: int = 0
 
 
@@ -105,7 +104,8 @@ def run_export(o: ExportOptions) -> int:
 
 COMMANDS = (
     Command("simulate", "the scripted geometric controller in N worlds: a summary and a "
-            "trajectory figure", run_simulate, SimulateOptions),
+            "trajectory figure", run_simulate, SimulateOptions, writes=lambda o: o.out),
     Command("export", "the policy, classifier, LCWM and editing settings as the C runtime's "
-            "headers, with golden vectors from JAX", run_export, ExportOptions),
+            "headers, with golden vectors from JAX", run_export, ExportOptions,
+            writes=lambda o: o.out),
 )

@@ -33,12 +33,132 @@ import numpy as np
 MANIFEST = "manifest.json"
 PARAMS_DIR = "params"
 # The data files a manifest's checksums cover (directories: every file below them).
-DATA = (PARAMS_DIR, "state", "host.json", "shard_*.npz")
+DATA = (PARAMS_DIR, "state", "host.json", "shard_*.npz", "metrics.jsonl")
 _PACKAGES = ("lae-jax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "numpy")
 
 
 class ArtifactError(ValueError):
     """A run directory that is missing, malformed, or does not match what the caller expects."""
+
+
+class WriteError(OSError):
+    """An output that could not be written (a full disk, a file-size limit, a read-only path):
+    the message names the path; nothing half-written is left under its name."""
+
+    def __init__(self, path, cause: BaseException):
+        why = getattr(cause, "strerror", None) or str(cause).splitlines()[0][:160] or \
+            type(cause).__name__
+        super().__init__(getattr(cause, "errno", None), f"{path}: cannot write ({why})")
+        self.path = Path(path)
+
+    def __str__(self) -> str:
+        return self.strerror
+
+
+def write_atomic(path, text: str) -> Path:
+    """Write `text` to `path` through a temporary file renamed into place: a reader sees the old
+    file or the whole new one, and a failed write leaves no temporary behind (`WriteError`)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise WriteError(path, e) from e
+    return path
+
+
+def check_room(directory, nbytes: int) -> None:
+    """Before a write of about `nbytes` into `directory` by a library that does not fail
+    cleanly (Orbax's checkpoint writers leave threads printing tracebacks): write that much to
+    a probe file and remove it. A full disk or a file-size limit is one `WriteError` naming the
+    directory, before the real write begins."""
+    directory = Path(directory)
+    probe = directory / ".lae-room-probe"
+    block = b"\0" * (1 << 20)
+    try:
+        with open(probe, "wb") as f:
+            left = int(nbytes)
+            while left > 0:
+                left -= f.write(block[: min(left, len(block))])
+    except OSError as e:
+        raise WriteError(directory, e) from e
+    finally:
+        probe.unlink(missing_ok=True)
+
+
+def save_figure(fig, path, **savefig_kw) -> Path:
+    """`fig.savefig(path)` through a temporary file renamed into place, then the figure closed:
+    a full disk or a read-only place is one `WriteError` naming `path`, with nothing left."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", **savefig_kw)
+        os.replace(tmp, path)
+    except (OSError, ValueError) as e:  # PIL reports a short write as either
+        tmp.unlink(missing_ok=True)
+        if isinstance(e, ValueError) and "format" in str(e):
+            raise
+        raise WriteError(path, e) from e
+    finally:
+        fig.clf()
+        try:
+            import matplotlib.pyplot as plt
+
+            plt.close(fig)
+        except Exception:  # noqa: BLE001 - a figure made without pyplot
+            pass
+    return path
+
+
+# ---- one writer per output --------------------------------------------------------------------
+LOCK = ".lae-lock"
+
+
+class OutputLock:
+    """An exclusive lock on an output (a directory, or a file beside which the lock lives),
+    held while a command writes it: a second writer is refused with one line naming the one
+    that holds it. `fcntl.flock` on a lock file: the system releases it when its process ends,
+    killed or not, so a lock left by a crash is stale, detectably (the file names a process that
+    no longer holds it), and never blocks."""
+
+    def __init__(self, path, command: str = "lae"):
+        path = Path(path)
+        self.target = path
+        self.file = path / LOCK if path.is_dir() or not path.suffix else \
+            path.with_name(f".{path.name}{LOCK}")
+        self.command = command
+        self._fd = None
+
+    def __enter__(self) -> OutputLock:
+        import fcntl
+
+        if self.file.parent == self.target:
+            check_output_dir(self.target)
+        else:
+            check_output_file(self.target)
+        fd = os.open(self.file, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
+            os.close(fd)
+            raise ArtifactError(f"{self.target}: {holder} is writing here; wait for it to end or "
+                                "choose another output") from None
+        self.stale = os.pread(fd, 4096, 0).decode(errors="replace").strip()  # a crashed holder
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()} (`{self.command}`)".encode(), 0)
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._fd is not None:
+            try:
+                os.ftruncate(self._fd, 0)
+            finally:
+                os.close(self._fd)  # releases the lock
+                self._fd = None
 
 
 # ---- fingerprints -------------------------------------------------------------------------
@@ -170,6 +290,19 @@ def check_output_dir(path, need_bytes: int = 0) -> Path:
     return path
 
 
+def check_output_file(path) -> Path:
+    """Before long work: `path` must be a file that can be written (not an existing directory,
+    its directory writable). Raises `ArtifactError` naming it."""
+    path = Path(path)
+    if path.is_dir():
+        raise ArtifactError(f"{path}: is a directory; give the file to write (e.g. "
+                            f"{path / 'configs.json'})")
+    check_output_dir(path.parent)
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ArtifactError(f"{path}: cannot write here (read-only); choose another file")
+    return path
+
+
 # ---- manifests ----------------------------------------------------------------------------
 def write_manifest(run_dir, kind: str, config: dict, metrics: dict,
                    extra: dict | None = None) -> dict:
@@ -194,9 +327,7 @@ def write_manifest(run_dir, kind: str, config: dict, metrics: dict,
         manifest.update(_jsonable(extra))
     manifest["files"] = data_files(run_dir)
     manifest = _seal(manifest)
-    tmp = run_dir / (MANIFEST + ".tmp")
-    tmp.write_text(_manifest_text(manifest))
-    os.replace(tmp, run_dir / MANIFEST)  # atomic: a killed writer never leaves half a manifest
+    write_atomic(run_dir / MANIFEST, _manifest_text(manifest))  # a killed writer leaves none
     return manifest
 
 
@@ -279,10 +410,22 @@ def save_params(run_dir, params: Any) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     ckpt = _checkpointer()
     params = jax.tree_util.tree_map(np.asarray, params)
-    ckpt.save(path, params, force=True)
-    ckpt.wait_until_finished()
-    ckpt.close()
+    try:
+        ckpt.save(path, params, force=True)
+        ckpt.wait_until_finished()
+    except Exception as e:  # noqa: BLE001 - Orbax/TensorStore raise many kinds on a full disk
+        remove_orbax_temporaries(path.parent)
+        raise WriteError(path, e) from e
+    finally:
+        ckpt.close()
     return path
+
+
+def remove_orbax_temporaries(directory) -> None:
+    """Delete what an interrupted or failed Orbax save left in `directory` (its
+    `*.orbax-checkpoint-tmp*` folders: never complete, never read)."""
+    for p in Path(directory).glob("*.orbax-checkpoint-tmp*"):
+        shutil.rmtree(p, ignore_errors=True)
 
 
 def load_params(run_dir, like: Any = None, verify: bool = True) -> Any:

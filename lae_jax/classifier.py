@@ -26,16 +26,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.checks import check, field
 from lae_jax import invariant
 
 
 @dataclasses.dataclass(frozen=True)
 class ClassifierConfig:
-    in_dim: int = 30  # the latent Z (Z1 or Z2); the classifier always sees all of it
-    hidden: int = 64
-    dropout: float = 0.1
-    bn_momentum: float = 0.99  # Flax convention: running = m * running + (1 - m) * batch
-    bn_epsilon: float = 1e-5
+    in_dim: int = field(30, ge=1)  # the latent Z (Z1 or Z2); the classifier sees all of it
+    hidden: int = field(64, ge=1)
+    dropout: float = field(0.1, ge=0.0, lt=1.0)
+    bn_momentum: float = field(0.99, ge=0.0, le=1.0)  # running = m * running + (1 - m) * batch
+    bn_epsilon: float = field(1e-5, gt=0.0)
+
+    def __post_init__(self) -> None:
+        check(self)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -33,12 +33,12 @@ drones).
 from __future__ import annotations
 
 import dataclasses
-import math
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from envs.checks import check, field
 from lae_jax import policy as lae_policy
 from lae_jax import strategies, triggers
 
@@ -49,21 +49,17 @@ SITES = ("z1_all", "z1_partial", "z2_all")
 class EditorConfig:
     """The editing step: site, history n, threshold, gain."""
 
-    site: str = "z1_partial"
-    history_n: int = 3
-    threshold: float = 0.5
+    site: Literal["z1_all", "z1_partial", "z2_all"] = "z1_partial"
+    history_n: int = field(3, ge=1)
+    # unsafe iff sigmoid(logit) > threshold: 0 flags every step, 1 none
+    threshold: float = field(0.5, ge=0.0, le=1.0)
     enabled: bool = True  # False: the base policy alone (nothing classified, nothing edited)
     # The edit is Z + gain (LCWM - Z) on the edited part; 1 is the paper's (Z replaced by the
     # prediction), 0 edits nothing.
-    gain: float = 1.0
+    gain: float = field(1.0, ge=0.0)
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.gain) and self.gain >= 0.0):
-            raise ValueError(f"EditorConfig.gain: must be finite and >= 0, got {self.gain}")
-        if self.site not in SITES:
-            raise ValueError(f"EditorConfig.site: must be one of {SITES}, got {self.site!r}")
-        if self.history_n < 1:
-            raise ValueError(f"EditorConfig.history_n: must be >= 1, got {self.history_n}")
+        check(self)
 
     @property
     def edit_slice(self) -> slice:

@@ -24,11 +24,10 @@ import dataclasses
 import datetime as _dt
 import hashlib
 import json
-import os
 from pathlib import Path
 
 from envs import EnvConfig, numerics
-from lae_jax.artifacts import ArtifactError, git_commit
+from lae_jax.artifacts import ArtifactError, git_commit, write_atomic
 from lae_jax.assets import shipped
 from lae_jax.seeds import check_eval_seeds, range_of
 
@@ -54,9 +53,7 @@ def write_configs(path, selection, policy_fingerprint: str, env_cfg) -> dict:
     doc["sha256"] = _checksum(doc)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n")
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(doc, indent=1) + "\n")
     return doc
 
 

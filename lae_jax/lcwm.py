@@ -29,11 +29,13 @@ sizes off the parameter shapes, so a loaded artifact needs no side configuration
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from envs.checks import check, field
 from lae_jax import invariant
 
 KINDS = ("gru", "transformer")
@@ -62,16 +64,15 @@ class GRUCell(nn.Module):
 
 @dataclasses.dataclass(frozen=True)
 class LCWMConfig:
-    kind: str = "gru"
-    d: int = 30  # latent dimension in and out (20 at site z1_partial)
-    hidden: int = 32  # GRU hidden size / Transformer width
-    heads: int = 2  # Transformer only
-    mlp: int = 64  # Transformer only
-    max_len: int = 8  # Transformer only: longest history the position table covers
+    kind: Literal["gru", "transformer"] = "gru"
+    d: int = field(30, ge=1)  # latent dimension in and out (20 at site z1_partial)
+    hidden: int = field(32, ge=1)  # GRU hidden size / Transformer width
+    heads: int = field(2, ge=1)  # Transformer only
+    mlp: int = field(64, ge=1)  # Transformer only
+    max_len: int = field(8, ge=1)  # Transformer only: longest history the positions cover
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"LCWMConfig.kind: must be one of {KINDS}, got {self.kind!r}")
+        check(self)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

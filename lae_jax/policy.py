@@ -22,6 +22,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from envs.checks import check, field
 from lae_jax import invariant
 
 # Index layout of Z1 (and of the policy's observation slices).
@@ -35,16 +36,19 @@ Z1_PARTIAL = slice(10, 30)  # the part `z1_partial` edits: neighbours and obstac
 class PolicyConfig:
     """The base policy's network sizes and initialisation."""
 
-    self_dim: int = 19
+    self_dim: int = field(19, ge=1)
     neigh_dim: int = 12  # K = 2 neighbours x 6
-    obst_dim: int = 9
-    width: int = 10  # per encoder; Z1 = 3 * width
-    latent_dim: int = 30  # Z2
-    action_dim: int = 4
-    init_log_std: float = 0.0  # initial std 1.0, as the reference
+    obst_dim: int = field(9, ge=1)
+    width: int = field(10, ge=1)  # per encoder; Z1 = 3 * width
+    latent_dim: int = field(30, ge=1)  # Z2
+    action_dim: int = field(4, ge=1)
+    init_log_std: float = field(0.0, ge=None)  # initial std 1.0, as the reference
     # Action-mean bias at init: the hover command 2 / 1.9 - 1 (a start near hover, not a fall).
-    action_bias_init: float = 2.0 / 1.9 - 1.0
-    action_kernel_scale: float = 0.01  # small initial head: the policy starts near hover
+    action_bias_init: float = field(2.0 / 1.9 - 1.0, ge=None)
+    action_kernel_scale: float = field(0.01, gt=0.0)  # small initial head: starts near hover
+
+    def __post_init__(self) -> None:
+        check(self)
 
     @property
     def obs_dim(self) -> int:

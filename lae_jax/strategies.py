@@ -42,6 +42,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from envs.checks import Checked, field
 from lae_jax import invariant, lcwm
 
 NAMES = ("lcwm", "kdtree", "sae", "umap", "barlow", "ae")
@@ -49,51 +50,55 @@ ENCODER_DECODERS = ("umap", "barlow", "ae")
 
 
 @dataclasses.dataclass(frozen=True)
-class KDTreeConfig:
+class KDTreeConfig(Checked):
     """KD-tree retrieval."""
 
-    store: int = 4096  # stored (latent, latent m steps later) pairs: the query's cost
+    store: int = field(4096, ge=1)  # stored (latent, latent m steps later) pairs: the query's cost
 
 
 @dataclasses.dataclass(frozen=True)
-class SAEConfig:
+class SAEConfig(Checked):
     """The sparse autoencoder's steering."""
 
-    dict_size: int = 80  # 4x the 20 edited values
-    l1: float = 1e-3  # sparsity penalty lambda (on a_i |W_dec,i|)
-    units: int = 4  # units steered: those most correlated with the unsafe label
-    scale: float = 0.0  # their codes are multiplied by this (0: clamp off; > 1: amplify)
+    dict_size: int = field(80, ge=1)  # 4x the 20 edited values
+    l1: float = field(1e-3, ge=0.0)  # sparsity penalty lambda (on a_i |W_dec,i|)
+    units: int = field(4, ge=1)  # units steered: those most correlated with the unsafe label
+    # their codes are multiplied by this (0: clamp off; > 1: amplify)
+    scale: float = field(0.0, ge=0.0)
 
 
 @dataclasses.dataclass(frozen=True)
-class UMAPConfig:
+class UMAPConfig(Checked):
     """Parametric UMAP."""
 
-    code: int = 8  # chosen on validation: UMAP's usual 2 doubled the collisions (docs/table1.md)
-    hidden: int = 64
-    neighbours: int = 15  # k of the k-NN graph (UMAP's default)
-    negatives: int = 5  # negative samples per positive edge (UMAP's default)
-    points: int = 8192  # latents the graph is built on
-    recon: float = 1.0  # weight of the decoder's reconstruction loss
+    # chosen on validation: UMAP's usual 2 doubled the collisions (docs/table1.md)
+    code: int = field(8, ge=1)
+    hidden: int = field(64, ge=1)
+    neighbours: int = field(15, ge=1)  # k of the k-NN graph (UMAP's default)
+    negatives: int = field(5, ge=1)  # negative samples per positive edge (UMAP's default)
+    points: int = field(8192, ge=2)  # latents the graph is built on
+    recon: float = field(1.0, ge=0.0)  # weight of the decoder's reconstruction loss
 
 
 @dataclasses.dataclass(frozen=True)
-class BarlowConfig:
+class BarlowConfig(Checked):
     """Barlow Twins."""
 
-    code: int = 8
-    hidden: int = 64
-    lam: float = 0.0051  # the off-diagonal weight of the Barlow Twins paper
-    noise: float = 0.1  # the two views: latent + N(0, noise^2) in standardised units
-    weight: float = 0.125  # the Barlow Twins term's weight beside the reconstruction (1 / code)
+    code: int = field(8, ge=1)
+    hidden: int = field(64, ge=1)
+    lam: float = field(0.0051, ge=0.0)  # the off-diagonal weight of the Barlow Twins paper
+    # the two views: latent + N(0, noise^2) in standardised units
+    noise: float = field(0.1, ge=0.0)
+    # the Barlow Twins term's weight beside the reconstruction (1 / code)
+    weight: float = field(0.125, ge=0.0)
 
 
 @dataclasses.dataclass(frozen=True)
-class AEConfig:
+class AEConfig(Checked):
     """The autoencoder."""
 
-    code: int = 8
-    hidden: int = 64
+    code: int = field(8, ge=1)
+    hidden: int = field(64, ge=1)
 
 
 CONFIGS = {"kdtree": KDTreeConfig, "sae": SAEConfig, "umap": UMAPConfig,
@@ -101,7 +106,7 @@ CONFIGS = {"kdtree": KDTreeConfig, "sae": SAEConfig, "umap": UMAPConfig,
 
 
 @dataclasses.dataclass(frozen=True)
-class StrategySettings:
+class StrategySettings(Checked):
     """The hyper-parameters of every strategy but the LCWM (whose are `lae_jax.lcwm` and the
     pipeline's), one config each; `--set strategies.sae.scale=2` sets one."""
 
@@ -110,7 +115,8 @@ class StrategySettings:
     umap: UMAPConfig = UMAPConfig()
     barlow: BarlowConfig = BarlowConfig()
     ae: AEConfig = AEConfig()
-    max_samples: int = 100_000  # latents a network strategy trains on (seeded subsample)
+    # latents a network strategy trains on (seeded subsample)
+    max_samples: int = field(100_000, ge=1)
 
     def of(self, name: str):
         check_name(name)

@@ -29,9 +29,13 @@ import numpy as np
 from lae_jax.artifacts import (
     MANIFEST,
     ArtifactError,
+    WriteError,
     check_manifest,
+    check_room,
     read_manifest,
+    remove_orbax_temporaries,
     verify_files,
+    write_atomic,
     write_manifest,
 )
 
@@ -71,6 +75,9 @@ def save(run_dir, chunk: int, ts: Any, host: dict, config: dict, metrics: dict,
     root = (Path(run_dir) / CKPT_DIR).resolve()
     path = root / f"chunk_{chunk:06d}"
     leaves = jax.tree_util.tree_leaves(jax.device_get(ts))
+    remove_orbax_temporaries(root)  # an interrupted save's leftovers: never complete
+    root.mkdir(parents=True, exist_ok=True)
+    check_room(root, sum(np.asarray(x).nbytes for x in leaves) + (64 << 10))
     manager = _manager(run_dir, keep)
     try:
         for step in manager.all_steps():  # a killed run's incomplete or later steps
@@ -79,9 +86,14 @@ def save(run_dir, chunk: int, ts: Any, host: dict, config: dict, metrics: dict,
         manager.save(chunk, args=ocp.args.Composite(state=ocp.args.StandardSave(
             {f"{i:05d}": np.asarray(x) for i, x in enumerate(leaves)})))
         manager.wait_until_finished()
+    except BaseException as e:  # a full disk, Ctrl-C: leave no half-written step behind
+        remove_orbax_temporaries(root)
+        if isinstance(e, Exception):
+            raise WriteError(path, e) from e
+        raise
     finally:
         manager.close()
-    (path / "host.json").write_text(json.dumps(dict(host, chunk=chunk), indent=2) + "\n")
+    write_atomic(path / "host.json", json.dumps(dict(host, chunk=chunk), indent=2) + "\n")
     write_manifest(path, KIND, config, metrics, {"chunk": chunk})  # last: marks it complete
     return path
 

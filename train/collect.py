@@ -29,10 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from envs import EnvConfig, reset, rollout
+from envs import ConfigError, EnvConfig, reset, rollout
+from envs.checks import check, field
 from envs.state import DRONE, OBSTACLE
 from lae_jax import act_fns, artifacts
-from lae_jax.labels import check_horizons, unsafe_labels, window_index
+from lae_jax.labels import unsafe_labels, window_index
 from train import batch_run, sharding
 
 KIND = "latent_dataset"
@@ -42,21 +43,20 @@ KIND = "latent_dataset"
 class CollectConfig:
     """The latent collection: labels (H), LCWM windows (n, m), the safe subsample, chunks."""
 
-    horizon_h: int = 250
-    history_n: int = 3
-    lookahead_m: int = 10
-    safe_fraction: float = 0.02  # of the safe drone-steps kept for the classifier
-    worlds_per_chunk: int = 128
-    max_bytes: int = 2_000_000_000
+    horizon_h: int = field(250, ge=1)  # H: unsafe iff a collision follows within H steps
+    history_n: int = field(3, ge=1)  # latents of history each LCWM window holds
+    lookahead_m: int = field(10, ge=1)  # m: the LCWM's target is m steps later
+    safe_fraction: float = field(0.02, ge=0.0, le=1.0)  # of the safe drone-steps kept
+    worlds_per_chunk: int = field(128, ge=1)
+    max_bytes: int = field(2_000_000_000, ge=1)  # the dataset stops growing here
     sample_seed: int = 0
 
     def __post_init__(self) -> None:
-        check_horizons(self.horizon_h, self.history_n, self.lookahead_m)
-        if not 0.0 <= self.safe_fraction <= 1.0:
-            raise ValueError(f"CollectConfig.safe_fraction: must lie in [0, 1], "
-                             f"got {self.safe_fraction}")
-        if self.worlds_per_chunk < 1:
-            raise ValueError("CollectConfig.worlds_per_chunk: must be >= 1")
+        check(self)
+        if self.horizon_h < self.lookahead_m:
+            raise ConfigError(f"CollectConfig.horizon_h: H = {self.horizon_h} < lookahead_m = "
+                              f"{self.lookahead_m}: the LCWM would be asked to predict beyond "
+                              "the unsafe window the classifier marks")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

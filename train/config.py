@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from envs.checks import check, field
 from envs.config import ConfigError, EnvConfig
 from lae_jax.policy import PolicyConfig
 from lae_jax.seeds import POLICY_TRAIN
@@ -25,13 +26,20 @@ class ReplayConfig:
     """The collision replay curriculum of the reference (Huang et al. 2024)."""
 
     enabled: bool = True
-    capacity: int = 64  # events kept (the reference: 20, with 144 envs; we run more worlds)
-    snapshot_every: int = 50  # policy steps between world snapshots (0.5 s)
+    # events kept (the reference: 20, with 144 envs; we run more worlds)
+    capacity: int = field(64, ge=1)
+    snapshot_every: int = field(50, ge=1)  # policy steps between world snapshots (0.5 s)
     lookback: int = 150  # restart from the snapshot at least 1.5 s before the collision
-    min_gap: int = 500  # at most one stored event per 5 s per episode
-    prob: float = 0.75  # a new episode starts from a stored event with this probability
-    max_replays: int = 10  # an event is dropped after this many replays
-    start_fraction: float = 0.1  # replay only after this fraction of training ("once they fly")
+    # at most one stored event per 5 s per episode
+    min_gap: int = 500
+    # a new episode starts from a stored event with this probability
+    prob: float = field(0.75, ge=0.0, le=1.0)
+    max_replays: int = field(10, ge=1)  # an event is dropped after this many replays
+    # replay only after this fraction of training ("once they fly")
+    start_fraction: float = field(0.1, ge=0.0, le=1.0)
+
+    def __post_init__(self) -> None:
+        check(self)
 
 
 def training_env() -> EnvConfig:
@@ -61,45 +69,52 @@ class TrainConfig:
     # fine-tuning probes of docs/training-log.md), not how a shipped policy is trained: those
     # start from scratch. The manifest records the fingerprint of the parameters it started from.
     init_from: str = ""
-    n_worlds: int = 256  # parallel worlds B; agents per step = B * n_drones
-    rollout_len: int = 64  # policy steps per world per PPO update
-    iters_per_chunk: int = 8  # PPO updates per jitted chunk (one host round trip)
-    # 440M: 47.1 min for the shipped run (docs/training.md).
-    total_agent_steps: int = 440_000_000
+    n_worlds: int = field(256, ge=1)  # parallel worlds B; agents per step = B * n_drones
+    rollout_len: int = field(64, ge=1)  # policy steps per world per PPO update
+    iters_per_chunk: int = field(8, ge=1)  # PPO updates per jitted chunk (one host round trip)
+    # A whole number of chunks (n_worlds x n_drones x rollout_len x iters_per_chunk agent-steps
+    # each): 420 chunks of 1,048,576, the 440.4M the shipped run trained (47.1 min,
+    # docs/training.md; its schedules spanned 440,000,000: `--schedule_agent_steps 440000000`).
+    total_agent_steps: int = field(440_401_920, ge=1)
     # The length of the schedules: the learning-rate decay, the collision-penalty ramp and the
     # replay start are fractions of it, and hold their final values beyond it. 0: the whole
     # run. A run longer than its schedule continues at the final learning rate.
     schedule_agent_steps: int = 0
     # Initial std of the Gaussian actor, exp(init_log_std) = 0.37 (the reference: 1.0). Set on the
     # actor's `log_std` after `init_policy`, so the network config stays the default one.
-    init_log_std: float = -1.0
+    init_log_std: float = field(-1.0, ge=None)
     # PPO.
-    lr: float = 1e-3
-    lr_final_fraction: float = 0.1  # linear decay of the learning rate to this fraction
-    adam_eps: float = 1e-6
-    gamma: float = 0.995  # the reference: 0.99 (a 1 s horizon; too short to pay for reaching)
+    lr: float = field(1e-3, gt=0.0)
+    # linear decay of the learning rate to this fraction
+    lr_final_fraction: float = field(0.1, ge=0.0, le=1.0)
+    adam_eps: float = field(1e-6, gt=0.0)
+    # the reference: 0.99 (a 1 s horizon; too short to pay for reaching)
+    gamma: float = field(0.995, gt=0.0, le=1.0)
     # 0.99, not 0.95: at 100 Hz, 0.95 gives a step's action (0.995 x 0.95)^50 = 6% of the
     # credit for a collision 0.5 s later, about the time a drone needs to steer around a column.
-    gae_lambda: float = 0.99
-    clip: float = 0.1
-    value_clip: float = 5.0
-    vf_coef: float = 0.5
-    ent_coef: float = 0.0
-    max_grad_norm: float = 5.0
+    gae_lambda: float = field(0.99, ge=0.0, le=1.0)
+    clip: float = field(0.1, gt=0.0)
+    value_clip: float = field(5.0, gt=0.0)
+    vf_coef: float = field(0.5, ge=0.0)
+    ent_coef: float = field(0.0, ge=0.0)
+    max_grad_norm: float = field(5.0, gt=0.0)
     # 3, not 2: at 440M steps held-out success 0.855 against 0.835, collision rate 0.045 against
     # 0.099 (docs/training-log.md, variant table), for 1.43x the time per iteration
     # (bench/ppo_throughput.py).
-    epochs: int = 3
-    minibatches: int = 16
+    epochs: int = field(3, ge=1)
+    minibatches: int = field(16, ge=1)
     # Collision-penalty ramp: 0 -> 1 linearly over this fraction of training (reference 0.3).
-    penalty_ramp_fraction: float = 0.3
+    penalty_ramp_fraction: float = field(0.3, ge=0.0, le=1.0)
     # Held-out validation during training (deterministic actions), from the top of POLICY_TRAIN,
     # which training episodes never draw (see `train_seed_range`).
-    eval_worlds: int = 128
-    eval_every: int = 6  # chunks
-    checkpoint_every: int = 5  # chunks
-    keep_checkpoints: int = 12  # the candidates of `lae pick-checkpoint` (the last 60 chunks)
-    validation_seeds: int = 1_000_000  # size of the reserved top of POLICY_TRAIN
+    eval_worlds: int = field(128, ge=1)
+    # chunks
+    eval_every: int = field(6, ge=1)
+    checkpoint_every: int = field(5, ge=1)  # chunks
+    # the candidates of `lae pick-checkpoint` (the last 60 chunks)
+    keep_checkpoints: int = field(12, ge=1)
+    # size of the reserved top of POLICY_TRAIN
+    validation_seeds: int = field(1_000_000, ge=1, lt=POLICY_TRAIN[1] - POLICY_TRAIN[0])
 
     def __post_init__(self) -> None:
         self.validate()
@@ -119,7 +134,7 @@ class TrainConfig:
 
     @property
     def n_chunks(self) -> int:
-        return max(1, -(-self.total_agent_steps // self.steps_per_chunk))
+        return self.total_agent_steps // self.steps_per_chunk  # whole: `validate` says so
 
     @property
     def schedule_steps(self) -> int:
@@ -140,28 +155,26 @@ class TrainConfig:
         return POLICY_TRAIN[1] - self.validation_seeds
 
     def validate(self) -> None:
-        def fail(field: str, why: str) -> None:
-            raise TrainConfigError(f"TrainConfig.{field}: {why}")
+        def fail(name: str, why: str) -> None:
+            raise TrainConfigError(f"TrainConfig.{name}: {why}")
 
+        check(self)  # every field's type and bounds; below, what holds across fields
         if self.policy.obs_dim != self.env.obs_size:
             fail("policy", f"obs_dim {self.policy.obs_dim} != env obs_size {self.env.obs_size}")
-        for f in ("n_worlds", "rollout_len", "iters_per_chunk", "epochs", "minibatches",
-                  "eval_every", "checkpoint_every", "keep_checkpoints"):
-            if int(getattr(self, f)) < 1:
-                fail(f, f"must be >= 1, got {getattr(self, f)!r}")
+        chunk = self.steps_per_chunk
+        if self.total_agent_steps % chunk:
+            near = sorted({max(1, self.total_agent_steps // chunk) * chunk,
+                           (self.total_agent_steps // chunk + 1) * chunk})
+            fail("total_agent_steps", f"{self.total_agent_steps:,} is not a whole number of "
+                 f"chunks of {chunk:,} agent-steps (n_worlds x n_drones x rollout_len x "
+                 f"iters_per_chunk); the nearest: {' or '.join(map(str, near))}")
         if not 0 <= self.schedule_agent_steps <= self.total_agent_steps:
             fail("schedule_agent_steps", f"must lie in [0, total_agent_steps = "
                  f"{self.total_agent_steps}], got {self.schedule_agent_steps}")
         if (self.agents * self.rollout_len) % self.minibatches:
             fail("minibatches", f"must divide the {self.agents * self.rollout_len} samples")
-        if not 0.0 <= self.replay.prob <= 1.0:
-            fail("replay.prob", "must lie in [0, 1]")
         if self.replay.lookback % self.replay.snapshot_every:
             fail("replay.lookback", "must be a multiple of replay.snapshot_every")
-        if self.replay.capacity < 1:
-            fail("replay.capacity", "must be >= 1")
-        if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
-            fail("gamma", "gamma in (0, 1], gae_lambda in [0, 1]")
 
     # ---- (de)serialisation ----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -187,7 +200,7 @@ class TrainConfig:
                     d[name] = sub(**d[name])
                 except TypeError as e:
                     raise TrainConfigError(f"TrainConfig.{name}: {e}") from e
-        return cls(**d)
+        return cls(**_before_whole_chunks(cls, d))
 
     @classmethod
     def from_file(cls, path: str | Path) -> TrainConfig:
@@ -195,3 +208,23 @@ class TrainConfig:
             return cls.from_dict(json.loads(Path(path).read_text()))
         except json.JSONDecodeError as e:
             raise TrainConfigError(f"{path}: not valid JSON ({e})") from e
+
+
+def _before_whole_chunks(cls, d: dict[str, Any]) -> dict[str, Any]:
+    """A run recorded before `total_agent_steps` had to be whole chunks trained the chunks that
+    covered its request (rounded up) on schedules spanning the request itself: read it as that
+    run, exactly (total = the chunks it trained, schedule = what it asked for), so its
+    `--resume`, `--finalise` and manifest mean what they did."""
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    get = lambda k: d.get(k, defaults[k])  # noqa: E731
+    env = d.get("env") or training_env()
+    total = get("total_agent_steps")
+    try:
+        chunk = get("n_worlds") * env.n_drones * get("rollout_len") * get("iters_per_chunk")
+        stale = chunk > 0 and total > 0 and total % chunk != 0
+    except TypeError:  # a wrong type: the checks name it
+        return d
+    if not stale:
+        return d
+    return {**d, "total_agent_steps": -(-total // chunk) * chunk,
+            "schedule_agent_steps": get("schedule_agent_steps") or total}

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from lae_jax.artifacts import save_figure
+
 
 def plot_learning_curve(jsonl, png, title: str | None = None,
                         mark_steps: float | None = None) -> Path:
@@ -48,8 +50,7 @@ def plot_learning_curve(jsonl, png, title: str | None = None,
                  f"{minutes:.1f} min ({sps / 1e3:.0f}k agent-steps/s overall)", fontsize=10)
     fig.tight_layout()
     png = Path(png)
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
+    save_figure(fig, png, dpi=110)
     return png
 
 
@@ -121,6 +122,5 @@ def plot_validation_comparison(runs: dict, png, title: str = "",
     fig.suptitle((title or "validation during training") + sub, fontsize=10)
     fig.tight_layout()
     png = Path(png)
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
+    save_figure(fig, png, dpi=110)
     return png

@@ -17,6 +17,7 @@ import numpy as np
 
 from envs import EnvConfig, make_worlds, reset, rollout, summarise
 from lae_jax import act_fns
+from lae_jax.artifacts import save_figure
 from lae_jax.policy import PolicyConfig
 from train import batch_run, sharding
 
@@ -82,4 +83,4 @@ def trajectory_figure(actor, pcfg, env_cfg, seeds, path) -> None:
                      fontsize=9)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)

@@ -26,6 +26,7 @@ import numpy as np
 import optax
 from tqdm.auto import tqdm
 
+from envs.checks import Checked, field
 from lae_jax import classifier as clf
 from lae_jax import lcwm
 from lae_jax.editor import SITES, EditorConfig
@@ -33,15 +34,15 @@ from train.collect import split_by_seed
 
 
 @dataclasses.dataclass(frozen=True)
-class FitConfig:
+class FitConfig(Checked):
     """An early-stopped Adam fit: learning rate, minibatch, epochs, patience, split."""
 
-    lr: float = 1e-3
-    batch_size: int = 512
-    max_epochs: int = 40
-    patience: int = 4
+    lr: float = field(1e-3, gt=0.0)
+    batch_size: int = field(512, ge=1)
+    max_epochs: int = field(40, ge=1)
+    patience: int = field(4, ge=1)  # epochs without a better held-out loss before stopping
     seed: int = 0
-    val_every: int = 10  # every val_every-th configuration seed is held out
+    val_every: int = field(10, ge=2)  # every val_every-th configuration seed is held out
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

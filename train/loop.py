@@ -9,6 +9,7 @@ end params/ (actor + critic), manifest.json (kind "policy") and learning_curve.p
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -17,7 +18,13 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from lae_jax.artifacts import ArtifactError, params_fingerprint, save_params, write_manifest
+from lae_jax.artifacts import (
+    ArtifactError,
+    params_fingerprint,
+    save_params,
+    write_atomic,
+    write_manifest,
+)
 from train import checkpoint as checkpoints
 from train import ppo
 from train.config import TrainConfig
@@ -66,10 +73,38 @@ def load_init_params(cfg: TrainConfig) -> dict:
     return load_params(src, like=init_policy(jax.random.PRNGKey(0), cfg.policy))
 
 
+def _line(row: dict, prev: str) -> str:
+    """A metrics row as its line, chained: `prev_sha256` is the sha256 of the line before
+    (of '' for the first), so a row another run wrote in between breaks the chain."""
+    return json.dumps({**row, "prev_sha256": hashlib.sha256(prev.encode()).hexdigest()}) + "\n"
+
+
+def write_rows(path: Path, rows: list[dict]) -> str:
+    """Rewrite the metrics file with `rows`, chained; returns its last line."""
+    lines, prev = [], ""
+    for r in rows:
+        prev = _line({k: v for k, v in r.items() if k != "prev_sha256"}, prev)
+        lines.append(prev)
+    write_atomic(path, "".join(lines))
+    return prev
+
+
 def read_rows(path: Path, upto_chunk: int) -> list[dict]:
+    """The rows of a metrics file up to chunk `upto_chunk`, their chain checked (a file of an
+    older lae-jax, without the chain, is read as it is)."""
     if not path.is_file():
         return []
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    lines = [line + "\n" for line in path.read_text().splitlines() if line.strip()]
+    rows, prev = [], ""
+    chained = bool(lines) and "prev_sha256" in json.loads(lines[0])
+    for i, line in enumerate(lines):
+        row = json.loads(line)
+        want = hashlib.sha256(prev.encode()).hexdigest()
+        if chained and row.get("prev_sha256") != want:
+            raise ArtifactError(f"{path}: line {i + 1} does not follow line {i} (another run "
+                                "wrote into this run's metrics); the run's log is not its own")
+        rows.append(row)
+        prev = line
     return [r for r in rows if r["chunk"] <= upto_chunk]
 
 
@@ -97,8 +132,8 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
     elif checkpoints.checkpoint_dirs(run_dir) or (run_dir / "manifest.json").exists():
         raise ArtifactError(f"{run_dir} already holds a run: pass --resume or use a new dir")
     run_dir.mkdir(parents=True, exist_ok=True)
-    cfg_path.write_text(cfg.to_json() + "\n")
-    log_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    write_atomic(cfg_path, cfg.to_json() + "\n")
+    last_line = write_rows(log_path, rows)
 
     fn = ppo.chunk_fn(cfg)
     n_chunks = cfg.n_chunks if stop_after is None else min(cfg.n_chunks, stop_after)
@@ -123,8 +158,9 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
                 and row.get("val_success_rate", 0.0) >= 0.8):
             host["time_to_val_success_0.8_s"] = elapsed
             host["agent_steps_to_val_success_0.8"] = row["agent_steps"]
+        last_line = _line(row, last_line)
         with log_path.open("a") as f:
-            f.write(json.dumps(row) + "\n")
+            f.write(last_line)
         bar.update(cfg.steps_per_chunk)
         bar.set_postfix({k: f"{row[k]:.3g}" for k in ("train_success", "val_success_rate",
                          "train_collision_rate", "train_return", "steps_per_s") if k in row})
@@ -168,7 +204,7 @@ def finalise_from_checkpoint(run_dir, note: str | None = None) -> dict:
         raise ArtifactError(f"{run_dir}: no complete checkpoint to finalise from")
     ts, host = checkpoints.restore(ckpts[-1], ppo.init_train_state(cfg), cfg.to_dict())
     rows = read_rows(run_dir / "metrics.jsonl", host["chunk"] - 1)
-    (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    write_rows(run_dir / "metrics.jsonl", rows)
     row = dict(rows[-1])
     if "val_success_rate" not in row:  # validate the parameters actually shipped
         row.update(validate(cfg, ts.params["actor"]))

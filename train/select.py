@@ -27,7 +27,7 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from lae_jax.artifacts import ArtifactError, read_manifest, save_params, write_manifest
+from lae_jax.artifacts import ArtifactError, read_manifest, save_figure, save_params, write_manifest
 from train import checkpoint as checkpoints
 from train import ppo
 from train import trim as _trim
@@ -158,7 +158,7 @@ def _figures(out: Path, table: list[dict], best: dict, n_configs: int,
                      f"{n_configs} validation configurations", fontsize=9)
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-        fig.savefig(out / "selection.png", dpi=110)
+        save_figure(fig, out / "selection.png", dpi=110)
         if (out / "metrics.jsonl").is_file():
             from train.curves import plot_learning_curve
 

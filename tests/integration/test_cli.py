@@ -35,11 +35,11 @@ def test_flags_are_the_config_fields_nested_ones_dotted(tmp_path):
 
     cmd, opts, cfg = parse(COMMANDS, ["train-policy", "--out", "r", "--env.stochastic", "false",
                                       "--lr", "3e-4", "--env.scenarios", "[o_random]",
-                                      "--total_agent_steps", "400000000",
+                                      "--total_agent_steps", "400556032",
                                       "--replay.enabled", "false"])
     assert cmd.name == "train-policy" and opts.out.name == "r"
     assert isinstance(cfg, TrainConfig) and not cfg.env.stochastic and cfg.lr == 3e-4
-    assert cfg.env.scenarios == ("o_random",) and cfg.total_agent_steps == 400_000_000
+    assert cfg.env.scenarios == ("o_random",) and cfg.total_agent_steps == 400_556_032
     assert not cfg.replay.enabled and cfg.policy == TrainConfig().policy
     (tmp_path / "c.json").write_text(TrainConfig(seed=7, lr=1e-4).to_json())
     _, _, cfg = parse(COMMANDS, ["train-policy", "--out", "r", "--config",
@@ -48,6 +48,12 @@ def test_flags_are_the_config_fields_nested_ones_dotted(tmp_path):
     _, _, p = parse(COMMANDS, ["pipeline", "--out", "p", "--env.n_drones", "4",
                                "--collect.horizon_h", "60", "--editing.site", "z1_all"])
     assert p.env.n_drones == 4 and p.collect.horizon_h == 60 and p.editing.site == "z1_all"
+    # a field whose default is an instance of its own (the classifier's fit) takes the flag and
+    # keeps that instance's other values
+    _, _, p = parse(COMMANDS, ["pipeline", "--out", "p", "--classifier_fit.lr", "0.5",
+                               "--strategies.sae.scale", "2"])
+    assert p.classifier_fit.lr == 0.5 and p.classifier_fit.batch_size == 1024
+    assert p.strategies.sae.scale == 2.0
     with pytest.raises(ConfigError, match=r"^--env\.n_drones: must be an integer >= 1"):
         parse(COMMANDS, ["pipeline", "--out", "p", "--env.n_drones", "0"])
 

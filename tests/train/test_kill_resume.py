@@ -38,7 +38,7 @@ from lae_cli import main
 sys.exit(main(sys.argv[3:]))
 """
 
-TIMING = ("chunk_s", "steps_per_s", "wall_s")
+TIMING = ("chunk_s", "steps_per_s", "wall_s", "prev_sha256")  # the chain hashes the timings
 CACHE = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
 
 

@@ -51,7 +51,7 @@ def test_resume_is_bitwise_identical(tmp_path):
     ma, mb = read_manifest(full), read_manifest(killed)
     assert ma["params_fingerprint"] == mb["params_fingerprint"]
     rows = lambda d: [{k: v for k, v in json.loads(x).items() if k not in
-                       ("chunk_s", "steps_per_s", "wall_s")}
+                       ("chunk_s", "steps_per_s", "wall_s", "prev_sha256")}
                       for x in (d / "metrics.jsonl").read_text().splitlines()]
     assert rows(full) == rows(killed)
     # The final training states agree too, leaf by leaf (worlds, replay buffer, keys ...).

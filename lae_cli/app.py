@@ -1,0 +1,156 @@
+"""The `lae` command: the one entry point of lae-jax, on top of every package (envs <- lae_jax <-
+train, export <- experiments <- lae_cli; nothing imports this package).
+
+    lae --help
+    lae COMMAND --help
+
+The flags of every command are generated from its dataclasses (`lae_cli.cli`): a command's own
+options and, for `train-policy`, `pipeline`, `sweep` and `table1`, the library config it runs.
+Every bad input -- an unknown flag, a value of the wrong type or out of range, a missing or
+mismatched artifact, a seed outside its range, an unreadable file -- ends here: one line naming
+the flag or file, exit code 2, no traceback. A failure of the run itself keeps its traceback
+(exit 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+
+from envs import ConfigError
+from lae_cli import lae_commands, policy_commands, tools
+from lae_cli.cli import UsageError, build_parser, parse
+from lae_jax.artifacts import ArtifactError, OutputLock, WriteError
+
+COMMANDS = (*lae_commands.COMMANDS, *policy_commands.COMMANDS, *tools.COMMANDS)
+DESCRIPTION = ("Latent Activation Editing for multi-quadrotor policies (JAX): train a base "
+               "policy, fit the editor on its latents, and evaluate the edited policy against it.")
+
+
+def parser(only: str | None = None):
+    """The `lae` parser (with `only`, that command's flags alone: `lae_cli.cli.build_parser`)."""
+    return build_parser(COMMANDS, description=DESCRIPTION,
+                        epilog="`lae COMMAND --help` describes each command.", only=only)
+
+
+def main(argv: list[str] | None = None, parser_=None) -> int:
+    """`lae ARGV`: the exit code. `parser_`: a parser to reuse (`parser(only=...)`; tests that
+    run many command lines of one command)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    names = [c.name for c in COMMANDS]
+    name = next((a for a in argv if a in names), None)
+    prefix = f"lae{' ' + name if name else ''}"
+    command = options = None
+    background = _Background()
+    try:
+        command, options, config = parse(COMMANDS, argv, parser_ or parser(only=name))
+        check_backend()
+        output = command.writes(options) if command.writes is not None else None
+        if output is not None and "--out" not in argv and _has_default_out(command):
+            print(f"{prefix}: writing to {output} (--out chooses another place)",
+                  file=sys.stderr)
+        with background:
+            if output is None:
+                return background.done(_run(command, options, config))
+            with OutputLock(output, f"lae {command.name}") as lock:
+                if lock.stale:
+                    print(f"{prefix}: note: {output} was being written by {lock.stale}, which "
+                          "ended without finishing; its outputs are checked as usual",
+                          file=sys.stderr)
+                return background.done(_run(command, options, config))
+    except KeyboardInterrupt:
+        kept = command.kept(options) if command is not None and command.kept else \
+            "nothing of this run was kept"
+        print(f"{prefix}: interrupted; {kept}", file=sys.stderr)
+        return 130
+    except (UsageError, ArtifactError, ConfigError, FileNotFoundError, NotADirectoryError,
+            PermissionError) as e:  # bad input: one clear line
+        print(f"{prefix}: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the run could not write its output: one line naming it, exit 1
+        where = e.filename if getattr(e, "filename", None) else None
+        what = str(e) if isinstance(e, WriteError) or where is None else \
+            f"{where}: cannot write ({e.strerror})"
+        print(f"{prefix}: {what}", file=sys.stderr)
+        return 1
+
+
+class _Background:
+    """While a command runs, what its library threads report (Orbax's and TensorStore's
+    checkpoint writers, asyncio callbacks: thread tracebacks, absl error logs) is held back.
+    After a write error or Ctrl-C it is the same failure, already said in one line, and is
+    dropped; after a run that returns normally it is printed in full, since it then reports
+    something nothing else did; after a run that fails with a traceback, before that traceback."""
+
+    def __init__(self):
+        self.held: list[str] = []
+        self._saved = None
+
+    def __enter__(self):
+        import logging
+        import threading
+        import traceback
+
+        def hold(*exc) -> None:
+            self.held.append("".join(traceback.format_exception(*exc)))
+
+        def hold_thread(args) -> None:
+            if args.exc_type is not SystemExit:
+                hold(args.exc_type, args.exc_value, args.exc_traceback)
+
+        class Hold(logging.Handler):
+            def emit(handler, record) -> None:  # noqa: N805
+                self.held.append(f"{record.levelname}:{record.name}:{record.getMessage()}")
+
+        absl = logging.getLogger("absl")
+        self._handler = Hold(level=logging.ERROR)
+        self._saved = (sys.excepthook, threading.excepthook, absl.propagate)
+        sys.excepthook, threading.excepthook = hold, hold_thread
+        absl.addHandler(self._handler)
+        absl.propagate = False
+        return self
+
+    def done(self, code: int) -> int:
+        self.show()
+        return code
+
+    def show(self) -> None:
+        for text in self.held:
+            print(text.rstrip(), file=sys.stderr)
+        self.held.clear()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        import logging
+        import threading
+
+        absl = logging.getLogger("absl")
+        sys.excepthook, threading.excepthook, absl.propagate = self._saved
+        absl.removeHandler(self._handler)
+        if exc_type is None or issubclass(exc_type, (KeyboardInterrupt, OSError)):
+            self.held.clear()  # the failure is said in one line
+        else:
+            self.show()
+
+
+def _has_default_out(command) -> bool:
+    return any(f.name == "out" and f.default is not dataclasses.MISSING
+               for f in dataclasses.fields(command.options))
+
+
+def _run(command, options, config) -> int:
+    return int((command.run(options) if command.config is None
+                else command.run(options, config)) or 0)
+
+
+def check_backend() -> None:
+    """A JAX_PLATFORMS this machine cannot give is one line, before any work."""
+    if not os.environ.get("JAX_PLATFORMS"):
+        return
+    import jax
+
+    try:
+        jax.devices()
+    except RuntimeError as e:
+        raise ConfigError(f"JAX_PLATFORMS={os.environ['JAX_PLATFORMS']}: no such device here "
+                          f"({str(e).splitlines()[0][:120]}); unset it to run on the CPU") from None
