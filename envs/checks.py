@@ -176,9 +176,12 @@ def check(cfg: Any) -> None:
             raise ConfigError(f"{cls.__name__}.{f.name}: {why}")
 
 
+@dataclasses.dataclass(frozen=True)
 class Checked:
-    """A config dataclass whose fields `check` verifies when it is made (a class with checks
-    across fields of its own calls `check(self)` first in its `__post_init__` instead)."""
+    """A (frozen) config dataclass whose fields `check` verifies when it is made (a class with
+    checks across fields of its own calls `check(self)` first in its `__post_init__` instead).
+    A dataclass itself, without fields, so that its subclasses stay pure dataclasses: the
+    command line (jsonargparse) then gives their fields as dotted flags."""
 
     def __post_init__(self) -> None:
         check(self)

@@ -193,8 +193,6 @@ def build(cls: type, ns: Any, path: str = "") -> Any:
         return ns
     if isinstance(ns, dict):
         ns = Namespace(**ns)
-    if "class_path" in ns and "init_args" in ns:  # a field whose default is an instance
-        ns = ns["init_args"]
     hints = typing.get_type_hints(cls)
     kw = {}
     for f in dataclasses.fields(cls):

@@ -54,7 +54,7 @@ def test_flags_are_the_config_fields_nested_ones_dotted(tmp_path):
                                "--strategies.sae.scale", "2"])
     assert p.classifier_fit.lr == 0.5 and p.classifier_fit.batch_size == 1024
     assert p.strategies.sae.scale == 2.0
-    with pytest.raises(ConfigError, match=r"^--env\.n_drones: must be an integer >= 1"):
+    with pytest.raises(ConfigError, match=r"^--env\.n_drones: must be >= 1"):
         parse(COMMANDS, ["pipeline", "--out", "p", "--env.n_drones", "0"])
 
 
@@ -108,11 +108,13 @@ def test_output_directory_checks_before_long_work(tmp_path):
 
 
 @pytest.mark.parametrize("case", sorted(BAD_INPUTS))
-def test_bad_input_is_one_line_and_exit_code_2(case, tmp_path, capsys):
+def test_bad_input_is_one_line_and_exit_code_2(case, tmp_path, capsys, monkeypatch):
     argv, names = BAD_INPUTS[case]
+    monkeypatch.chdir(tmp_path)  # a default --out lands here
     (tmp_path / "bad.json").write_text("{not json")
     assert main([a.replace("{tmp}", str(tmp_path)) for a in argv]) == 2
-    err = capsys.readouterr().err.strip()
+    err = "\n".join(line for line in capsys.readouterr().err.strip().splitlines()
+                    if "(--out chooses another place)" not in line)  # the default announced
     assert err.startswith(f"lae {argv[0]}: ") and names in err, err
     assert err.count("lae ") == 1 or "lae select-configs" in err, err
     assert "\n" not in err and "Traceback" not in err, err

@@ -312,7 +312,7 @@ def test_evaluate_command_bad_input_one_line_error(run_dirs, extra, match, capsy
     d, _ = run_dirs
     args = {"--policy": "policy", "--editor": "editor", "--configs": "configs.json"}
     args.update(dict(zip(extra[::2], extra[1::2], strict=True)))
-    argv = ["evaluate", "--no_progress"]
+    argv = ["evaluate", "--no_progress", "--out", str(d / "eval_out")]
     for k, v in args.items():
         argv += [k, str(d / v)]
     assert _lae(argv) == 2

@@ -194,7 +194,7 @@ def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
 
 
 def test_schedule_agent_steps_ends_the_schedules_and_holds_them():
-    cfg = dataclasses.replace(TrainConfig(), total_agent_steps=640_000_000,
+    cfg = dataclasses.replace(TrainConfig(), total_agent_steps=640_679_936,  # 611 chunks
                               schedule_agent_steps=440_000_000)
     iters = 440_000_000 // cfg.steps_per_iter
     per_iter = cfg.epochs * cfg.minibatches
