@@ -5,10 +5,15 @@ An act_fn maps (carry, obs (B, N, 40)) -> (carry, actions (B, N, 4), extras). Th
 ride in the carry, so one compiled program serves every policy and editor of the same shapes.
 
     base(policy_cfg, latents=False)   carry: the actor params;  extras: None or {"z1", "z2"}
-    edited(editor_cfg, extras=False)  carry: `EditedCarry`;     extras: None, or those of
-                                      `lae_jax.editor.lae_forward` (z1, z2, z_edited,
-                                      flagged, edited, bad_input, bad_output), or the
-                                      named ones of them (extras=("edited",))
+    reading(net, reads, latents)      carry: the actor params;  extras: None or the latents
+                                      read by name ({name: site}, `lae_jax.sites`)
+    edited(editor_cfg, extras=False,  carry: `EditedCarry`;     extras: None, or those of
+           net=None)                  `lae_jax.editor.lae_forward` (z, z_edited, flagged,
+                                      edited, bad_input, bad_output; z1, z2 on the shipped
+                                      network), or the named ones of them (("edited",))
+
+`policy_cfg` is the shipped network's `PolicyConfig` (its explicit split) or any Flax module
+whose `__call__` maps observations to actions (`net`: the policy network, static).
 
 `counted` and `select_extras` are the bookkeeping of `edited`, for an act_fn that wraps the
 editing step with a plug-in (the probes of `experiments.probes`).
@@ -24,6 +29,7 @@ import jax.numpy as jnp
 
 from lae_jax import editor as lae_editor
 from lae_jax import policy as lae_policy
+from lae_jax import sites
 from lae_jax.editor import EditorConfig, EditorState
 from lae_jax.policy import PolicyConfig
 
@@ -78,12 +84,46 @@ def counted(carry: EditedCarry, state: EditorState, obs: jax.Array, x: dict) -> 
 
 
 @functools.lru_cache(maxsize=16)
-def base(policy_cfg: PolicyConfig = _DEFAULT_POLICY, latents: bool = False):
-    """The deterministic base policy (the action mean)."""
+def base(policy_cfg: PolicyConfig | Any = _DEFAULT_POLICY, latents: bool = False):
+    """The deterministic base policy (the action mean). `policy_cfg`: a `PolicyConfig` or an
+    `Actor` (the shipped network's explicit split: latents z1, z2), or another network
+    (a Flax module; its latents are read by name, `reading`)."""
+    if isinstance(policy_cfg, lae_policy.Actor):
+        policy_cfg = policy_cfg.cfg
+    if not isinstance(policy_cfg, PolicyConfig):
+        if latents:
+            raise ValueError("act_fns.base: the latents of a network without split points are "
+                             "read by name: act_fns.reading(net, {name: site}, latents=True)")
+        net = policy_cfg
+
+        def act_net(actor, obs):
+            return actor, net.apply({"params": actor}, obs), None
+
+        return act_net
 
     def act(actor, obs):
         actions, z1, z2 = lae_policy.forward(actor, obs, policy_cfg)
         return actor, actions, ({"z1": z1, "z2": z2} if latents else None)
+
+    return act
+
+
+@functools.lru_cache(maxsize=16)
+def reading(net, reads: tuple[tuple[str, sites.Site], ...], latents: bool = True):
+    """The base policy `net` (a Flax module), its latents read by name: `reads` holds
+    (name, site) pairs (`lae_jax.sites`; the first is the edit site), extras {name: the
+    site's whole output} (None with `latents` False). The first site's output passes an
+    optimisation barrier, as an edited run's does (`lae_jax.editor.step`), so that the base
+    run and an edited run that never edits compute bitwise the same actions."""
+    if not reads or len(dict(reads)) != len(reads):
+        raise ValueError(f"act_fns.reading: expected (name, site) pairs with distinct names, "
+                         f"got {reads}")
+    (name0, site0), rest = reads[0], dict(reads[1:])
+
+    def act(actor, obs):
+        actions, z, before, _ = sites.edit(net, actor, obs, site0, jax.lax.optimization_barrier,
+                                           reads=rest)
+        return actor, actions, ({name0: z, **before} if latents else None)
 
     return act
 
@@ -97,14 +137,15 @@ def select_extras(x: dict, extras):
 
 
 @functools.lru_cache(maxsize=16)
-def edited(editor_cfg: EditorConfig, extras: bool | tuple[str, ...] = False):
-    """The base policy with LAE in the loop (Algorithm 1, `lae_jax.editor.lae_forward`),
-    counting each drone's flagged and edited steps in the carry. `extras`: True for every
-    output of `lae_forward`, or a tuple of their names."""
+def edited(editor_cfg: EditorConfig, extras: bool | tuple[str, ...] = False, net=None):
+    """The base policy (`net`: a Flax module, default the shipped network) with LAE in the
+    loop (Algorithm 1 at the site by name, `lae_jax.editor.lae_forward`), counting each drone's
+    flagged and edited steps in the carry. `extras`: True for every output of `lae_forward`,
+    or a tuple of their names."""
 
     def act(carry: EditedCarry, obs):
         state, actions, x = lae_editor.lae_forward(carry.actor, carry.editor, carry.state, obs,
-                                                   editor_cfg)
+                                                   editor_cfg, net)
         return counted(carry, state, obs, x), actions, select_extras(x, extras)
 
     return act

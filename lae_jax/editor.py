@@ -12,10 +12,15 @@ Reading of the paper, fixed here and mirrored exactly by `c_runtime/`:
 * Sliding window. While the classifier keeps flagging, each new Z_t is appended and the oldest
   dropped (count stays n), so every further unsafe step is edited from the last n latents.
   The first safe step empties the buffer (count 0, contents zeroed).
-* Sites. `z1_all`: classifier and LCWM see all of Z1 (d = 30). `z2_all`: the same on Z2.
-  `z1_partial`: the classifier sees all of Z1 (30; it needs the self part to judge the
-  situation, and this keeps the paper's ~2k classifier), the buffer and the LCWM hold only the
-  neighbour-and-obstacle part Z1[10:30] (d = 20), and the self part Z1[0:10] is never touched.
+* Sites. A site is the output of a method of the policy's Flax modules, by name
+  (`lae_jax.sites`: `MODULE_PATH:METHOD[START:STOP]`); the trigger sees the whole output, the
+  buffer and the edit only its slice. Three presets name sites of the shipped policy:
+  `z1_all` (trunk:encode, all of Z1, d = 30), `z2_all` (trunk:mix, Z2) and `z1_partial`
+  (trunk:encode[10:30]: the classifier sees all of Z1, 30 values -- it needs the self part to
+  judge the situation, and this keeps the paper's ~2k classifier -- the buffer and the LCWM
+  hold only the neighbour-and-obstacle part Z1[10:30], d = 20, and the self part Z1[0:10] is
+  never touched). Any other network is edited the same way at any of its sites
+  (`lae_forward(..., net=...)`); the shipped policy goes through that same path.
 * Decision. Unsafe iff logit > log(t / (1 - t)) (the classifier's `logit_threshold`),
   i.e. sigmoid(logit) > t.
 * Gain. The edited part becomes Z + g (LCWM - Z), computed as written (subtract, multiply, add:
@@ -40,15 +45,17 @@ import jax
 import jax.numpy as jnp
 
 from lae_jax import policy as lae_policy
-from lae_jax import strategies, triggers
+from lae_jax import sites, strategies, triggers
 
-SITES = ("z1_all", "z1_partial", "z2_all")
+SITES = tuple(sites.PRESETS)  # the presets: sites of the shipped policy
 
 
 @dataclasses.dataclass(frozen=True)
 class EditorConfig:
     """The editing step: site, history n, threshold, gain."""
 
+    # a preset of the shipped policy (z1_all, z1_partial, z2_all) or a site by name,
+    # MODULE_PATH:METHOD[START:STOP] (lae_jax.sites), e.g. hidden_1:__call__
     site: str = "z1_partial"
     history_n: int = 3
     threshold: float = 0.5
@@ -60,15 +67,27 @@ class EditorConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.gain) and self.gain >= 0.0):
             raise ValueError(f"EditorConfig.gain: must be finite and >= 0, got {self.gain}")
-        if self.site not in SITES:
-            raise ValueError(f"EditorConfig.site: must be one of {SITES}, got {self.site!r}")
+        try:
+            sites.site_of(self.site)
+        except sites.SiteError as e:
+            raise sites.SiteError(f"EditorConfig.site: {e}") from None
         if self.history_n < 1:
             raise ValueError(f"EditorConfig.history_n: must be >= 1, got {self.history_n}")
 
     @property
+    def site_spec(self) -> sites.Site:
+        """The site by name (a preset's, or the parse of `site`)."""
+        return sites.site_of(self.site)
+
+    @property
+    def is_preset(self) -> bool:
+        """A site of the shipped policy named by its preset (what the C runtime runs)."""
+        return self.site in SITES
+
+    @property
     def edit_slice(self) -> slice:
         """Which part of the site latent the buffer holds and the LCWM rewrites."""
-        return lae_policy.Z1_PARTIAL if self.site == "z1_partial" else slice(0, 30)
+        return self.site_spec.slice
 
     @property
     def edit_dim(self) -> int:
@@ -93,9 +112,9 @@ def init_state(batch_shape: tuple[int, ...], cfg: EditorConfig = EditorConfig())
 
 def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = EditorConfig()
          ) -> tuple[EditorState, jax.Array, jax.Array, jax.Array]:
-    """One step of Algorithm 1 on the site latent z (..., 30).
+    """One step of Algorithm 1 on the site latent z (..., width) (30 at the presets).
 
-    Returns (state, z_edited (..., 30), flagged (...) bool, edited (...) bool). `edited`
+    Returns (state, z_edited (..., width), flagged (...) bool, edited (...) bool). `edited`
     implies `flagged`; z_edited equals z wherever `edited` is False.
     """
     if not cfg.enabled:
@@ -125,29 +144,44 @@ FALLBACK_ACTION = -1.0  # normalised thrust -1 = motor command 0, the C runtime'
 
 
 def lae_forward(policy_params, editor_params: dict, state: EditorState, obs: jax.Array,
-                cfg: EditorConfig = EditorConfig()):
-    """obs (..., 40) -> (state, actions (..., 4), extras). Extras: z1 (the encoder's Z1, never
-    edited), z2 (the mix layer's output, from the possibly edited Z1; before a z2 edit),
-    z_edited (the site latent forwarded), flagged, edited, bad_input, bad_output.
+                cfg: EditorConfig = EditorConfig(), net=None):
+    """obs (..., obs_dim) -> (state, actions (..., A), extras), for the policy network `net`
+    (a Flax module; default the shipped attention policy, `lae_jax.policy.Actor`) with
+    Algorithm 1 at the site `cfg.site`, found by name (`lae_jax.sites.edit`): the network's
+    own forward runs, and the output of the site's method is replaced by `step`'s.
+
+    Extras: z (the site's output as produced, never edited), z_edited (what was forwarded),
+    flagged, edited, bad_input, bad_output; on the attention policy also z1 (the encoder's Z1,
+    never edited) and z2 (the mix layer's output, from the possibly edited Z1; before a z2
+    edit).
 
     As the C runtime's `lae_step`: a drone whose observation holds a NaN or infinity
     (`bad_input`), or whose action comes out non-finite (`bad_output`), gets the fallback
     action (all motors idle) and an emptied history buffer."""
-    z1 = lae_policy.encode(policy_params, obs)
-    if cfg.site == "z2_all":
-        z2 = lae_policy.mix(policy_params, z1)
-        state, z_site, flagged, edited = step(editor_params, state, z2, cfg)
-        actions = lae_policy.act(policy_params, z_site)
-    else:
-        state, z_site, flagged, edited = step(editor_params, state, z1, cfg)
-        z2 = lae_policy.mix(policy_params, z_site)
-        actions = lae_policy.act(policy_params, z2)
+    net = lae_policy.Actor() if net is None else net
+    site = cfg.site_spec
+    out: dict = {}
+
+    def rewrite(z):
+        out["state"], out["z_edited"], out["flagged"], out["edited"] = step(
+            editor_params, state, z, cfg)
+        return out["z_edited"]
+
+    attention = isinstance(net, lae_policy.Actor)
+    z1_site, z2_site = sites.PRESETS["z1_all"], sites.PRESETS["z2_all"]
+    actions, z_site, before, after = sites.edit(
+        net, policy_params, obs, site, rewrite,
+        reads={"z1": z1_site} if attention else None,
+        reads_after={"z2": z2_site} if attention and site.call != z2_site.call else None)
+    state, flagged, edited = out["state"], out["flagged"], out["edited"]
     bad_input = ~jnp.all(jnp.isfinite(obs), axis=-1)
     bad_output = ~bad_input & ~jnp.all(jnp.isfinite(actions), axis=-1)
     bad = bad_input | bad_output
     actions = jnp.where(bad[..., None], jnp.float32(FALLBACK_ACTION), actions)
     state = EditorState(jnp.where(bad[..., None, None], 0.0, state.buffer),
                         jnp.where(bad, 0, state.count).astype(jnp.int32))
-    extras = {"z1": z1, "z2": z2, "z_edited": z_site, "flagged": flagged, "edited": edited,
-              "bad_input": bad_input, "bad_output": bad_output}
+    extras = {"z": z_site, "z_edited": out["z_edited"], "flagged": flagged,
+              "edited": edited, "bad_input": bad_input, "bad_output": bad_output}
+    if attention:  # z2: the mix layer's output, before an edit at the mix itself
+        extras.update(z1=before["z1"], z2=after.get("z2", z_site))
     return state, actions, extras
