@@ -2,16 +2,23 @@
 
     info = collect_latents(actor_params, env_cfg, out_dir, seeds, CollectConfig(),
                            policy_fingerprint=fp)
+    info = collect_latents(actor, env_cfg, out_dir, seeds, cfg, policy_fingerprint=fp,
+                           net=MLPActor(), site=Site.parse("hidden_1:__call__"),
+                           behaviour=NearSpeeding())
     data = load_dataset(out_dir)
 
-Every chunk of `worlds_per_chunk` configurations is one jitted rollout recording Z1, Z2 and the
-collision events of every drone-step; on the host it is reduced to
-- classifier samples: every unsafe drone-step (eq. 1 with horizon H) and a seeded Bernoulli
-  subsample (rate `safe_fraction`) of the safe ones; each sample keeps its configuration seed,
-  drone and step;
-- LCWM segments: for each collision-bearing drone trajectory, its latents from
-  n - 1 + H steps before its first collision to its last collision, and the flat positions of
-  every window (t, t*) inside (see `lae_jax.labels`).
+Every chunk of `worlds_per_chunk` configurations is one jitted rollout recording the policy's
+latents, read by name (`lae_jax.sites`: on the shipped network Z1 and Z2, the outputs of
+trunk:encode and trunk:mix, stored as z1 and z2; on another network the output of the
+editor's site, stored as z), and the behaviour's marks of every drone-step
+(`lae_jax.behaviours`: the label is a plug-in; collisions by default); on the host it is
+reduced to
+- classifier samples: every unsafe drone-step (eq. 1 with horizon H: the behaviour holds
+  within H steps) and a seeded Bernoulli subsample (rate `safe_fraction`) of the safe ones;
+  each sample keeps its configuration seed, drone and step;
+- LCWM segments: for each drone trajectory in which the behaviour starts, its latents from
+  n - 1 + H steps before its first onset to its last, and the flat positions of every window
+  (t, t*) inside (see `lae_jax.labels`).
 Each chunk is written as one `.npz` shard and dropped, so memory stays at one chunk and the
 on-disk size is bounded by `max_bytes` (default 2 GB): collection stops early, saying so, if the
 next shard would pass it. Splits happen later by configuration seed (`split_by_seed`), never by
@@ -31,8 +38,9 @@ from tqdm.auto import tqdm
 
 from envs import EnvConfig, reset, rollout
 from envs.state import DRONE, OBSTACLE
-from lae_jax import act_fns, artifacts
+from lae_jax import act_fns, artifacts, behaviours, networks, sites
 from lae_jax.labels import check_horizons, unsafe_labels, window_index
+from lae_jax.policy import Actor
 from train import batch_run, sharding
 
 KIND = "latent_dataset"
@@ -62,58 +70,91 @@ class CollectConfig:
         return dataclasses.asdict(self)
 
 
-def reduce_chunk(z1, z2, events, seeds, cfg: CollectConfig, chunk_seed: int) -> dict:
+def reduce_chunk(latents: dict, state, onset, seeds, cfg: CollectConfig, chunk_seed: int,
+                 collided=None) -> dict:
     """One chunk's trace -> the arrays of one shard.
 
-    z1, z2: (T, B, N, 30); events: (T, B, N, 4) bool; seeds: (B,) configuration seeds.
+    latents: {name: (T, B, N, d)} (z1 and z2 on the shipped network); state, onset: the
+    behaviour's marks (T, B, N) bool (`lae_jax.behaviours`: for collisions both are the
+    collision events); seeds: (B,) configuration seeds; collided: (T, B, N) collision events,
+    counted in the shard (default `onset`). Shard keys: clf_<name>, seg_<name> per latent.
     """
-    t_len, b, n, _ = z1.shape
+    first = next(iter(latents.values()))
+    t_len, b, n = first.shape[:3]
     d_all = b * n
-    z1 = z1.reshape(t_len, d_all, -1)
-    z2 = z2.reshape(t_len, d_all, -1)
-    coll = (events[..., DRONE] | events[..., OBSTACLE]).reshape(t_len, d_all)
-    unsafe = unsafe_labels(coll, cfg.horizon_h)
+    flat = {k: np.asarray(v).reshape(t_len, d_all, -1) for k, v in latents.items()}
+    state = np.asarray(state, bool).reshape(t_len, d_all)
+    onset = np.asarray(onset, bool).reshape(t_len, d_all)
+    coll = onset if collided is None else np.asarray(collided, bool).reshape(t_len, d_all)
+    unsafe = unsafe_labels(state, cfg.horizon_h)
     rng = np.random.default_rng([cfg.sample_seed, chunk_seed])
     keep = unsafe | (rng.random(unsafe.shape) < cfg.safe_fraction)
     t_idx, d_idx = np.nonzero(keep)
     traj_seed = np.repeat(np.asarray(seeds, np.int64), n)  # (D,) seed of each trajectory
-    shard = {
-        "clf_z1": z1[t_idx, d_idx],
-        "clf_z2": z2[t_idx, d_idx],
+    shard = {f"clf_{k}": z[t_idx, d_idx] for k, z in flat.items()}
+    shard.update({
         "clf_unsafe": unsafe[t_idx, d_idx],
         "clf_seed": traj_seed[d_idx],
         "clf_drone": (d_idx % n).astype(np.int16),
         "clf_t": t_idx.astype(np.int16),
-    }
-    # LCWM: per collision-bearing trajectory, the segment its windows need.
-    win = window_index(coll, cfg.horizon_h, cfg.history_n, cfg.lookahead_m)
-    seg_z1, seg_z2, seg_seed, windows = [], [], [], []
+    })
+    # LCWM: per trajectory with an onset, the segment its windows need.
+    win = window_index(onset, cfg.horizon_h, cfg.history_n, cfg.lookahead_m)
+    segs: dict[str, list] = {k: [] for k in flat}
+    seg_seed, windows = [], []
     offset = 0
     for d in np.unique(win[:, 0]) if len(win) else []:
         rows = win[win[:, 0] == d]
         lo = int(rows[:, 1].min()) - cfg.history_n + 1
         hi = int(rows[:, 2].max())
-        seg_z1.append(z1[lo:hi + 1, d])
-        seg_z2.append(z2[lo:hi + 1, d])
+        for k, z in flat.items():
+            segs[k].append(z[lo:hi + 1, d])
         seg_seed.append(np.full(hi + 1 - lo, traj_seed[d]))
         windows.append(np.stack([rows[:, 1] - lo + offset, rows[:, 2] - lo + offset], -1))
         offset += hi + 1 - lo
-    dim = z1.shape[-1]
+    for k, z in flat.items():
+        shard[f"seg_{k}"] = (np.concatenate(segs[k]) if segs[k] else
+                             np.zeros((0, z.shape[-1]), np.float32))
     shard.update(
-        seg_z1=np.concatenate(seg_z1) if seg_z1 else np.zeros((0, dim), np.float32),
-        seg_z2=np.concatenate(seg_z2) if seg_z2 else np.zeros((0, dim), np.float32),
         seg_seed=np.concatenate(seg_seed) if seg_seed else np.zeros((0,), np.int64),
         win_pos=np.concatenate(windows) if windows else np.zeros((0, 2), np.int64),
         n_collisions=np.asarray(int(coll.sum())),
         n_drone_steps=np.asarray(int(coll.size)),
+        n_behaviour_steps=np.asarray(int(state.sum())),
+        n_behaviour_onsets=np.asarray(int(onset.sum())),
     )
     return shard
 
 
+# What the shipped network's collection records: Z1 and Z2, whichever site is edited (a sweep
+# over the sites shares one dataset).
+ATTENTION_READS = (("z1", sites.PRESETS["z1_all"]), ("z2", sites.PRESETS["z2_all"]))
+
+
+def latent_reads(net=None, site: sites.Site | None = None) -> tuple[tuple[str, sites.Site], ...]:
+    """(name, site) of the latents a collection records: z1 and z2 on the shipped network
+    (`ATTENTION_READS`) when the edited site is one of them, else the edited site's whole
+    output as z."""
+    attention = net is None or isinstance(net, Actor)
+    calls = {s.call for _, s in ATTENTION_READS}
+    if attention and (site is None or site.call in calls):
+        return ATTENTION_READS
+    if site is None:
+        raise ValueError("collect: a network other than the shipped one needs the site to read")
+    return (("z", sites.Site(site.module, site.method)),)
+
+
 def collect_latents(actor_params, env_cfg: EnvConfig, out_dir, seeds,
                     cfg: CollectConfig = CollectConfig(), policy_fingerprint: str | None = None,
-                    progress: bool = True) -> dict:
-    """Roll the policy out on `seeds` and write the dataset to `out_dir`. Returns its summary."""
+                    progress: bool = True, net=None, site: sites.Site | None = None,
+                    behaviour=None) -> dict:
+    """Roll the policy out on `seeds` and write the dataset to `out_dir`. Returns its summary.
+    `net`: the policy network (a Flax module; default the shipped one), `site`: the site the
+    editor will edit (`latent_reads`), `behaviour`: the label's behaviour
+    (`lae_jax.behaviours`; default collisions)."""
+    behaviour = behaviours.DEFAULT if behaviour is None else behaviour
+    net = Actor() if net is None else net
+    reads = latent_reads(net, site)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     for old in out_dir.glob("shard_*.npz"):
@@ -123,7 +164,8 @@ def collect_latents(actor_params, env_cfg: EnvConfig, out_dir, seeds,
         raise ValueError("collect: no seeds")
     w = cfg.worlds_per_chunk
     total_bytes, totals = 0, {"unsafe": 0, "safe": 0, "windows": 0, "collisions": 0,
-                              "drone_steps": 0, "segment_steps": 0}
+                              "drone_steps": 0, "segment_steps": 0, "behaviour_steps": 0,
+                              "behaviour_onsets": 0}
     state = {"stopped_early": False, "configs": 0}
     n_chunks = -(-len(seeds) // w)
     bar = tqdm(total=n_chunks, desc="collect latents", unit="chunk", disable=not progress)
@@ -131,8 +173,10 @@ def collect_latents(actor_params, env_cfg: EnvConfig, out_dir, seeds,
     def write(out, s, i):
         nonlocal total_bytes
         # (B, T, ...) from the program, back to the (T, B, ...) of a recorded rollout
-        z1, z2, events = (np.swapaxes(out[k], 0, 1) for k in ("z1", "z2", "events"))
-        shard = reduce_chunk(z1, z2, events, s, cfg, i)
+        t_first = {k: np.swapaxes(v, 0, 1) for k, v in out.items()}
+        latents = {name: t_first[name] for name, _ in reads}
+        shard = reduce_chunk(latents, t_first["state"], t_first["onset"], s, cfg, i,
+                             collided=t_first["collided"])
         nbytes = sum(v.nbytes for v in shard.values())
         if total_bytes + nbytes > cfg.max_bytes:
             state["stopped_early"] = True
@@ -146,14 +190,16 @@ def collect_latents(actor_params, env_cfg: EnvConfig, out_dir, seeds,
         totals["windows"] += len(shard["win_pos"])
         totals["collisions"] += int(shard["n_collisions"])
         totals["drone_steps"] += int(shard["n_drone_steps"])
-        totals["segment_steps"] += len(shard["seg_z1"])
+        totals["behaviour_steps"] += int(shard["n_behaviour_steps"])
+        totals["behaviour_onsets"] += int(shard["n_behaviour_onsets"])
+        totals["segment_steps"] += len(shard["seg_seed"])
         state["configs"] += len(s)
         bar.update(1)
         bar.set_postfix(collisions=totals["collisions"], windows=totals["windows"],
                         mb=round(total_bytes / 1e6))
         return None
 
-    program = _latents_program(env_cfg, sharding.world_mesh())
+    program = _latents_program(env_cfg, sharding.world_mesh(), net, reads, behaviour)
     with bar:
         batch_run.run_seeds(program, (actor_params,), seeds, batch=w, exact=True,
                             progress=False, consume=write)
@@ -162,31 +208,45 @@ def collect_latents(actor_params, env_cfg: EnvConfig, out_dir, seeds,
                "stopped_early": stopped_early, "seed_first": int(seeds[0]),
                "seed_last": int(seeds[-1])}
     config = {"collect": cfg.to_dict(), "env": env_cfg.to_dict(),
-              "policy_fingerprint": policy_fingerprint}
+              "policy_fingerprint": policy_fingerprint,
+              "reads": {name: str(s) for name, s in reads},
+              "network": _network_record(net), "behaviour": behaviours.describe(behaviour)}
     artifacts.write_manifest(out_dir, KIND, config, summary)
     return summary
 
 
+def _network_record(net) -> dict | None:
+    try:
+        name, config = networks.describe(net)
+    except ValueError:
+        return None  # a network nobody registered: recorded by its site reads only
+    return {"name": name, "config": config}
+
+
 @functools.lru_cache(maxsize=8)
-def _latents_program(env_cfg: EnvConfig, mesh):
-    """(actor, seeds (B,)) -> the policy's Z1, Z2 (B, T, N, 30) and collision events
-    (B, T, N, 4) of a whole deterministic episode."""
+def _latents_program(env_cfg: EnvConfig, mesh, net, reads, behaviour):
+    """(actor, seeds (B,)) -> the latents `reads` (B, T, N, d) of a whole deterministic
+    episode, and the behaviour's marks and the collision events, (B, T, N) bool."""
 
     def local(actor, seeds):
         worlds = jax.vmap(lambda s: reset(env_cfg, s, jnp.uint32(0)))(seeds)
-        res = rollout(env_cfg, act_fns.base(latents=True), actor, worlds,
+        res = rollout(env_cfg, act_fns.reading(net, reads), actor, worlds,
                       env_cfg.episode_steps, record=True)
         ex = res.trace["extras"]
-        return {"z1": jnp.swapaxes(ex["z1"], 0, 1), "z2": jnp.swapaxes(ex["z2"], 0, 1),
-                "events": jnp.swapaxes(res.trace["events"], 0, 1)}
+        state, onset = behaviour.marks(env_cfg, res.trace)
+        ev = res.trace["events"]
+        out = {name: ex[name] for name, _ in reads}
+        out.update(state=state, onset=onset, collided=ev[..., DRONE] | ev[..., OBSTACLE])
+        return {k: jnp.swapaxes(v, 0, 1) for k, v in out.items()}
 
     return batch_run.worlds_program(local, mesh, n_replicated=1)
 
 
 def load_dataset(out_dir) -> dict:
     """Concatenate the shards of a dataset directory. Returns numpy arrays:
-    clf_z1/clf_z2 (S, 30), clf_unsafe (S,), clf_seed (S,), seg_z1/seg_z2 (L, 30),
-    seg_seed (L,), win_pos (K, 2) flat positions (t, t*) into seg_*, plus 'manifest'."""
+    clf_<name> (S, d) per latent read (clf_z1/clf_z2 (S, 30) on the shipped network), clf_unsafe
+    (S,), clf_seed (S,), seg_<name> (L, d), seg_seed (L,), win_pos (K, 2) flat positions
+    (t, t*) into seg_*, plus 'manifest'."""
     out_dir = Path(out_dir)
     manifest = artifacts.read_manifest(out_dir)
     if manifest["kind"] != KIND:
@@ -208,7 +268,7 @@ def load_dataset(out_dir) -> dict:
                 if k == "win_pos":
                     v = v + offset
                 parts.setdefault(k, []).append(v)
-            offset += len(z["seg_z1"])
+            offset += len(z["seg_seed"])
     data = {k: np.concatenate(v) if v[0].ndim else np.asarray(v) for k, v in parts.items()}
     data["manifest"] = manifest
     return data

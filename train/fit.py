@@ -27,9 +27,8 @@ import optax
 from tqdm.auto import tqdm
 
 from lae_jax import classifier as clf
-from lae_jax import lcwm
-from lae_jax.editor import SITES, EditorConfig
-from train.collect import split_by_seed
+from lae_jax import lcwm, sites
+from train.collect import ATTENTION_READS, split_by_seed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,12 +47,19 @@ class FitConfig:
 
 
 def site_latents(data: dict, site: str, which: str) -> np.ndarray:
-    """The latent a site's classifier ('clf') or LCWM ('seg') works on."""
-    if site not in SITES:
-        raise ValueError(f"site: must be one of {SITES}, got {site!r}")
-    z = data[f"{which}_z2"] if site == "z2_all" else data[f"{which}_z1"]
+    """The latent a site's classifier ('clf': the site's whole output) or LCWM ('seg': its
+    slice) works on: the dataset's latent read at the site's call (its manifest's 'reads';
+    z1 and z2 of the shipped network in a dataset that does not say)."""
+    s = sites.site_of(site)
+    recorded = data["manifest"]["config"].get("reads") or {
+        name: str(r) for name, r in ATTENTION_READS}
+    names = [k for k, r in recorded.items() if sites.site_of(r).call == s.call]
+    if not names:
+        raise ValueError(f"site {s}: the dataset records the latents of "
+                         f"{sorted(recorded.values())}, not of {s.call}; collect at this site")
+    z = data[f"{which}_{names[0]}"]
     if which == "seg":
-        z = z[:, EditorConfig(site=site).edit_slice]
+        z = z[:, s.with_width(z.shape[1]).slice]
     return np.ascontiguousarray(z, np.float32)
 
 

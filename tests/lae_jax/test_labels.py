@@ -68,7 +68,8 @@ def test_reduce_chunk_segments_index_the_right_latents():
     ev[25, 0, 0, 0] = True  # drone collision
     ev[50, 0, 1, 2] = True  # floor: not a collision for labels
     cfg = CollectConfig(horizon_h=10, history_n=3, lookahead_m=4, safe_fraction=0.1)
-    sh = reduce_chunk(z1, z2, ev, np.asarray([7, 8]), cfg, 0)
+    coll = ev[..., 0] | ev[..., 1]  # the collision behaviour's marks: state = onset = events
+    sh = reduce_chunk({"z1": z1, "z2": z2}, coll, coll, np.asarray([7, 8]), cfg, 0)
     assert int(sh["n_collisions"]) == 2
     want = window_index(((ev[..., 0] | ev[..., 1]).reshape(t_len, b * n)), 10, 3, 4)
     assert len(sh["win_pos"]) == len(want)
