@@ -8,7 +8,8 @@
 Every artifact of the project (policies, editors, checkpoints, latent datasets) is such a
 directory. The manifest says how the artifact was produced (config, package versions, git
 commit, time), carries the fingerprint of its parameters, and records the sha256 of every data
-file (`DATA`: the parameters, a checkpoint's state and host file, a dataset's shards) and of
+file (`DATA`: the parameters, a checkpoint's state and host file, a dataset's shards, an
+editor's edit spec) and of
 itself. `read_manifest` checks the manifest's own checksum and `verify_files` the data files',
 and every loader calls both before it reads a byte: a damaged download or disk, or a file
 edited by hand, is an `ArtifactError` naming the file, never a wrong result. Manifests are
@@ -33,7 +34,7 @@ import numpy as np
 MANIFEST = "manifest.json"
 PARAMS_DIR = "params"
 # The data files a manifest's checksums cover (directories: every file below them).
-DATA = (PARAMS_DIR, "state", "host.json", "shard_*.npz")
+DATA = (PARAMS_DIR, "state", "host.json", "shard_*.npz", "edit_spec.json")
 _PACKAGES = ("lae-jax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "numpy")
 
 

@@ -3,6 +3,7 @@ to one policy.
 
     save_editor(run_dir, params, editor_cfg, clf_cfg, lcwm_cfg, policy_fingerprint, ...)
     params, editor_cfg, manifest = load_editor(run_dir, policy_fingerprint=fp)
+    params, editor_cfg, manifest, spec = load_editor_onto(run_dir, net, actor, fp)
 
 A run directory holds `manifest.json` (kind "lae_editor") and the Orbax `params`
 {'classifier': {'params', 'batch_stats'}, 'lcwm': ...} (or, for another of Table I's
@@ -10,7 +11,11 @@ strategies, its params under its name: `lae_jax.strategies`). The manifest's con
 the editor settings, both networks' configs (config 'lcwm', or 'strategy': name, d, config),
 the dataset parameters (horizon H, history n, lookahead m) and the fingerprint of the policy
 whose latents it was fitted on: an editor is meaningless on another policy's latents, so
-loading checks that fingerprint.
+loading checks that fingerprint. Beside them, `edit_spec.json` (`lae_jax.edit_spec`) names the
+site, the trigger, the strategy, the behaviour, the network and both fingerprints;
+`load_editor_onto` checks it against the policy it is loaded onto (the site exists there with
+the width the editor was fitted on). An editor saved before specs has none: its manifest
+implies one (`edit_spec.from_manifest`).
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from pathlib import Path
 
 import jax
 
-from lae_jax import artifacts, strategies
+from lae_jax import artifacts, edit_spec, strategies
 from lae_jax.artifacts import ArtifactError
 from lae_jax.assets import shipped
 from lae_jax.classifier import ClassifierConfig, init_classifier
@@ -32,10 +37,13 @@ KIND = "lae_editor"
 
 def save_editor(run_dir, params: dict, editor_cfg: EditorConfig, clf_cfg: ClassifierConfig,
                 lcwm_cfg: LCWMConfig | None, policy_fingerprint: str, dataset: dict,
-                metrics: dict | None = None, strategy_cfg=None) -> dict:
+                metrics: dict | None = None, strategy_cfg=None, net=None,
+                behaviour=None) -> dict:
     """Write the artifact. `dataset`: at least horizon_h, history_n, lookahead_m. An editor of
     another strategy than the LCWM passes lcwm_cfg None and its `strategy_cfg`
-    (`lae_jax.strategies.StrategySettings.of(name)`)."""
+    (`lae_jax.strategies.StrategySettings.of(name)`). `net` (default: the shipped network)
+    and `behaviour` (default: collisions) go into the edit spec; the site's width is the
+    classifier's input."""
     for k in ("horizon_h", "history_n", "lookahead_m"):
         if k not in dataset:
             raise ValueError(f"save_editor: dataset needs '{k}'")
@@ -49,6 +57,8 @@ def save_editor(run_dir, params: dict, editor_cfg: EditorConfig, clf_cfg: Classi
         raise ValueError(f"save_editor: the {name} edits d={d} values but site "
                          f"{editor_cfg.site} edits {editor_cfg.edit_dim}")
     artifacts.save_params(run_dir, params)
+    edit_spec.write(run_dir, edit_spec.make(params, editor_cfg, clf_cfg.in_dim,
+                                            policy_fingerprint, net, behaviour))
     config = {
         "editor": editor_cfg.to_dict(),
         "classifier": clf_cfg.to_dict(),
@@ -115,3 +125,21 @@ def load_checked_editor(editor_dir, policy_fingerprint: str, **overrides):
         raise ArtifactError(f"{where}: the LCWM was fitted on histories of n = {n} latents but "
                             f"the editor is set to n = {editor_cfg.history_n}")
     return params, editor_cfg, manifest
+
+
+def load_spec(run_dir, params: dict, manifest: dict) -> edit_spec.EditSpec:
+    """The editor's edit spec: its `edit_spec.json`, or the one its manifest implies."""
+    spec = edit_spec.read(run_dir)
+    return spec if spec is not None else edit_spec.from_manifest(params, manifest)
+
+
+def load_editor_onto(editor_dir, net, actor, policy_fingerprint: str, **overrides):
+    """`load_checked_editor` onto policy `actor` of network `net` (a Flax module), its edit
+    spec checked first (`lae_jax.edit_spec.check`: the network, the site and its width, the
+    fingerprints), so that an editor of another network or site fails naming the site.
+    Returns (params, EditorConfig, manifest, spec)."""
+    where = editor_dir if editor_dir is not None else shipped("editor")
+    params, editor_cfg, manifest = load_checked_editor(editor_dir, None, **overrides)
+    spec = load_spec(where, params, manifest)
+    edit_spec.check(spec, net, actor, policy_fingerprint, params, where=str(where))
+    return params, editor_cfg, manifest, spec

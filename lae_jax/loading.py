@@ -4,10 +4,13 @@
     run = load(policy=RUN, editor=EDITOR, configs=FILE, limit=100, threshold=0.7)
     run = load(policy=RUN, with_editor=False, with_configs=False)   # the policy alone
     run.actor, run.fingerprint, run.editor_params, run.editor_cfg, run.seeds, run.env_cfg
+    run.net, run.edit_spec, run.behaviour    # the network (a Flax module), the editor's spec
 
 Each artifact is checked as its own loader checks it (`docs/reliability.md`), and against the
 others: the editor and the configurations must belong to the policy (its fingerprint), the
-editor's settings must satisfy its dataset's (H >= m, n), and the world (`env_cfg`) is the one
+editor's site must exist on the policy's network with the width it was fitted on (its edit
+spec, `lae_jax.edit_spec`), the editor's settings must satisfy its dataset's (H >= m, n), and
+the world (`env_cfg`) is the one
 the configurations were selected in, or else the policy's own world, deterministic. Any
 mismatch is an `ArtifactError` (or `ConfigError` for a bad override) naming what is wrong.
 """
@@ -18,12 +21,14 @@ import dataclasses
 from typing import Any
 
 from envs import ConfigError, EnvConfig
+from lae_jax import behaviours
 from lae_jax.artifacts import ArtifactError
+from lae_jax.edit_spec import EditSpec
 from lae_jax.editor import EditorConfig
-from lae_jax.editor_artifact import load_checked_editor
+from lae_jax.editor_artifact import load_editor_onto
 from lae_jax.eval_configs import read_configs
-from lae_jax.policy import PolicyConfig
-from lae_jax.policy_artifact import load_policy, policy_fingerprint
+from lae_jax.policy import Actor, PolicyConfig
+from lae_jax.policy_artifact import load_policy_network, policy_fingerprint
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,7 +37,7 @@ class Loaded:
     (cut to `limit`); `env_cfg` is deterministic."""
 
     actor: Any  # actor parameters
-    policy_cfg: PolicyConfig
+    policy_cfg: PolicyConfig | None  # the attention network's config (None for another)
     policy_manifest: dict
     fingerprint: str  # `policy_fingerprint(actor)`: what the editor and configurations name
     env_cfg: EnvConfig
@@ -42,6 +47,14 @@ class Loaded:
     configs: dict | None = None  # the checked evaluation-configuration file (`read_configs`)
     seeds: tuple[int, ...] = ()
     base_collisions: tuple[int, ...] | None = None  # per configuration, as found at selection
+    net: Any = None  # the policy network, a Flax module (`lae_jax.networks`)
+    edit_spec: EditSpec | None = None  # the editor's (`lae_jax.edit_spec`)
+
+    @property
+    def behaviour(self):
+        """The behaviour the editor steers away from (collisions without an editor)."""
+        return (behaviours.DEFAULT if self.edit_spec is None else
+                self.edit_spec.behaviour_obj())
 
 
 def load(policy=None, editor=None, configs=None, *, with_editor: bool = True,
@@ -50,14 +63,15 @@ def load(policy=None, editor=None, configs=None, *, with_editor: bool = True,
     `editor` and the evaluation configurations `configs` (default: the shipped ones), checked
     against it. `limit`: keep the first N configurations. `editor_overrides`: EditorConfig
     fields replacing the saved ones (threshold, gain, ...; None values are ignored)."""
-    actor, policy_cfg, policy_manifest = load_policy(policy)
+    actor, net, policy_manifest = load_policy_network(policy)
+    policy_cfg = net.cfg if isinstance(net, Actor) else None
     fingerprint = policy_fingerprint(actor)
-    editor_params = editor_cfg = editor_manifest = None
+    editor_params = editor_cfg = editor_manifest = spec = None
     if with_editor:
         over = {k: v for k, v in editor_overrides.items() if v is not None}
         try:
-            editor_params, editor_cfg, editor_manifest = load_checked_editor(editor, fingerprint,
-                                                                             **over)
+            editor_params, editor_cfg, editor_manifest, spec = load_editor_onto(
+                editor, net, actor, fingerprint, **over)
         except (ArtifactError, ConfigError):
             raise
         except (TypeError, ValueError) as e:  # an override the EditorConfig refuses
@@ -83,4 +97,4 @@ def load(policy=None, editor=None, configs=None, *, with_editor: bool = True,
                   env_cfg=dataclasses.replace(env_cfg, stochastic=False),
                   editor_params=editor_params, editor_cfg=editor_cfg,
                   editor_manifest=editor_manifest, configs=doc, seeds=seeds,
-                  base_collisions=expected)
+                  base_collisions=expected, net=net, edit_spec=spec)
