@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 from envs import EnvConfig, make_worlds, rollout
 from envs.plots import plot_pair, world_trace
 from experiments import paper
-from lae_jax import act_fns
+from lae_jax import act_fns, networks
 
 _PANELS = (("total_collisions", "total collisions", "{:,.0f}"),
            ("zero_collision_trajectories", "zero-collision trajectories", "{:,.0f}"),
@@ -85,21 +85,26 @@ def showcase_config(report) -> int | None:
 
 
 def replay_traces(env_cfg: EnvConfig, actor, editor_params, editor_cfg, seed: int,
-                  steps: int | None = None):
+                  steps: int | None = None, net=None):
     """Recorded rollouts of one configuration, base and LAE: (base trace, LAE trace, base
-    per-drone metrics, LAE per-drone metrics, LAE edited steps (T, N) bool)."""
+    per-drone metrics, LAE per-drone metrics, LAE edited steps (T, N) bool). `net`: the
+    policy network (default the shipped one)."""
     steps = env_cfg.episode_steps if steps is None else steps
     worlds = make_worlds(env_cfg, [seed])
-    base = rollout(env_cfg, act_fns.base(), actor, worlds, steps, record=True)
+    if net is None or networks.is_attention(net):
+        base_act = act_fns.base() if net is None else act_fns.base(net.cfg)
+    else:
+        base_act = act_fns.reading(net, (("z", editor_cfg.site_spec),), latents=False)
+    base = rollout(env_cfg, base_act, actor, worlds, steps, record=True)
     carry = act_fns.edited_carry(actor, editor_params, editor_cfg, (1, env_cfg.n_drones))
-    lae = rollout(env_cfg, act_fns.edited(editor_cfg, extras=True), carry, worlds, steps,
+    lae = rollout(env_cfg, act_fns.edited(editor_cfg, ("edited",), net), carry, worlds, steps,
                   record=True)
     return (world_trace(base, 0, worlds), world_trace(lae, 0, worlds), base.metrics,
             lae.metrics, np.asarray(lae.trace["extras"]["edited"][:, 0]))
 
 
 def fig5_pair(report, env_cfg: EnvConfig, actor, editor_params, editor_cfg,
-              index: int | None = None) -> Figure | None:
+              index: int | None = None, net=None) -> Figure | None:
     """The same configuration without and with LAE, top-down, coloured by speed (the paper's
     Fig. 5). `index` into the report's configurations; default `showcase_config` (None when
     LAE reduced collisions nowhere: nothing to show)."""
@@ -109,7 +114,7 @@ def fig5_pair(report, env_cfg: EnvConfig, actor, editor_params, editor_cfg,
     pc = report.per_config
     seed = int(pc["seeds"][index])
     left, right, mb, ml, edits = replay_traces(env_cfg, actor, editor_params, editor_cfg, seed,
-                                               report.steps)
+                                               report.steps, net)
     got = (int(np.sum(mb["collisions"])), int(np.sum(ml["collisions"])))
     want = (int(pc["base_collisions"][index]), int(pc["edited_collisions"][index]))
     if got != want:  # one world alone should replay its batched run bit for bit
@@ -130,7 +135,8 @@ def fig5_pair(report, env_cfg: EnvConfig, actor, editor_params, editor_cfg,
     return fig
 
 
-def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg) -> list[Path]:
+def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg,
+                  net=None) -> list[Path]:
     """Fig. 3 (and Fig. 4 when the report has stochastic runs) and Fig. 5 into `out`; returns
     the files written. A probed report (`report.probe`) gets Fig. 3 only: Fig. 5 replays the
     plain editor."""
@@ -143,7 +149,7 @@ def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg) -> lis
         fig4_bars(report).savefig(files[-1], dpi=130)
     if report.probe is not None:
         return files
-    fig5 = fig5_pair(report, env_cfg, actor, editor_params, editor_cfg)
+    fig5 = fig5_pair(report, env_cfg, actor, editor_params, editor_cfg, net=net)
     if fig5 is not None:
         files.append(out / "fig5_trajectories.png")
         fig5.savefig(files[-1], dpi=130)

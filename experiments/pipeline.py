@@ -9,6 +9,13 @@ Stages (each with its own progress bar, the whole under one stage bar):
 
 Every number in `report.md` is read from `report.json`, which this command writes. The
 defaults are the settings of the shipped editor: `lae pipeline --out DIR --ship` refits it.
+
+Any policy network and any behaviour: `--policy RUN` may be a run of another network
+(`lae_jax.networks`, e.g. `lae distill-policy`'s MLP), edited at a site by name
+(`--editing.site hidden_1:__call__`, `lae_jax.sites`; resolved against the network before
+anything runs), and `--behaviour NAME` relabels what the editor steers away from
+(`lae_jax.behaviours`: collisions by default): the label, the selection (configurations in
+which the base policy shows the behaviour) and the report's `behaviour` block follow it.
 """
 
 from __future__ import annotations
@@ -27,7 +34,9 @@ from tqdm.auto import tqdm
 
 from envs import ConfigError, EnvConfig
 from experiments import figures, report
+from lae_jax import behaviours, networks, sites
 from lae_jax.assets import assets_dir
+from lae_jax.behaviours import BehaviourSettings
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_checked_editor, save_editor
@@ -49,6 +58,11 @@ class PipelineConfig:
     """The pipeline's settings: the world, the collection, the editor and its fits."""
 
     env: EnvConfig = EnvConfig()  # the world of the collection, the selection and the evaluation
+    # what the editor steers away from (lae_jax.behaviours): collision (the paper's label) or
+    # near_speeding (faster than a speed limit near another drone), or a registered plug-in;
+    # the label, the selection and the report follow it
+    behaviour: str = "collision"
+    behaviours: BehaviourSettings = BehaviourSettings()  # each built-in behaviour's settings
     collect: CollectConfig = CollectConfig()  # labels (H), LCWM windows (n, m), safe subsample
     editing: EditorConfig = EditorConfig()  # the editor: site, history n, threshold, gain
     # What replaces a flagged latent (Table I): the LCWM (the paper's method) or another of
@@ -83,6 +97,14 @@ class PipelineConfig:
         if self.eval_configs < 1:
             raise ConfigError(f"PipelineConfig.eval_configs: must be >= 1, got "
                               f"{self.eval_configs}")
+        if self.behaviour not in behaviours.names():
+            raise ConfigError(f"PipelineConfig.behaviour: must be one of {behaviours.names()}, "
+                              f"got {self.behaviour!r}")
+
+    @property
+    def behaviour_obj(self):
+        """The behaviour (`lae_jax.behaviours`) with its settings."""
+        return self.behaviours.of(self.behaviour)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -94,11 +116,27 @@ def collect_config(cfg: PipelineConfig) -> CollectConfig:
                                                                  cfg.collect_configs))
 
 
-def fit_editor(data: dict, cfg: PipelineConfig, fingerprint: str, out_dir,
-               progress: bool = True) -> tuple[dict, EditorConfig, dict]:
-    """Fit the classifier and the edit (the LCWM, or `cfg.strategy`) on a loaded dataset and
-    save the editor artifact."""
+def resolve_site(cfg: PipelineConfig, net, actor) -> tuple[EditorConfig, int]:
+    """The editor config with its site resolved on the policy network `net` (a by-name
+    site's open slice closed at the output's width), and that width; a site the network lacks
+    is a `ConfigError` naming --editing.site and the network's sites."""
+    try:
+        site, width = sites.check(net, actor, networks.obs_dim(net), cfg.editing.site)
+    except sites.SiteError as e:
+        raise ConfigError(f"--editing.site: {e}") from None
     ecfg = cfg.editing
+    if not ecfg.is_preset:
+        ecfg = dataclasses.replace(ecfg, site=str(site))
+    return ecfg, width
+
+
+def fit_editor(data: dict, cfg: PipelineConfig, fingerprint: str, out_dir,
+               progress: bool = True, editor_cfg: EditorConfig | None = None,
+               width: int = 30, net=None) -> tuple[dict, EditorConfig, dict]:
+    """Fit the classifier and the edit (the LCWM, or `cfg.strategy`) on a loaded dataset and
+    save the editor artifact. `editor_cfg`, `width`: the editor with its site resolved on the
+    policy network `net` (`resolve_site`; default `cfg.editing` on the shipped network)."""
+    ecfg = cfg.editing if editor_cfg is None else editor_cfg
     clf_vars, clf_rep = fit_classifier(data, ecfg.site, cfg.classifier_fit,
                                        threshold=ecfg.threshold, progress=progress)
     lcwm_cfg = strategy_cfg = None
@@ -112,11 +150,12 @@ def fit_editor(data: dict, cfg: PipelineConfig, fingerprint: str, out_dir,
     params = {"classifier": clf_vars, cfg.strategy: edit_params}
     metrics = {"classifier": _drop_history(clf_rep), cfg.strategy: _drop_history(edit_rep)}
     col = cfg.collect
-    save_editor(out_dir, params, ecfg, ClassifierConfig(in_dim=30), lcwm_cfg, fingerprint,
+    save_editor(out_dir, params, ecfg, ClassifierConfig(in_dim=width), lcwm_cfg, fingerprint,
                 {"horizon_h": col.horizon_h, "history_n": ecfg.history_n,
                  "lookahead_m": col.lookahead_m, "safe_fraction": col.safe_fraction,
-                 "configs": data["manifest"]["metrics"]["configs"]},
-                metrics, strategy_cfg=strategy_cfg)
+                 "configs": data["manifest"]["metrics"]["configs"],
+                 "behaviour": behaviours.describe(cfg.behaviour_obj)},
+                metrics, strategy_cfg=strategy_cfg, net=net, behaviour=cfg.behaviour_obj)
     (Path(out_dir) / "fit_history.json").write_text(json.dumps(
         {"classifier": clf_rep["history"], cfg.strategy: edit_rep.get("history", [])},
         indent=1))
@@ -127,11 +166,16 @@ def _drop_history(rep: dict) -> dict:
     return {k: v for k, v in rep.items() if k != "history"}
 
 
-def collect(actor, cfg: PipelineConfig, out_dir, fingerprint: str, progress: bool) -> dict:
-    """Stage 1: the latents of `cfg.collect_configs` collection configurations."""
+def collect(actor, cfg: PipelineConfig, out_dir, fingerprint: str, progress: bool, net=None,
+            editor_cfg: EditorConfig | None = None) -> dict:
+    """Stage 1: the latents of `cfg.collect_configs` collection configurations, at the site
+    of `editor_cfg` (default `cfg.editing`) of the policy network `net`, labelled for
+    `cfg.behaviour`."""
     seeds = np.arange(cfg.collect_seed_start, cfg.collect_seed_start + cfg.collect_configs)
+    ecfg = cfg.editing if editor_cfg is None else editor_cfg
     return collect_latents(actor, cfg.env, out_dir, seeds, collect_config(cfg),
-                           policy_fingerprint=fingerprint, progress=progress)
+                           policy_fingerprint=fingerprint, progress=progress, net=net,
+                           site=ecfg.site_spec, behaviour=cfg.behaviour_obj)
 
 
 STAGES_FILE = "pipeline_stages.json"
@@ -178,7 +222,9 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     run = load(policy_dir, with_editor=False, with_configs=False)
-    actor, fingerprint = run.actor, run.fingerprint
+    actor, fingerprint, net = run.actor, run.fingerprint, run.net
+    editor_cfg0, width = resolve_site(cfg, net, actor)
+    behaviour = cfg.behaviour_obj
     env_cfg = dataclasses.replace(cfg.env, stochastic=False)
     record = {"config": json.loads(json.dumps(cfg.to_dict())), "policy_fingerprint": fingerprint}
     done = done_stages(out, record)
@@ -191,7 +237,7 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
 
     stage("collect")
     if "collect" not in done:
-        collect(actor, cfg, out / "dataset", fingerprint, progress)
+        collect(actor, cfg, out / "dataset", fingerprint, progress, net, editor_cfg0)
         _mark_done(out, record, done := ["collect"])
     stages.update()
 
@@ -203,7 +249,8 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     else:
         data = load_dataset(out / "dataset")
         editor_params, editor_cfg, fit_metrics = fit_editor(data, cfg, fingerprint,
-                                                             out / "editor", progress)
+                                                             out / "editor", progress,
+                                                             editor_cfg0, width, net)
         del data
         _mark_done(out, record, done := ["collect", "fit"])
     stages.update()
@@ -215,15 +262,17 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
                                          tuple(doc["seed_range_scanned"]))
     else:
         selection = evaluation.select(actor, env_cfg, cfg.eval_seed_start, cfg.eval_configs,
-                                      batch=cfg.batch, progress=progress)
-        write_configs(out / "eval_configs.json", selection, fingerprint, env_cfg)
+                                      batch=cfg.batch, progress=progress, net=net,
+                                      behaviour=behaviour, base_site=editor_cfg)
+        write_configs(out / "eval_configs.json", selection, fingerprint, env_cfg, behaviour)
         _mark_done(out, record, ["collect", "fit", "select"])
     stages.update()
 
     stage("evaluate")
     rep = evaluation.evaluate_lae(
         actor, editor_params, editor_cfg, env_cfg, list(selection.seeds), batch=cfg.batch,
-        expected_base_collisions=selection.base_collisions, progress=progress)
+        expected_base_collisions=selection.base_collisions, progress=progress, net=net,
+        behaviour=behaviour)
     stages.update()
 
     stage("figures")
@@ -231,7 +280,7 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     result["pipeline"] = cfg.to_dict()
     result["fit"] = fit_metrics
     result["policy_fingerprint"] = fingerprint
-    figures.write_figures(out, rep, env_cfg, actor, editor_params, editor_cfg)
+    figures.write_figures(out, rep, env_cfg, actor, editor_params, editor_cfg, net=net)
     stages.update()
     stages.close()
     t_end = time.perf_counter()

@@ -28,7 +28,43 @@ def results_markdown(r: dict) -> str:
         f"p {s['p_text']}, Cohen's d = "
         f"{'undefined' if s['cohens_d'] is None else format(s['cohens_d'], '.2f')}.",
     ]
+    if r.get("behaviour"):
+        lines += ["", *behaviour_lines(r["behaviour"], markdown=True)]
     return "\n".join(lines) + "\n"
+
+
+def behaviour_lines(bh: dict, markdown: bool = False) -> list[str]:
+    """The behaviour block of a report (`train.evaluate.behaviour_block`): its drone-steps and
+    onsets, base vs LAE, with the paired bootstrap CI of the reduction and the paired t-test."""
+    cfg = ", ".join(f"{k} {v}" for k, v in bh["config"].items())
+    out = [f"Behaviour {bh['name']}" + (f" ({cfg})" if cfg else "") + ", counted after the "
+           "grace period, summed per configuration:"]
+    for key, what in (("steps", "drone-steps in it"), ("onsets", "onsets")):
+        m = bh[key]
+        red, ci = m["reduction"]["reduction_pct"], m["reduction"]["ci95"]
+        p = m["paired"]
+        text = (f"{what}: {m['base']:,} -> {m['edited']:,}"
+                + (f" (rate {100 * m['base_rate']:.3f}% -> {100 * m['edited_rate']:.3f}% of "
+                   "drone-steps)" if key == "steps" else "")
+                + ("" if red is None else f", {red:.1f}% fewer (95% bootstrap CI "
+                   f"[{ci[0]:.1f}, {ci[1]:.1f}])")
+                + ("" if p is None else f"; paired t-test mean reduction "
+                   f"{p['mean_reduction']:.2f} per configuration [{p['ci95'][0]:.2f}, "
+                   f"{p['ci95'][1]:.2f}], p {p['p_text']}")
+                + f"; configurations without it {m['configs_without_base']:,} -> "
+                f"{m['configs_without_edited']:,}")
+        out.append(("- " if markdown else "  ") + text)
+    c, sc = bh["collisions"], bh["success"]
+    red, ci = c["reduction"]["reduction_pct"], c["reduction"]["ci95"]
+    p = sc["paired"]
+    out.append(("- " if markdown else "  ") + f"beside it: collisions {c['base']:,} -> "
+               f"{c['edited']:,}" + ("" if red is None else f" ({red:.1f}% fewer, 95% bootstrap "
+                                     f"CI [{ci[0]:.1f}, {ci[1]:.1f}])")
+               + f"; success {sc['base_rate']:.3f} -> {sc['edited_rate']:.3f}"
+               + ("" if p is None else f" (successful drones per configuration "
+                  f"{-p['mean_reduction']:+.3f}, 95% CI [{-p['ci95'][1]:.3f}, "
+                  f"{-p['ci95'][0]:.3f}])"))
+    return out
 
 
 def format_report(r: dict) -> str:
@@ -71,6 +107,8 @@ def format_report(r: dict) -> str:
         f"  time: base {t['seconds_base']:.1f} s, LAE {t['seconds_edited']:.1f} s (overhead "
         f"x{t['edit_overhead_ratio']:.2f}), compile {t['compile_s']:.1f} s",
     ]
+    if r.get("behaviour"):
+        lines += behaviour_lines(r["behaviour"])
     st = r.get("stochastic")
     if st:
         lines.append(f"  stochastic, {st['runs']} noise seeds (mean [95% CI]):")

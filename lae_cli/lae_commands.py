@@ -19,7 +19,10 @@ from experiments import demo, pipeline, report, sensitivity, sweep, table1
 from experiments.pipeline import PipelineConfig
 from experiments.probes import Probe
 from lae_cli.cli import Command
+from lae_jax import behaviours, networks, sites
 from lae_jax.artifacts import check_output_dir
+from lae_jax.behaviours import BehaviourSettings
+from lae_jax.editor import EditorConfig
 from lae_jax.eval_configs import write_configs
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, REPLAY_RANGES, range_of
@@ -79,6 +82,13 @@ class SelectOptions:
     seed_start: int = LAE_EVAL[0]
     count: int = evaluation.DEFAULT_COUNT  # colliding configurations to keep
     env: EnvConfig = EnvConfig()  # the world (deterministic)
+    # keep configurations in which the base policy shows this behaviour instead of colliding
+    # (lae_jax.behaviours: collision, near_speeding)
+    behaviour: str = "collision"
+    behaviours: BehaviourSettings = BehaviourSettings()  # the behaviours' settings
+    # for a policy network other than the shipped one: the editor's site by name (its base run
+    # reads it as the edited run does, lae_jax.sites), e.g. hidden_1:__call__
+    site: str | None = None
     batch: int = evaluation.DEFAULT_BATCH  # worlds per jitted chunk
     max_scan: int | None = None  # give up after this many seeds (default 200 x count)
     json: bool = False  # print one JSON object
@@ -95,23 +105,40 @@ def run_select(o: SelectOptions) -> int:
                           f"{list(LAE_VALIDATION)} (it would overlap "
                           f"{range_of(o.seed_start) or 'no named range'})")
     env_cfg = dataclasses.replace(o.env, stochastic=False)
+    if o.behaviour not in behaviours.names():
+        raise ConfigError(f"--behaviour: must be one of {behaviours.names()}, got "
+                          f"{o.behaviour!r}")
+    behaviour = o.behaviours.of(o.behaviour)
     check_output_dir(Path(o.out).parent)
     run = load(o.policy, with_editor=False, with_configs=False)
+    base_site = None
+    if not networks.is_attention(run.net):
+        if o.site is None:
+            raise ConfigError(f"--site: a {networks.describe(run.net)[0]} policy needs the "
+                              "editor's site (e.g. hidden_1:__call__)")
+        try:
+            site, _ = sites.check(run.net, run.actor, networks.obs_dim(run.net), o.site)
+        except sites.SiteError as e:
+            raise ConfigError(f"--site: {e}") from None
+        base_site = EditorConfig(site=str(site))
     t0 = time.perf_counter()
     sel = evaluation.select(run.actor, env_cfg, o.seed_start, o.count, batch=o.batch,
-                            max_scan=o.max_scan, progress=o.progress)
+                            max_scan=o.max_scan, progress=o.progress, net=run.net,
+                            behaviour=behaviour, base_site=base_site)
     seconds = time.perf_counter() - t0
     if _is_writer():
-        write_configs(o.out, sel, run.fingerprint, env_cfg)
+        write_configs(o.out, sel, run.fingerprint, env_cfg, behaviour)
     scanned = sel.scanned[1] - sel.scanned[0]
-    out = {"configs": sel.count, "out": str(o.out), "seed_range_scanned": list(sel.scanned),
+    out = {"configs": sel.count, "out": str(o.out), "behaviour": o.behaviour,
+           "seed_range_scanned": list(sel.scanned),
            "scanned": scanned, "fraction_colliding": sel.count / scanned,
            "base_total_collisions": int(sum(sel.base_collisions)),
            "policy_fingerprint": run.fingerprint, "seconds": round(seconds, 1)}
     if o.json:
         print(json.dumps(out))
     else:
-        print(f"lae select-configs: {sel.count} colliding configurations among seeds "
+        what = "colliding" if o.behaviour == "collision" else o.behaviour
+        print(f"lae select-configs: {sel.count} {what} configurations among seeds "
               f"{sel.scanned[0]}..{sel.scanned[1] - 1} ({100 * sel.count / scanned:.1f}% of "
               f"{scanned} scanned) -> {o.out} ({seconds:.0f} s)")
     return 0
@@ -152,14 +179,22 @@ def run_evaluate(o: EvaluateOptions) -> int:
                gain=o.gain)
     if _is_writer():
         check_output_dir(o.out)
+    if not o.probe.is_identity and not networks.is_attention(run.net):
+        raise ConfigError("--probe: probes of the editing step run on the shipped network only")
     rep = evaluation.evaluate_lae(
         run.actor, run.editor_params, run.editor_cfg, run.env_cfg, run.seeds, batch=o.batch,
         stochastic_runs=o.stochastic_runs, noise_seed_start=o.noise_seed_start,
         expected_base_collisions=run.base_collisions, progress=o.progress,
-        probe=None if o.probe.is_identity else o.probe)
+        probe=None if o.probe.is_identity else o.probe, net=run.net,
+        behaviour=run.behaviour)
     result = rep.to_json()
     result["configs_file"] = run.configs["path"]
-    result["editor"] = {**run.editor_cfg.to_dict(), "dir": str(o.editor or "shipped")}
+    result["editor"] = {**run.editor_cfg.to_dict(), "dir": str(o.editor or "shipped"),
+                        "edit_spec": run.edit_spec.to_dict()}
+    selected_for = (run.configs.get("behaviour") or {}).get("name", "collision")
+    if selected_for != run.behaviour.name:
+        print(f"lae evaluate: note: the configurations were selected for {selected_for}, the "
+              f"editor steers away from {run.behaviour.name}", file=sys.stderr)
     if _is_writer():
         result["files"] = _write_outputs(o, rep, run)
     result["seconds_total"] = round(time.perf_counter() - t0, 1)
@@ -179,7 +214,7 @@ def _write_outputs(o: EvaluateOptions, rep, run) -> list[str]:
     files[0].write_text(json.dumps(rep.to_json(arrays=True), indent=1) + "\n")
     if o.figures:
         files += figures.write_figures(out, rep, run.env_cfg, run.actor, run.editor_params,
-                                       run.editor_cfg)
+                                       run.editor_cfg, net=run.net)
     return [str(f) for f in files]
 
 

@@ -11,6 +11,8 @@ policy and `lae evaluate` replays. The file (JSON, written by `write_configs`, r
      "policy_fingerprint": "<sha256>",       # lae_jax.policy_artifact.policy_fingerprint
      "env": {... EnvConfig.to_dict() ...},   # the world family (8 drones, 20%, 1500 steps)
      "base_collisions": [1, 3, ...],         # per configuration, as found while selecting
+     "behaviour": {"name": ..., "config": ...},  # only when selected for another behaviour
+                                             # than collisions (lae_jax.behaviours)
      "numerics": {...}, "created": "...", "git_commit": "...",
      "sha256": "<hex>"}                      # of the rest, canonical JSON: checked on read
 
@@ -35,9 +37,11 @@ from lae_jax.seeds import check_eval_seeds, range_of
 FORMAT = "lae_eval_configs/1"
 
 
-def write_configs(path, selection, policy_fingerprint: str, env_cfg) -> dict:
+def write_configs(path, selection, policy_fingerprint: str, env_cfg, behaviour=None) -> dict:
     """Write a selection (seeds, count, scanned range and base collisions, as in
-    `train.evaluate.Selection`) as the JSON above, atomically; returns the dict."""
+    `train.evaluate.Selection`) as the JSON above, atomically; returns the dict. A selection
+    for a behaviour other than collisions (`lae_jax.behaviours`: configurations in which the
+    base policy shows it) records it as "behaviour" {"name", "config"}."""
     doc = {
         "format": FORMAT,
         "count": selection.count,
@@ -51,6 +55,8 @@ def write_configs(path, selection, policy_fingerprint: str, env_cfg) -> dict:
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "git_commit": git_commit(),
     }
+    if behaviour is not None and behaviour.name != "collision":
+        doc["behaviour"] = {"name": behaviour.name, "config": behaviour.to_dict()}
     doc["sha256"] = _checksum(doc)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -43,8 +43,9 @@ from envs import env as _env
 from envs.config import SCENARIOS
 from envs.runner import rollout
 from envs.state import DRONE, OBSTACLE
-from lae_jax import act_fns, stats, strategies
+from lae_jax import act_fns, behaviours, stats, strategies
 from lae_jax import editor as lae_editor
+from lae_jax.policy import Actor, PolicyConfig
 from lae_jax.seeds import LAE_EVAL, check_eval_seeds, replay_range
 from train import batch_run, sharding
 
@@ -99,9 +100,29 @@ def _collisions_under_edit(env_cfg: EnvConfig, events: jax.Array, edited: jax.Ar
 
 
 # ---- one chunk of worlds: one program per mode --------------------------------------------
+def _base_act_fn(net, editor_cfg: lae_editor.EditorConfig | None):
+    """The base run's act_fn: the shipped network's explicit split, or another network with
+    an optimisation barrier at the editor's site (`act_fns.reading`), as its edited run has
+    (so a configuration LAE never edits replays bitwise as the base run)."""
+    if net is None or isinstance(net, Actor):
+        return act_fns.base() if net is None else act_fns.base(net.cfg)
+    if editor_cfg is None:
+        raise ValueError("a network other than the shipped one runs its base policy with the "
+                         "editor's site named (editor_cfg)")
+    return act_fns.reading(net, (("z", editor_cfg.site_spec),), latents=False)
+
+
+def _behaviour_counts(behaviour, env_cfg: EnvConfig, trace: dict) -> dict:
+    if behaviours.is_collision(behaviour):
+        return {}
+    steps, onsets = behaviours.counted(behaviour, env_cfg, trace)
+    return {"behaviour_steps": steps, "behaviour_onsets": onsets}
+
+
 @functools.lru_cache(maxsize=16)
 def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | None, steps: int,
-                   mesh, probe: Probe | None = None):
+                   mesh, probe: Probe | None = None, net=None, behaviour=None,
+                   base_site: lae_editor.EditorConfig | None = None):
     """(actor, editor params, noise seed (), seeds (B,) uint32) -> dict of per-world outputs:
     the per-drone metrics (B, N), flagged_steps / edited_steps / fallback_steps (B, N) int32
     (the last: steps with a non-finite observation or action), the final pos / vel (B, N, 3)
@@ -110,14 +131,20 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
     first_edit_obs (B, N, 4) (`lae_jax.act_fns.FIRST_EDIT_OBS`) and collisions_under_edit
     (B, N) (`_collisions_under_edit`). `editor_cfg` None: the base
     policy. `probe` (with an editor): LAE with that probe of the editing step (`Probe`),
-    after a recorded base run of the same worlds when the probe needs one."""
+    after a recorded base run of the same worlds when the probe needs one. `net`: the
+    policy network (default the shipped one); `base_site`: for another network's base run,
+    the editor config whose site it reads (`_base_act_fn`). `behaviour` (not collisions):
+    also its counted steps and onsets per drone (`lae_jax.behaviours.counted`)."""
+    if probe is not None and not (net is None or isinstance(net, Actor)):
+        raise ValueError("probes of the editing step run on the shipped network only")
 
     def local(actor, eparams, noise, seeds):
         worlds = jax.vmap(lambda s: _env.reset(env_cfg, s, noise))(seeds)
         zeros = jnp.zeros((seeds.shape[0], env_cfg.n_drones), jnp.int32)
         extra = {}
         if editor_cfg is None:
-            res = rollout(env_cfg, act_fns.base(), actor, worlds, steps, record=True)
+            res = rollout(env_cfg, _base_act_fn(net, base_site), actor, worlds, steps,
+                          record=True)
             flagged = edited = fallback = zeros
             extra["first_collision_step"] = _first_counted_collision(env_cfg,
                                                                      res.trace["events"])
@@ -136,8 +163,8 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
                 ec = res.carry[0]
             else:
                 carry = act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape)
-                res = rollout(env_cfg, act_fns.edited(editor_cfg, ("edited",)), carry, worlds,
-                              steps, record=True)
+                res = rollout(env_cfg, act_fns.edited(editor_cfg, ("edited",), net), carry,
+                              worlds, steps, record=True)
                 ec = res.carry
             flagged, edited, fallback = ec.flagged_steps, ec.edited_steps, ec.fallback_steps
             extra.update(first_edit_step=ec.first_edit_step, first_edit_obs=ec.first_edit_obs,
@@ -146,7 +173,8 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
         w = res.state.pipeline_state
         out = {k: res.metrics[k] for k in _PER_DRONE[:-2]}
         out.update(flagged_steps=flagged, edited_steps=edited, fallback_steps=fallback,
-                   final_pos=w.pos, final_vel=w.vel, scenario=w.scenario, **extra)
+                   final_pos=w.pos, final_vel=w.vel, scenario=w.scenario, **extra,
+                   **_behaviour_counts(behaviour, env_cfg, res.trace))
         return out
 
     return batch_run.worlds_program(local, mesh, n_replicated=3)
@@ -155,18 +183,28 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
 def run_worlds(actor_params, editor_params, editor_cfg: lae_editor.EditorConfig | None,
                env_cfg: EnvConfig, seeds, *, noise_seed: int = 0, steps: int | None = None,
                batch: int = DEFAULT_BATCH, mesh=None, progress: bool = True,
-               desc: str = "worlds", probe: Probe | None = None
+               desc: str = "worlds", probe: Probe | None = None, net=None, behaviour=None,
+               base_site: lae_editor.EditorConfig | None = None
                ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """Run every world of `seeds` (B,) for `steps` (default: the episode) with the base policy
     (`editor_cfg` None) or with LAE. Returns (outputs, timing): outputs as `_chunk_program`
-    with leading axis B on the host, timing as `train.batch_run.run_seeds`."""
+    with leading axis B on the host, timing as `train.batch_run.run_seeds`. `net`: the policy
+    network (a Flax module; default the shipped one); `base_site`: for another network's base
+    run, the editor config whose site it reads; `behaviour`: a behaviour other than collisions
+    to count (`lae_jax.behaviours`)."""
     steps = env_cfg.episode_steps if steps is None else int(steps)
     if steps < 1:
         raise ValueError(f"steps: must be >= 1, got {steps}")
     mesh = sharding.world_mesh() if mesh is None else mesh
     if probe is not None and probe.is_identity:
         probe = None  # the plain LAE step
-    program = _chunk_program(env_cfg, editor_cfg, steps, mesh, probe)
+    if net is not None and isinstance(net, Actor) and net.cfg == PolicyConfig():
+        net = None  # the shipped network: one compiled program, whichever way it is named
+    if net is None or editor_cfg is not None:
+        base_site = None
+    program = _chunk_program(env_cfg, editor_cfg, steps, mesh, probe, net,
+                             None if behaviours.is_collision(behaviour) else behaviour,
+                             base_site)
     eparams = {} if editor_cfg is None else editor_params
     return batch_run.run_seeds(program, (actor_params, eparams, np.asarray(noise_seed, np.uint32)),
                                seeds, batch=batch, mesh=mesh, progress=progress, desc=desc)
@@ -189,11 +227,13 @@ class Selection:
 
 def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
            count: int = DEFAULT_COUNT, *, batch: int = DEFAULT_BATCH, mesh=None,
-           max_scan: int | None = None, progress: bool = True) -> Selection:
+           max_scan: int | None = None, progress: bool = True, net=None, behaviour=None,
+           base_site: lae_editor.EditorConfig | None = None) -> Selection:
     """Scan seeds seed_start, seed_start + 1, ... of LAE_EVAL (or of LAE_VALIDATION, where
     the editor's choices are made) with the deterministic base policy; keep the first `count`
-    whose configuration has >= 1 collision. Raises if the range (or `max_scan` seeds, default
-    200 x count) runs out first."""
+    whose configuration has >= 1 collision (or, with a `behaviour` other than collisions, >= 1
+    counted step of it). Raises if the range (or `max_scan` seeds, default 200 x count) runs
+    out first. `net`, `base_site`: as `run_worlds`."""
     if count < 1:
         raise ValueError(f"count: must be >= 1, got {count}")
     _lo, hi = replay_range(seed_start)
@@ -201,15 +241,22 @@ def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
     max_scan = 200 * count if max_scan is None else int(max_scan)
     stop = min(hi, seed_start + max_scan)
     mesh = sharding.world_mesh() if mesh is None else mesh
-    program = _chunk_program(env_cfg, None, env_cfg.episode_steps, mesh)
+    if net is not None and isinstance(net, Actor) and net.cfg == PolicyConfig():
+        net = None
+    behaviour = None if behaviours.is_collision(behaviour) else behaviour
+    program = _chunk_program(env_cfg, None, env_cfg.episode_steps, mesh, None, net, behaviour,
+                             None if net is None else base_site)
+    what = "collides" if behaviour is None else f"shows {behaviour.name}"
     found, colls = [], []
     with tqdm(total=count, desc="select", unit="config", disable=not progress,
               file=sys.stderr) as bar:
 
         def keep(out, chunk_seeds, _index):
             per_config = stats.config_collisions(out["collisions"])
-            for seed, c in zip(chunk_seeds, per_config, strict=True):
-                if c > 0 and len(found) < count:
+            shows = (per_config if behaviour is None else
+                     stats.config_collisions(out["behaviour_steps"]))
+            for seed, c, k in zip(chunk_seeds, per_config, shows, strict=True):
+                if k > 0 and len(found) < count:
                     found.append(int(seed))
                     colls.append(int(c))
             bar.update(len(found) - bar.n)
@@ -222,7 +269,7 @@ def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
     if len(found) < count:
         raise RuntimeError(
             f"select: scanned {stop - seed_start} seeds from {seed_start} and found only "
-            f"{len(found)} of {count} configurations in which the base policy collides"
+            f"{len(found)} of {count} configurations in which the base policy {what}"
             + ("" if stop == hi else "; raise max_scan (--max-scan)"))
     return Selection(tuple(found), tuple(colls), (seed_start, found[-1] + 1))
 
@@ -234,8 +281,11 @@ def select_configs(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[
 
 
 # ---- evaluation ----------------------------------------------------------------------------
-def check_editor(editor_params: dict, editor_cfg: lae_editor.EditorConfig) -> None:
-    """Raise a clear error when the editor parameters cannot run at `editor_cfg.site`."""
+def check_editor(editor_params: dict, editor_cfg: lae_editor.EditorConfig,
+                 width: int | None = None) -> None:
+    """Raise a clear error when the editor parameters cannot run at `editor_cfg.site`, whose
+    output has `width` values (default: 30 at a preset of the shipped network, unchecked at a
+    site by name, which `lae_jax.edit_spec.check` checks against its network)."""
     if not isinstance(editor_params, dict) or "classifier" not in editor_params:
         raise ValueError("editor_params: expected {'classifier': ..., 'lcwm': ...} (or another "
                          "strategy of lae_jax.strategies for 'lcwm')")
@@ -244,10 +294,11 @@ def check_editor(editor_params: dict, editor_cfg: lae_editor.EditorConfig) -> No
     if d != editor_cfg.edit_dim:
         raise ValueError(f"editor: the {name} rewrites {d} values but site {editor_cfg.site!r} "
                          f"edits {editor_cfg.edit_dim}")
+    width = 30 if width is None and editor_cfg.is_preset else width
     k = editor_params["classifier"]["params"]["hidden"]["kernel"]
-    if k.shape[0] != 30:
+    if width is not None and k.shape[0] != width:
         raise ValueError(f"editor: the classifier reads {k.shape[0]} values, the site latent "
-                         "has 30")
+                         f"has {width}")
 
 
 def _bitwise_equal_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -394,12 +445,15 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
                  batch: int = DEFAULT_BATCH, mesh=None, stochastic_runs: int = 0,
                  noise_seed_start: int = 0, expected_base_collisions=None,
                  progress: bool = True, probe: Probe | None = None,
-                 base_run: tuple[dict, dict] | None = None) -> EvaluationReport:
+                 base_run: tuple[dict, dict] | None = None, net=None,
+                 behaviour=None) -> EvaluationReport:
     """Replay configurations `seeds` (B,) of LAE_EVAL (or LAE_VALIDATION) with and without
     LAE, deterministic. `probe`: LAE with that probe of its editing step (`Probe`) in the
     edited run. `base_run`: the (outputs, timing) of `run_worlds` for the base policy on
     these seeds and steps, when the caller already has them (a sweep compares many editors
-    with one base run); otherwise it is run here.
+    with one base run); otherwise it is run here. `net`: the policy network (a Flax module;
+    default the shipped one). `behaviour` (`lae_jax.behaviours`, other than collisions): the
+    report's `behaviour` block counts it, base and edited, with paired CIs.
 
     Returns an `EvaluationReport` (its fields say what each block holds).
     """
@@ -411,9 +465,11 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
     det = dataclasses.replace(env_cfg, stochastic=False)
     steps = det.episode_steps if steps is None else int(steps)
     mesh = sharding.world_mesh() if mesh is None else mesh
-    kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress}
+    kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress, "net": net,
+          "behaviour": behaviour}
     if base_run is None:
-        base_run = run_worlds(actor_params, None, None, det, seeds, desc="base", **kw)
+        base_run = run_worlds(actor_params, None, None, det, seeds, desc="base",
+                              base_site=editor_cfg, **kw)
     base, tb = base_run
     if base["collisions"].shape != (seeds.size, det.n_drones):
         raise ValueError(f"base_run: outputs for {base['collisions'].shape[0]} worlds, "
@@ -448,7 +504,9 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
         by_scenario=_by_scenario(base, edited), first_edits=_first_edits(base, edited),
         timing=timing, per_config=per_config,
         per_drone=per_drone, stochastic=stochastic,
-        probe=None if probe is None else probe.to_dict())
+        probe=None if probe is None else probe.to_dict(),
+        behaviour=None if behaviours.is_collision(behaviour) else
+        behaviour_block(behaviour, base, edited, steps, det))
 
 
 METRICS = ("total_collisions", "zero_collision_trajectories", "success_rate")
@@ -491,6 +549,7 @@ class EvaluationReport:
     #                                   (B, N, 3): base_final_pos, edited_final_pos
     stochastic: dict | None = None  # `evaluate_stochastic`, with stochastic_runs >= 1
     probe: dict | None = None  # `Probe.to_dict()` of a probed edited run
+    behaviour: dict | None = None  # `behaviour_block`, for a behaviour other than collisions
 
     def to_json(self, arrays: bool = False) -> dict:
         out = {k: getattr(self, k) for k in ("configs", "steps", "n_drones", "devices", "base",
@@ -500,6 +559,8 @@ class EvaluationReport:
             out["stochastic"] = self.stochastic
         if self.probe is not None:
             out["probe"] = self.probe
+        if self.behaviour is not None:
+            out["behaviour"] = self.behaviour
         if arrays:
             out["per_config"] = {k: np.asarray(v).tolist() for k, v in self.per_config.items()}
         return out
@@ -510,7 +571,7 @@ class EvaluationReport:
 def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_editor.EditorConfig,
                         env_cfg: EnvConfig, seeds, *, runs: int, noise_seed_start: int = 0,
                         steps: int | None = None, batch: int = DEFAULT_BATCH, mesh=None,
-                        progress: bool = True) -> dict:
+                        progress: bool = True, net=None, behaviour=None) -> dict:
     """The paper's Fig. 4: the same configurations with motor and sensor noise on, for noise
     seeds noise_seed_start .. + runs - 1 (only the noise changes, not the worlds). Returns
     {'runs': K, 'noise_seeds', 'base': {metric: `stats.mean_ci`}, 'edited': {...},
@@ -521,12 +582,13 @@ def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_edito
     check_editor(editor_params, editor_cfg)
     noisy = dataclasses.replace(env_cfg, stochastic=True)
     steps = noisy.episode_steps if steps is None else int(steps)
-    kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress}
+    kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress, "net": net}
+    del behaviour  # counted in the deterministic setting only
     per_run = []
     for k in range(runs):
         ns = noise_seed_start + k
         base, _ = run_worlds(actor_params, None, None, noisy, seeds, noise_seed=ns,
-                             desc=f"base, noise {ns}", **kw)
+                             desc=f"base, noise {ns}", base_site=editor_cfg, **kw)
         edited, _ = run_worlds(actor_params, editor_params, editor_cfg, noisy, seeds,
                                noise_seed=ns, desc=f"LAE, noise {ns}", **kw)
         test = stats.paired_collision_test(stats.config_collisions(base["collisions"]),
@@ -541,3 +603,36 @@ def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_edito
             "mean_reduction": stats.mean_ci([r["mean_reduction"] for r in per_run]),
             "edit_rate": stats.mean_ci(pick("edited", "edit_rate")),
             "per_run": per_run}
+
+
+def behaviour_block(behaviour, base: dict, edited: dict, steps: int, env_cfg: EnvConfig
+                    ) -> dict:
+    """The behaviour's counts base vs edited, per configuration summed over its drones: the
+    drone-steps in it after the grace period ('steps'; its rate: per counted drone-step) and
+    its onsets ('onsets'), with the paired t-test (`stats.paired_collision_test`: mean
+    reduction per configuration and its 95% CI) and the reduction with a paired bootstrap CI
+    (`stats.reduction_ci`); configurations with none of it, base and edited."""
+    counted = max(steps - env_cfg.grace_steps, 1) * base["collisions"].shape[1]
+    out = {**behaviours.describe(behaviour), "counted_drone_steps_per_config": counted}
+    for key in ("steps", "onsets"):
+        b = stats.config_collisions(base[f"behaviour_{key}"])
+        e = stats.config_collisions(edited[f"behaviour_{key}"])
+        out[key] = {"base": int(b.sum()), "edited": int(e.sum()),
+                    "base_rate": float(b.sum() / (counted * b.size)),
+                    "edited_rate": float(e.sum() / (counted * e.size)),
+                    "configs_without_base": int(np.sum(b == 0)),
+                    "configs_without_edited": int(np.sum(e == 0)),
+                    "reduction": stats.reduction_ci(b, e),
+                    "paired": stats.paired_collision_test(b, e) if b.size >= 2 else None}
+    # beside it, on the same configurations: collisions and success (they must not get worse)
+    bc, ec = (stats.config_collisions(o["collisions"]) for o in (base, edited))
+    out["collisions"] = {"base": int(bc.sum()), "edited": int(ec.sum()),
+                         "reduction": stats.reduction_ci(bc, ec),
+                         "paired": stats.paired_collision_test(bc, ec) if bc.size >= 2
+                         else None}
+    bs, es = (stats.config_collisions(o["success"]) for o in (base, edited))
+    out["success"] = {"base_rate": float(np.mean(base["success"])),
+                      "edited_rate": float(np.mean(edited["success"])),
+                      # mean_reduction < 0: more drones succeed with LAE
+                      "paired": stats.paired_collision_test(bs, es) if bs.size >= 2 else None}
+    return out
