@@ -34,7 +34,7 @@ from tqdm.auto import tqdm
 
 from envs import ConfigError, EnvConfig
 from experiments import figures, report
-from lae_jax import behaviours, networks, sites
+from lae_jax import behaviours, edit_spec, networks, sites
 from lae_jax.assets import assets_dir
 from lae_jax.behaviours import BehaviourSettings
 from lae_jax.classifier import ClassifierConfig
@@ -301,6 +301,10 @@ def ship(out_dir, assets=None) -> Path:
     for need in ("editor/manifest.json", "eval_configs.json", "report.json"):
         if not (out / need).exists():
             raise FileNotFoundError(f"{out}: no {need}; run the whole pipeline first")
+    spec = edit_spec.read(out / "editor")
+    if spec is not None and (spec.network or {}).get("name") != "attention":
+        raise ConfigError(f"{out}/editor: edits a {(spec.network or {}).get('name')} policy; "
+                          "only an editor of the shipped (attention) policy ships")
     assets = Path(assets) if assets is not None else assets_dir()
     if (assets / "editor").exists():
         shutil.rmtree(assets / "editor")

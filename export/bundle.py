@@ -24,9 +24,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from lae_jax import classifier as clf
-from lae_jax import lcwm
+from lae_jax import edit_spec, lcwm
 from lae_jax import policy as lae_policy
-from lae_jax.editor import EditorConfig
+from lae_jax.artifacts import ArtifactError
+from lae_jax.editor import SITES, EditorConfig
+from lae_jax.policy_artifact import policy_fingerprint
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,7 +145,23 @@ def load_bundle(policy_dir, classifier_dir, lcwm_dir=None, editor: EditorConfig 
     'lcwm'}: pass `lcwm_dir=None`). Editing settings come from `editor`, else from the editor
     or LCWM manifest's config (keys site, history_n, threshold), else the defaults."""
     policy, p_info = _load(policy_dir)
+    net = p_info["config"].get("network")
+    if net is not None and net.get("name") != "attention":
+        raise ArtifactError(f"{policy_dir}: a {net.get('name')!r} policy; the C runtime runs the "
+                            "shipped attention network only")
     actor = policy["actor"] if isinstance(policy, dict) and "actor" in policy else policy
+    spec = edit_spec.read(classifier_dir) if lcwm_dir is None else None
+    if spec is not None:
+        site = f"{spec.site['module']}:{spec.site['method']}"
+        if spec.site.get("name") not in SITES or (spec.network or {}).get("name") != "attention":
+            raise ArtifactError(f"{classifier_dir}: edits {site} of a "
+                                f"{(spec.network or {}).get('name')} policy by name; the C "
+                                f"runtime edits the attention network at {', '.join(SITES)} only")
+        actor_fp = policy_fingerprint(actor)
+        if spec.policy_fingerprint != actor_fp:
+            raise ArtifactError(f"{classifier_dir}: its edit spec names policy "
+                                f"{spec.policy_fingerprint[:16]}..., not {policy_dir} "
+                                f"({actor_fp[:16]}...)")
     c_tree, c_info = _load(classifier_dir)
     if lcwm_dir is None:
         if "lcwm" not in c_tree:

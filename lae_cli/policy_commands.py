@@ -122,12 +122,12 @@ def run_eval_policy(o: EvalPolicyOptions) -> int:
     seeds = [o.seed_start + i for i in range(o.count)]
     ranges = {range_of(seeds[0]), range_of(seeds[-1])}
     t0 = time.perf_counter()
-    m = evaluate_policy(run.actor, env_cfg, seeds, run.policy_cfg)
+    m = evaluate_policy(run.actor, env_cfg, seeds, run.net)
     m["seconds"] = round(time.perf_counter() - t0, 2)
     m["seed_start"], m["seed_range"] = o.seed_start, "/".join(sorted(map(str, ranges)))
     m["policy"] = str(o.policy or "shipped")
     if o.figure:
-        trajectory_figure(run.actor, run.policy_cfg, env_cfg, seeds[: o.figure_configs],
+        trajectory_figure(run.actor, run.net, env_cfg, seeds[: o.figure_configs],
                           Path(o.figure))
         m["figure"] = o.figure
     if o.json:

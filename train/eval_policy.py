@@ -1,6 +1,10 @@
 """Batched, deterministic evaluation of a policy over a range of configuration seeds.
 
     metrics = evaluate_policy(actor_params, env_config, seeds)    # seeds: ints, one per world
+    metrics = evaluate_policy(actor_params, env_config, seeds, net)   # another network
+
+`policy_cfg` is the shipped network's `PolicyConfig` or any policy network (a Flax module,
+`lae_jax.networks`).
 
 Every world runs a full episode with the action mean (the deployed action) in one jitted scan
 (`envs.rollout`), `batch` worlds at a time over every device (`train.batch_run`); the per-drone
@@ -27,7 +31,7 @@ JSON_KEYS = ("success_rate", "success_ever_rate", "reached_goal_rate", "reached_
 
 
 @functools.lru_cache(maxsize=8)
-def _metrics_program(env_cfg: EnvConfig, policy_cfg: PolicyConfig, steps: int, mesh):
+def _metrics_program(env_cfg: EnvConfig, policy_cfg, steps: int, mesh):
     """(actor, noise seed (), seeds (B,) uint32) -> per-drone episode metrics (B, N)."""
 
     def local(actor, noise, seeds):
@@ -38,11 +42,11 @@ def _metrics_program(env_cfg: EnvConfig, policy_cfg: PolicyConfig, steps: int, m
 
 
 def evaluate_per_drone(actor_params, env_cfg: EnvConfig, seeds,
-                       policy_cfg: PolicyConfig | None = None, batch: int = 500,
+                       policy_cfg=None, batch: int = 500,
                        steps: int | None = None, noise_seed: int = 0, mesh=None,
                        progress: bool = False) -> dict[str, np.ndarray]:
     """Per-drone episode metrics (n_seeds, N) of the deterministic policy on worlds `seeds`."""
-    policy_cfg = policy_cfg or PolicyConfig()
+    policy_cfg = PolicyConfig() if policy_cfg is None else policy_cfg
     steps = env_cfg.episode_steps if steps is None else steps
     mesh = sharding.world_mesh() if mesh is None else mesh
     program = _metrics_program(env_cfg, policy_cfg, steps, mesh)
@@ -53,7 +57,7 @@ def evaluate_per_drone(actor_params, env_cfg: EnvConfig, seeds,
 
 
 def evaluate_policy(actor_params, env_cfg: EnvConfig, seeds,
-                    policy_cfg: PolicyConfig | None = None, batch: int = 500) -> dict[str, float]:
+                    policy_cfg=None, batch: int = 500) -> dict[str, float]:
     """Summary metrics (`envs.summarise`: success_rate, collision_rate per drone,
     collisions_per_episode, fraction_configs_with_collision, mean_final_distance, ...)."""
     per_drone = evaluate_per_drone(actor_params, env_cfg, seeds, policy_cfg, batch)

@@ -25,6 +25,10 @@ def ship_policy(run_dir, dest=None, eval_metrics: dict | None = None,
     src = read_manifest(run_dir)
     if src["kind"] != "policy":
         raise ArtifactError(f"{run_dir}: not a finished policy run (kind {src['kind']!r})")
+    if "network" in src["config"]:
+        raise ArtifactError(f"{run_dir}: a {src['config']['network'].get('name')!r} policy; "
+                            "only the attention network ships (the demo and the C runtime run "
+                            "it): pass this run with --policy instead")
     if dest.exists():
         shutil.rmtree(dest)
     dest.mkdir(parents=True)
