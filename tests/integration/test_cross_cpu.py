@@ -114,7 +114,9 @@ def test_ynnpack_gets_single_products_only():
     assert _ynn_fused_ops(hlo) <= {"parameter", "dot"}, _ynn_fused_ops(hlo)
 
 
-@pytest.mark.parametrize("cpus", [1, 5])
+# One core in the default run (the farthest from this machine's two); five with `-m slow`
+# (2 min more of CI's time for the same claim).
+@pytest.mark.parametrize("cpus", [1, pytest.param(5, marks=pytest.mark.slow)])
 def test_results_do_not_depend_on_the_core_count(cpus, tmp_path):
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:

@@ -43,13 +43,16 @@ def test_export_bundle_takes_the_editor_settings_from_an_editor_artifact(tmp_pat
     from lae_jax.editor import EditorConfig
     from lae_jax.editor_artifact import save_editor
     from lae_jax.policy import PolicyConfig, init_policy
+    from lae_jax.policy_artifact import policy_fingerprint
 
-    artifacts.save_params(tmp_path / "policy", init_policy(jax.random.PRNGKey(3)))
+    policy = init_policy(jax.random.PRNGKey(3))
+    artifacts.save_params(tmp_path / "policy", policy)
     artifacts.write_manifest(tmp_path / "policy", "policy",
                              {"policy": PolicyConfig().to_dict()}, {})
     cfg = EditorConfig(site="z1_all", history_n=2, threshold=0.7, gain=1.5)
     e = {"classifier": clf.init_classifier(jax.random.PRNGKey(1)),
          "lcwm": lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", 30, 2)}
     save_editor(tmp_path / "editor", e, cfg, clf.ClassifierConfig(), lcwm.config_of(e["lcwm"]),
-                "0" * 64, {"horizon_h": 60, "history_n": 2, "lookahead_m": 10})
+                policy_fingerprint(policy["actor"] if "actor" in policy else policy),
+                {"horizon_h": 60, "history_n": 2, "lookahead_m": 10})
     assert load_bundle(tmp_path / "policy", tmp_path / "editor").editor == cfg

@@ -165,7 +165,10 @@ def test_export_refuses_a_strategy_the_c_runtime_does_not_run(tmp_path, setup, f
                              {})
     p, cfg, _ = fitted["ae"]
     e = {"classifier": clf.init_classifier(jax.random.PRNGKey(1)), "ae": p}
-    save_editor(tmp_path / "editor", e, EditorConfig(), clf.ClassifierConfig(), None, "fp",
+    from lae_jax.policy_artifact import policy_fingerprint
+
+    fp = policy_fingerprint(params["actor"] if "actor" in params else params)
+    save_editor(tmp_path / "editor", e, EditorConfig(), clf.ClassifierConfig(), None, fp,
                 {"horizon_h": 60, "history_n": 3, "lookahead_m": 10}, strategy_cfg=cfg)
     with pytest.raises(ValueError, match="GRU LCWM only"):
         load_bundle(tmp_path / "policy", tmp_path / "editor")
