@@ -71,6 +71,19 @@ def write_atomic(path, text: str) -> Path:
     return path
 
 
+def read_format(path, fmt: str, what: str) -> dict:
+    """The JSON document at `path`, which must be an object whose `format` is `fmt`; anything
+    else is one `ArtifactError` naming the file as `what` it should have been."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise ArtifactError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("format") != fmt:
+        got = doc.get("format") if isinstance(doc, dict) else None
+        raise ArtifactError(f"{path}: not {what} (format {got!r}, expected {fmt!r})")
+    return doc
+
+
 def check_room(directory, nbytes: int) -> None:
     """Before a write of about `nbytes` into `directory` by a library that does not fail
     cleanly (Orbax's checkpoint writers leave threads printing tracebacks): write that much to

@@ -31,7 +31,7 @@ import os
 from pathlib import Path
 
 from lae_jax import behaviours, networks, sites, strategies, triggers
-from lae_jax.artifacts import ArtifactError, params_fingerprint
+from lae_jax.artifacts import ArtifactError, params_fingerprint, read_format
 
 FORMAT = "lae_edit_spec/1"
 FILE = "edit_spec.json"
@@ -106,14 +106,7 @@ def read(run_dir) -> EditSpec | None:
     path = Path(run_dir) / FILE
     if not path.is_file():
         return None
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ArtifactError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise ArtifactError(f"{path}: not an edit spec (format {doc.get('format')!r} "
-                            f"expected {FORMAT!r})" if isinstance(doc, dict) else
-                            f"{path}: not an edit spec")
+    doc = read_format(path, FORMAT, "an edit spec")
     if doc.get("sha256") != _checksum(doc):
         raise ArtifactError(f"{path}: damaged or edited since it was written (its checksum "
                             "does not match); refit the editor with lae pipeline")

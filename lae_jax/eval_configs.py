@@ -29,7 +29,7 @@ import json
 from pathlib import Path
 
 from envs import EnvConfig, numerics
-from lae_jax.artifacts import ArtifactError, git_commit, write_atomic
+from lae_jax.artifacts import ArtifactError, git_commit, read_format, write_atomic
 from lae_jax.assets import shipped
 from lae_jax.seeds import check_eval_seeds, range_of
 
@@ -88,14 +88,7 @@ def read_configs(path=None, policy_fingerprint: str | None = None) -> dict:
         raise ArtifactError(f"{path}: no evaluation configurations here; create them with "
                             f"`lae select-configs --out {path}` (or `lae pipeline`), or pass "
                             "--configs")
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ArtifactError(f"{path}: not valid JSON ({e})") from e
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise ArtifactError(f"{path}: not an evaluation-configuration file (format "
-                            f"{doc.get('format') if isinstance(doc, dict) else None!r}, "
-                            f"expected {FORMAT!r})")
+    doc = read_format(path, FORMAT, "an evaluation-configuration file")
     for field in ("seeds", "count", "policy_fingerprint", "env", "seed_range_scanned"):
         if field not in doc:
             raise ArtifactError(f"{path}: missing field '{field}'")
