@@ -14,21 +14,11 @@ import time
 from pathlib import Path
 
 import pytest
+from tiny_runs import TINY
 
-from envs import EnvConfig
 from lae_cli import main
 from lae_jax.artifacts import LOCK, ArtifactError, WriteError, save_figure
-from train.config import ReplayConfig, TrainConfig
-
-# Two drones, four worlds, a short episode: compiles in seconds (tests/train's TINY).
-TINY = TrainConfig(
-    env=EnvConfig(n_drones=2, obstacle_density=0.8, episode_steps=200, grace_steps=20),
-    replay=ReplayConfig(capacity=8, snapshot_every=20, lookback=40, min_gap=40,
-                        start_fraction=0.0),
-    n_worlds=4, rollout_len=20, iters_per_chunk=2, total_agent_steps=4 * 2 * 20 * 2 * 4,
-    epochs=1, minibatches=2, eval_worlds=4, eval_every=2, checkpoint_every=1,
-    keep_checkpoints=10,
-)
+from train.config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 CACHE: dict[str, str] = {}  # one compilation cache for this module's `lae` processes

@@ -11,7 +11,7 @@ import subprocess
 import sys
 
 import jax
-from test_ppo_train import TINY  # the tests' own tiny config
+from tiny_runs import TINY
 
 from lae_jax.artifacts import read_manifest
 from train.checkpoint import checkpoint_dirs

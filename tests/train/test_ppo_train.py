@@ -7,6 +7,7 @@ import json
 import jax
 import numpy as np
 import pytest
+from tiny_runs import TINY
 
 from envs import EnvConfig
 from lae_jax.artifacts import ArtifactError, params_fingerprint, read_manifest
@@ -15,17 +16,6 @@ from train import ppo
 from train.checkpoint import checkpoint_dirs
 from train.config import ReplayConfig, TrainConfig
 from train.loop import train
-
-# Two drones in a dense forest, a short episode, few worlds: compiles and runs in seconds. The
-# replay curriculum is on from the start, so its insert/sample paths run in the jitted loop too.
-TINY = TrainConfig(
-    env=EnvConfig(n_drones=2, obstacle_density=0.8, episode_steps=200, grace_steps=20),
-    replay=ReplayConfig(capacity=8, snapshot_every=20, lookback=40, min_gap=40,
-                        start_fraction=0.0),
-    n_worlds=4, rollout_len=20, iters_per_chunk=2, total_agent_steps=4 * 2 * 20 * 2 * 4,
-    epochs=1, minibatches=2, eval_worlds=4, eval_every=2, checkpoint_every=1,
-    keep_checkpoints=10,
-)
 
 
 def test_same_seed_same_run_bitwise():
