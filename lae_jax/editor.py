@@ -126,7 +126,7 @@ def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = Edi
     count = jnp.where(flagged, jnp.minimum(state.count + 1, cfg.history_n), 0).astype(jnp.int32)
     edited = flagged & (count >= cfg.history_n)
     # kept if edited: the LCWM's prediction, or another strategy's rewrite (lae_jax.strategies)
-    pred = strategies.edit_rows(params, buffer, part, edited)
+    pred = strategies.edit(params, buffer, part)
     if cfg.gain != 1.0:
         change = pred - part
         pred = part + jnp.float32(cfg.gain) * change

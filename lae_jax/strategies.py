@@ -38,7 +38,6 @@ drone's result does not depend on the chunk it ran in.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
@@ -283,41 +282,3 @@ def edit(params: dict, history: jax.Array, z: jax.Array) -> jax.Array:
         a = sae_codes(p, z)
         return z + (sae_decode(p, a * p["steer"]) - sae_decode(p, a))
     return decode(p, encode(p, z))
-
-
-# Rows below which `edit_rows` computes every row (a gather costs more than it saves there).
-COMPACT_MIN_ROWS = 1024
-_TIERS = (8, 4, 2)  # the capacities tried before computing every row: 1/8, 1/4, 1/2 of them
-
-
-def edit_rows(params: dict, history: jax.Array, z: jax.Array, rows: jax.Array) -> jax.Array:
-    """`edit` where `rows` (...) is True; elsewhere z itself or the edit (the caller selects).
-
-    Algorithm 1 edits a drone only when its buffer is full: about one drone-step in eight in
-    an evaluation, in bursts. On a large batch (>= `COMPACT_MIN_ROWS` rows) of a built-in
-    strategy, the rows to edit are gathered into the smallest of the capacities 1/8, 1/4 or
-    1/2 of the batch that holds them (`lax.switch`; all rows past that), edited, and
-    scattered back. Every built-in strategy computes each row from that row alone in a fixed
-    order (`lae_jax.invariant`), so a gathered row gets bitwise the edit it gets in the full
-    batch (tests/lae_jax/test_editor.py). A plug-in may read the row's place in the batch (the
-    probes' references): it always gets the whole batch."""
-    name = name_of(params)
-    m = math.prod(rows.shape)
-    if name not in NAMES or m < COMPACT_MIN_ROWS:
-        return edit(params, history, z)
-    h = history.reshape((m,) + history.shape[-2:])
-    zf = z.reshape((m, z.shape[-1]))
-    rf = rows.reshape((m,))
-    caps = [-(-m // t) for t in _TIERS]
-
-    def gathered(cap):
-        def run(_):
-            idx = jnp.nonzero(rf, size=cap, fill_value=m)[0]
-            safe = jnp.minimum(idx, m - 1)
-            return zf.at[idx].set(edit(params, h[safe], zf[safe]), mode="drop")
-        return run
-
-    branches = [gathered(c) for c in caps] + [lambda _: edit(params, h, zf)]
-    count = jnp.sum(rf.astype(jnp.int32))
-    tier = sum((count > c).astype(jnp.int32) for c in caps)
-    return jax.lax.switch(tier, branches, None).reshape(z.shape)
