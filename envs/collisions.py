@@ -65,7 +65,7 @@ def _unit(v: jax.Array, eps: float = 1e-9) -> jax.Array:
     return v / jnp.maximum(n, eps)
 
 
-def _normals(u: jax.Array) -> jax.Array:
+def normals(u: jax.Array) -> jax.Array:
     """(N, 2k) uniforms -> (N, 2k) standard normals; pair i is slots (2i, 2i + 1)."""
     return box_muller(jnp.concatenate([u[..., 0::2], u[..., 1::2]], -1))
 
@@ -211,7 +211,7 @@ def resolve(config: EnvConfig, pos, vel, rot, omega, obstacles, prev_contact, pr
     """
     contact, (rel, dist, pair, axis) = detect(config, pos, obstacles)
     events = contact & ~prev_contact
-    g = _normals(u[:, _NORMALS])
+    g = normals(u[:, _NORMALS])
     if config.downwash:
         vel, omega = downwash(config, rel, dist, rot, vel, omega, u)
     vel, omega = _drone_pairs(config, pos, vel, omega, dist, pair & ~prev_pair, g, u)

@@ -1,0 +1,30 @@
+"""The benchmarks run at a tiny size (their figures are read by people, never asserted)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_profile_step_prints_a_stage_and_the_roofline(tmp_path: Path):
+    out = tmp_path / "p.json"
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "profile_step.py"), "--worlds", "2",
+                        "--warmup", "2", "--steps", "2", "--repeats", "1", "--only", "reward",
+                        "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    result = json.loads(r.stdout.strip().splitlines()[-1])
+    assert result == json.loads(out.read_text())
+    assert result["peak_flops"] > 1e8 and result["bandwidth_bytes_s"] > 1e8
+    (name, row), = result["stages"].items()
+    assert "reward" in name and row["ns_per_drone_step"] > 0 and row["bound_ns"] > 0
+    assert row["xla_flops"] > 0 and row["io_bytes"] > 0
+
+
+def test_profile_step_refuses_bad_sizes():
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "profile_step.py"), "--steps", "0"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--steps" in r.stderr
