@@ -47,6 +47,8 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
         command, options, config = parse(COMMANDS, argv, parser_ or parser(only=name))
         check_backend()
         output = command.writes(options) if command.writes is not None else None
+        if _distributed_follower():
+            output = None  # process 0 writes and holds the lock; the others only compute
         if output is not None and "--out" not in argv and _has_default_out(command):
             print(f"{prefix}: writing to {output} (--out chooses another place)",
                   file=sys.stderr)
@@ -74,6 +76,18 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
             f"{where}: cannot write ({e.strerror})"
         print(f"{prefix}: {what}", file=sys.stderr)
         return 1
+
+
+def _distributed_follower() -> bool:
+    """Whether this is a process other than 0 of a multi-process run (LAE_DISTRIBUTED=1):
+    the process group is joined here, before anything else touches JAX's devices."""
+    from train import sharding
+
+    if not sharding.maybe_initialize_distributed():
+        return False
+    import jax
+
+    return jax.process_index() != 0
 
 
 class _Background:

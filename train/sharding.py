@@ -41,17 +41,47 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from envs.checks import ConfigError
+
 AXIS = "worlds"
 
 
 def maybe_initialize_distributed() -> bool:
-    """Call `jax.distributed.initialize()` when LAE_DISTRIBUTED=1 (multi-host runs).
-    Returns whether it did. Must run before anything else touches JAX devices."""
+    """Call `jax.distributed.initialize` when LAE_DISTRIBUTED=1 (several processes or hosts).
+    Returns whether it did. Must run before anything else touches JAX devices.
+
+    The process group comes from JAX_COORDINATOR_ADDRESS (host:port of process 0),
+    JAX_NUM_PROCESSES and JAX_PROCESS_ID when all three are set (this JAX reads only the
+    first itself), otherwise from the cluster's environment as JAX detects it (SLURM, Open
+    MPI, TPU pods). On CPUs the processes exchange results over gloo (TCP), which JAX ships."""
     if os.environ.get("LAE_DISTRIBUTED", "") not in ("1", "true", "yes"):
         return False
     if jax.distributed.is_initialized():
         return True
-    jax.distributed.initialize()  # reads JAX_COORDINATOR_ADDRESS etc. or the cluster's env
+    env = {k: os.environ.get(k) for k in ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES",
+                                          "JAX_PROCESS_ID")}
+    given = [k for k, v in env.items() if v]
+    if given and len(given) != 3:
+        raise ConfigError(f"LAE_DISTRIBUTED=1: set all of JAX_COORDINATOR_ADDRESS, "
+                         f"JAX_NUM_PROCESSES and JAX_PROCESS_ID, or none (the cluster's "
+                         f"environment); got only {given}")
+    try:
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    except (AttributeError, ValueError):  # a JAX without the option: its default
+        pass
+    if given:
+        try:
+            n, i = int(env["JAX_NUM_PROCESSES"]), int(env["JAX_PROCESS_ID"])
+        except ValueError:
+            raise ConfigError(f"JAX_NUM_PROCESSES and JAX_PROCESS_ID: expected integers, got "
+                             f"{env['JAX_NUM_PROCESSES']!r} and {env['JAX_PROCESS_ID']!r}"
+                             ) from None
+        if not (n >= 1 and 0 <= i < n):
+            raise ConfigError(f"JAX_PROCESS_ID {i}: must lie in [0, JAX_NUM_PROCESSES = {n})")
+        jax.distributed.initialize(coordinator_address=env["JAX_COORDINATOR_ADDRESS"],
+                                   num_processes=n, process_id=i)
+    else:
+        jax.distributed.initialize()
     return True
 
 
