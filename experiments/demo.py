@@ -16,22 +16,26 @@ from lae_jax.loading import load
 from train import evaluate
 
 
-def run_demo(limit: int | None = None, out: Path = Path("out"), progress: bool = True) -> dict:
+def run_demo(limit: int | None = None, out: Path = Path("out"), progress: bool = True,
+             write: bool = True) -> dict:
     """Base vs LAE on the first `limit` shipped configurations (default: all) with the
-    shipped policy and editor; writes the figures and `demo_report.json` into `out` and returns
-    the report (`EvaluationReport.to_json`) with the editor settings and any
-    `selection_warning`."""
+    shipped policy and editor; writes the figures and `demo_report.json` into `out` (unless
+    `write` is False: a process other than 0 of a multi-process run) and returns the report
+    (`EvaluationReport.to_json`) with the editor settings and any `selection_warning`."""
     t0 = time.perf_counter()
     run = load(limit=limit)
     rep = evaluate.evaluate_lae(run.actor, run.editor_params, run.editor_cfg, run.env_cfg,
                                 run.seeds, expected_base_collisions=run.base_collisions,
                                 progress=progress)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    figures.write_figures(out, rep, run.env_cfg, run.actor, run.editor_params, run.editor_cfg)
+    if write:
+        out.mkdir(parents=True, exist_ok=True)
+        figures.write_figures(out, rep, run.env_cfg, run.actor, run.editor_params,
+                              run.editor_cfg)
     result = rep.to_json()
     result["seconds_total"] = round(time.perf_counter() - t0, 1)
-    (out / "demo_report.json").write_text(json.dumps(result, indent=1) + "\n")
+    if write:
+        (out / "demo_report.json").write_text(json.dumps(result, indent=1) + "\n")
     result["editor"] = run.editor_cfg.to_dict()
     result["selection_warning"] = evaluate.selection_warning(rep.stats,
                                                              run.configs.get("numerics"))

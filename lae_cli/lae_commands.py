@@ -50,8 +50,10 @@ class DemoOptions(Checked):
 
 
 def run_demo(o: DemoOptions) -> int:
-    check_output_dir(o.out)
-    result = demo.run_demo(o.limit, o.out, progress=o.progress)
+    writer = _is_writer()
+    if writer:
+        check_output_dir(o.out)
+    result = demo.run_demo(o.limit, o.out, progress=o.progress, write=writer)
     if result.get("selection_warning"):
         print(f"lae demo: {result['selection_warning']}", file=sys.stderr)
     if o.json:
@@ -61,8 +63,9 @@ def run_demo(o: DemoOptions) -> int:
     print(f"lae demo: {result['configs']} evaluation configurations (8 drones, 20% density, "
           f"deterministic), editor at {editor['site']}, n = {editor['history_n']}")
     print(report.results_markdown(result))
-    print(f"figures: {o.out}/fig3_base_vs_lae.png, {o.out}/fig5_trajectories.png "
-          f"({result['seconds_total']:.0f} s)")
+    if writer:
+        print(f"figures: {o.out}/fig3_base_vs_lae.png, {o.out}/fig5_trajectories.png "
+              f"({result['seconds_total']:.0f} s)")
     return 0
 
 
