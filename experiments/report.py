@@ -75,6 +75,9 @@ def format_report(r: dict) -> str:
         f"steps, deterministic, {r['devices']} device(s)",
         f"  {'':30s} {'base':>10s} {'LAE':>10s}",
         f"  {'total collisions':30s} {b['total_collisions']:>10,d} {e['total_collisions']:>10,d}",
+        *([f"  {'  reference count (per pair)':30s} {b['reference_total_collisions']:>10,d} "
+           f"{e['reference_total_collisions']:>10,d}"] if "reference_total_collisions" in b
+          else []),
         f"  {'zero-collision trajectories':30s} {b['zero_collision_trajectories']:>10,d} "
         f"{e['zero_collision_trajectories']:>10,d}",
         f"  {'average success rate':30s} {b['success_rate']:>10.3f} {e['success_rate']:>10.3f}",

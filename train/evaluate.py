@@ -81,6 +81,19 @@ def _first_counted_collision(env_cfg: EnvConfig, events: jax.Array) -> jax.Array
     return jnp.where(hit.any(0), jnp.argmax(hit, axis=0), -1).astype(jnp.int32)
 
 
+def _reference_collisions(env_cfg: EnvConfig, events: jax.Array) -> jax.Array:
+    """events (T, B, N, 4) of a recorded rollout -> (B,) int32: the collisions of each world
+    as the reference counts them: at each counted step the drones newly in contact with
+    another drone, halved and rounded down (one per pair; `len(new ids) // 2` in QuadSwarm's
+    `quadrotor_multi.py`), plus the drones newly touching a column. Ours
+    (`episode_metrics`' `collisions`) counts a drone-drone contact once per drone."""
+    t = jnp.arange(events.shape[0])[:, None]
+    counted = t >= env_cfg.grace_steps
+    new_drones = jnp.sum(events[..., DRONE].astype(jnp.int32), axis=-1)  # (T, B)
+    obstacle = jnp.sum(events[..., OBSTACLE].astype(jnp.int32), axis=-1)
+    return jnp.sum(jnp.where(counted, new_drones // 2 + obstacle, 0), axis=0).astype(jnp.int32)
+
+
 UNDER_EDIT_STEPS = 10  # a collision "under edit": the drone was edited in the 10 steps before
 
 
@@ -129,7 +142,8 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
     and the scenario id (B,); the base run adds first_collision_step (B, N) (the first
     counted collision, -1 if none), an edited run first_edit_step (B, N) (-1 if none) and
     first_edit_obs (B, N, 4) (`lae_jax.act_fns.FIRST_EDIT_OBS`) and collisions_under_edit
-    (B, N) (`_collisions_under_edit`). `editor_cfg` None: the base
+    (B, N) (`_collisions_under_edit`); both reference_collisions (B,)
+    (`_reference_collisions`). `editor_cfg` None: the base
     policy. `probe` (with an editor): LAE with that probe of the editing step (`Probe`),
     after a recorded base run of the same worlds when the probe needs one. `net`: the
     policy network (default the shipped one); `base_site`: for another network's base run,
@@ -171,6 +185,7 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
                          collisions_under_edit=_collisions_under_edit(
                              env_cfg, res.trace["events"], res.trace["extras"]["edited"]))
         w = res.state.pipeline_state
+        extra["reference_collisions"] = _reference_collisions(env_cfg, res.trace["events"])
         out = {k: res.metrics[k] for k in _PER_DRONE[:-2]}
         out.update(flagged_steps=flagged, edited_steps=edited, fallback_steps=fallback,
                    final_pos=w.pos, final_vel=w.vel, scenario=w.scenario, **extra,
@@ -315,6 +330,8 @@ def _block(out: dict[str, np.ndarray]) -> dict:
     m["reached_goal_rate"] = float(np.mean(out["reached_goal"]))
     m["drone_collisions"] = int(np.sum(out["drone_collisions"]))
     m["obstacle_collisions"] = int(np.sum(out["obstacle_collisions"]))
+    # The reference's count: a drone-drone contact once per pair (`_reference_collisions`).
+    m["reference_total_collisions"] = int(np.sum(out["reference_collisions"]))
     # The reference's success: the goal reached at some time (5-step mean), no collision.
     m["success_ever_rate"] = float(np.mean(out["success_ever"]))
     m["reached_ever_rate"] = float(np.mean(out["reached_ever"]))
@@ -394,6 +411,8 @@ def _compare(base: dict, edited: dict, expected_base_collisions=None) -> dict:
     out = stats.paired_collision_test(b, e)
     total = int(b.sum())
     out["collision_reduction_pct"] = (100.0 * (total - int(e.sum())) / total) if total else None
+    rb, re_ = int(base["reference_collisions"].sum()), int(edited["reference_collisions"].sum())
+    out["reference_collision_reduction_pct"] = 100.0 * (rb - re_) / rb if rb else None
     # Drones the edit hurt: clean in the base run, colliding with LAE.
     clean_hit = (base["collisions"] == 0) & (edited["collisions"] > 0)
     out["clean_drones_colliding_edited"] = int(clean_hit.sum())
@@ -480,7 +499,9 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
         "seeds": seeds, "base_collisions": stats.config_collisions(base["collisions"]),
         "edited_collisions": stats.config_collisions(edited["collisions"]),
         "flagged_steps": edited["flagged_steps"].sum(1),
-        "edited_steps": edited["edited_steps"].sum(1)}
+        "edited_steps": edited["edited_steps"].sum(1),
+        "base_reference_collisions": base["reference_collisions"],
+        "edited_reference_collisions": edited["reference_collisions"]}
     per_drone = {
         "base_collisions": base["collisions"], "edited_collisions": edited["collisions"],
         "base_success": base["success"], "edited_success": edited["success"],
@@ -523,12 +544,15 @@ class EvaluationReport:
     devices: int
     base: dict  # `lae_jax.stats.paper_metrics` of the base run (success: at the end), plus
     #             reached_goal_rate, success_ever_rate and reached_ever_rate (the reference's:
-    #             reached at some time), mean_final_distance, nonfinite_actions
+    #             reached at some time), mean_final_distance, nonfinite_actions,
+    #             drone_collisions, obstacle_collisions and reference_total_collisions (the
+    #             reference's count: drone-drone once per pair, `_reference_collisions`)
     edited: dict  # the same with LAE, plus edit_rate, flagged_rate, drones_edited_fraction,
     #               configs_edited_fraction, per_drone_edit_fraction_max,
     #               fallback_steps (non-finite observation or action)
     stats: dict  # `stats.paired_collision_test` of per-config collisions base - edited, plus
-    #              collision_reduction_pct, clean_drones_colliding_edited and
+    #              collision_reduction_pct (reference_collision_reduction_pct: the same by
+    #              the reference's count), clean_drones_colliding_edited and
     #              collisions_of_clean_drones_edited (drones without a base collision that
     #              collide with LAE), never_flagged_configs, never_edited_configs,
     #              never_edited_identical and, given expected collisions, base_matches_selection
@@ -542,7 +566,8 @@ class EvaluationReport:
     #                    its first base collision (steps; quantiles), and its speed, neighbour
     #                    and column distance at that edit, avoided vs still colliding
     per_config: dict[str, np.ndarray]  # (B,): seeds, base_collisions, edited_collisions,
-    #                                    flagged_steps, edited_steps
+    #                                    flagged_steps, edited_steps,
+    #                                    base/edited_reference_collisions
     per_drone: dict[str, np.ndarray]  # (B, N): base/edited_collisions, base/edited_success,
     #                                   edit_fraction, flagged_fraction,
     #                                   base_first_collision_step, first_edit_step (-1: none);

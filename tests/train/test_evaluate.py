@@ -358,3 +358,33 @@ def test_collisions_under_edit_counts_collisions_after_a_recent_edit():
     out = np.asarray(ev._collisions_under_edit(env, events, edited))
     assert out.tolist() == [[1, 0]]
     assert np.asarray(ev._first_counted_collision(env, events)).tolist() == [[6, 6]]
+
+
+def test_reference_count_is_once_per_pair_rounded_down_per_step():
+    """Hand-built trace of one world of 3 drones: a pair meets at step 6 (1), a drone joins a
+    drone already in contact at step 9 (one new id: 9 // 2... rounded down to 0, as the
+    reference's `len(new ids) // 2`), a column contact at 12 (1), a pair in the grace period
+    (not counted)."""
+    env = EnvConfig(episode_steps=200, grace_steps=5)
+    events = np.zeros((20, 1, 3, 4), bool)
+    events[6, 0, [0, 1], 0] = True
+    events[9, 0, 2, 0] = True
+    events[12, 0, 1, 1] = True
+    events[3, 0, [0, 2], 0] = True
+    assert np.asarray(ev._reference_collisions(env, events)).tolist() == [2]
+
+
+def test_reference_count_beside_ours(often):
+    """On a real run: the reference's count is ours less about half the drone-drone part (a
+    pair is one collision there, two drone collisions here), per configuration too."""
+    pc = often.per_config
+    for mode in ("base", "edited"):
+        b = getattr(often, mode)
+        ref = pc[f"{mode}_reference_collisions"]
+        assert b["reference_total_collisions"] == int(ref.sum())
+        assert b["obstacle_collisions"] <= b["reference_total_collisions"] <= \
+            b["total_collisions"]
+        assert b["reference_total_collisions"] <= \
+            b["obstacle_collisions"] + b["drone_collisions"] // 2
+        assert np.all(ref <= pc[f"{mode}_collisions"])
+    assert often.stats["reference_collision_reduction_pct"] is not None
