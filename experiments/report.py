@@ -16,6 +16,10 @@ def results_markdown(r: dict) -> str:
         "| --- | ---: | ---: | ---: |",
         f"| total collisions | {b['total_collisions']:,} | {e['total_collisions']:,} | "
         f"{-red:+.1f}% |",
+        *([f"| the reference's count (a pair once) | {b['reference_total_collisions']:,} | "
+           f"{e['reference_total_collisions']:,} | "
+           f"{-s['reference_collision_reduction_pct']:+.1f}% |"]
+          if s.get("reference_collision_reduction_pct") is not None else []),
         f"| zero-collision trajectories | {b['zero_collision_trajectories']:,} | "
         f"{e['zero_collision_trajectories']:,} ({100 * e['zero_collision_trajectories'] / n:.1f}%)"
         " | |",
