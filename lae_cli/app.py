@@ -81,6 +81,10 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
 def _distributed_follower() -> bool:
     """Whether this is a process other than 0 of a multi-process run (LAE_DISTRIBUTED=1):
     the process group is joined here, before anything else touches JAX's devices."""
+    import os
+
+    if os.environ.get("LAE_DISTRIBUTED", "") not in ("1", "true", "yes"):
+        return False  # nothing imported: a plain run starts as before (Ctrl-C included)
     from train import sharding
 
     if not sharding.maybe_initialize_distributed():
