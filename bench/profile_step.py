@@ -83,20 +83,28 @@ def _io_bytes(fn, args) -> float:
     return float(sum(x.size * x.dtype.itemsize for x in leaves))
 
 
-def time_stage(fn, consts, xs, repeats: int) -> tuple[float, float]:
-    """(median seconds per application over the K stacked steps of xs, compile seconds)."""
-    prog = _scan_over(fn, len(consts))
-    k = jax.tree_util.tree_leaves(xs)[0].shape[0]
-    t0 = time.perf_counter()
-    compiled = prog.lower(*consts, *xs).compile()
-    jit_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*consts, *xs))
+def _seconds(call, repeats: int) -> list[float]:
+    """Wall seconds of `repeats` calls of call() after one warm-up call."""
+    jax.block_until_ready(call())
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*consts, *xs))
+        jax.block_until_ready(call())
         times.append(time.perf_counter() - t0)
-    return statistics.median(times) / k, jit_s
+    return times
+
+
+def _compiled(prog, *args) -> tuple[object, float]:
+    t0 = time.perf_counter()
+    compiled = prog.lower(*args).compile()
+    return compiled, time.perf_counter() - t0
+
+
+def time_stage(fn, consts, xs, repeats: int) -> tuple[float, float]:
+    """(median seconds per application over the K stacked steps of xs, compile seconds)."""
+    compiled, jit_s = _compiled(_scan_over(fn, len(consts)), *consts, *xs)
+    k = jax.tree_util.tree_leaves(xs)[0].shape[0]
+    return statistics.median(_seconds(lambda: compiled(*consts, *xs), repeats)) / k, jit_s
 
 
 def time_feedback(fn, consts, init, k: int, repeats: int) -> tuple[float, float]:
@@ -106,16 +114,8 @@ def time_feedback(fn, consts, init, k: int, repeats: int) -> tuple[float, float]
     def run(consts, init):
         return jax.lax.scan(lambda c, _: (fn(*consts, c), None), init, None, length=k)[0]
 
-    t0 = time.perf_counter()
-    compiled = run.lower(consts, init).compile()
-    jit_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(consts, init))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(consts, init))
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) / k, jit_s
+    compiled, jit_s = _compiled(run, consts, init)
+    return statistics.median(_seconds(lambda: compiled(consts, init), repeats)) / k, jit_s
 
 
 # ---- the roofline of this CPU --------------------------------------------------------------
@@ -134,29 +134,16 @@ def peak_flops(repeats: int = 3) -> float:
             out = out + y
         return out
 
-    f = jax.jit(kernel)
-    x = jnp.ones((n,), jnp.float32)
-    jax.block_until_ready(f(x))
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(x))
-        best = min(best, time.perf_counter() - t0)
+    f, x = jax.jit(kernel), jnp.ones((n,), jnp.float32)
+    best = min(_seconds(lambda: f(x), repeats))
     return (chains + 2 * chains * rounds + chains - 1) * n / best
 
 
 def memory_bandwidth(repeats: int = 3) -> float:
     """Bytes per second read plus written by a 256 MiB scaled copy (y = 2 x)."""
     n = 1 << 26
-    f = jax.jit(lambda x: x * jnp.float32(2.0))
-    x = jnp.ones((n,), jnp.float32)
-    jax.block_until_ready(f(x))
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(x))
-        best = min(best, time.perf_counter() - t0)
-    return 2.0 * 4 * n / best
+    f, x = jax.jit(lambda x: x * jnp.float32(2.0)), jnp.ones((n,), jnp.float32)
+    return 2.0 * 4 * n / min(_seconds(lambda: f(x), repeats))
 
 
 # ---- inputs: a real mid-episode batch -------------------------------------------------------
@@ -195,7 +182,7 @@ def record(cfg: EnvConfig, actor, eparams, ecfg, state, carry, k: int):
     return run(state, carry)
 
 
-def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, state, carry):
+def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, carry):
     """name -> ("scan", fn, consts, xs) for a stage applied to each recorded step, or
     ("feedback", fn, consts, init) for a whole step iterated on its own output."""
     st, es, flagged_steps, edited_steps, t, first_step, first_obs, acts = rec
@@ -204,7 +191,7 @@ def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, state, carry):
     pcfg = lae_policy.PolicyConfig()
     cmd = 0.5 * (acts + 1.0)
     prep = jax.jit(lambda w, obs, es: _derived(cfg, actor, pcfg, ecfg, w, obs, es))
-    u, _g, z1, z2, part, flagged, edited = prep(w, obs, es)
+    u, z1, z2, part, flagged, edited = prep(w, obs, es)
 
     def sub(pos, vel, rot, omega, motor, cmd, noise, on_floor):
         return vm(lambda *a: physics_substep(cfg, *a))(pos, vel, rot, omega, motor, cmd, noise,
@@ -259,7 +246,6 @@ def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, state, carry):
                                          "bad_output": fl & ~ed})[2:]
 
     s0 = jax.tree.map(lambda x: x[0], st)
-    c0 = carry
     return {
         f"sim/physics sub-step (one of {cfg.sim_substeps})": (
             "scan", sub, (), (w.pos, w.vel, w.rot, w.omega, w.motor, cmd, w.thrust_noise,
@@ -298,7 +284,7 @@ def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, state, carry):
             "scan", counts, (), (es, obs, flagged, edited, flagged_steps, edited_steps, t,
                                  first_step, first_obs)),
         "step/base: policy + env.step (fed back)": ("feedback", base_step, (actor,), s0),
-        "step/LAE: all of it (fed back)": ("feedback", lae_step, (), (c0, s0)),
+        "step/LAE: all of it (fed back)": ("feedback", lae_step, (), (carry, s0)),
     }
 
 
@@ -306,11 +292,10 @@ def _derived(cfg, actor, pcfg, ecfg, w, obs, es):
     vm = jax.vmap
     k_resp = vm(vm(lambda kk: jax.random.split(kk, 4)[1]))(w.key)
     u = vm(vm(lambda kk: hash_uniform(kk, (cfg.n_drones, N_UNIFORMS))))(k_resp)
-    g = normals(u[..., :18])
     z1 = lae_policy.encode(actor, obs, pcfg)
     z2 = lae_policy.mix(actor, z1, pcfg)
     part = z1[..., ecfg.edit_slice]
-    return u, g, z1, z2, part, es.count > 0, es.count >= ecfg.history_n
+    return u, z1, z2, part, es.count > 0, es.count >= ecfg.history_n
 
 
 def main() -> None:
@@ -347,8 +332,7 @@ def main() -> None:
     print(f"{'stage':<44} {'ns':>7} {'XLA FLOP':>9} {'XLA B':>7} {'in+out B':>8} "
           f"{'bound ns':>8} {'x bound':>7}   (per drone-step)")
     rows = {}
-    for name, (kind, fn, consts, xs) in stages(cfg, actor, eparams, ecfg, rec, state,
-                                               carry).items():
+    for name, (kind, fn, consts, xs) in stages(cfg, actor, eparams, ecfg, rec, carry).items():
         if args.only and args.only not in name:
             continue
         if kind == "scan":

@@ -18,10 +18,13 @@ import dataclasses
 import os
 import sys
 
+import jax
+
 from envs import ConfigError
 from lae_cli import lae_commands, policy_commands, tools
 from lae_cli.cli import UsageError, build_parser, parse
 from lae_jax.artifacts import ArtifactError, OutputLock, WriteError
+from train import sharding
 
 COMMANDS = (*lae_commands.COMMANDS, *policy_commands.COMMANDS, *tools.COMMANDS)
 DESCRIPTION = ("Latent Activation Editing for multi-quadrotor policies (JAX): train a base "
@@ -81,17 +84,7 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
 def _distributed_follower() -> bool:
     """Whether this is a process other than 0 of a multi-process run (LAE_DISTRIBUTED=1):
     the process group is joined here, before anything else touches JAX's devices."""
-    import os
-
-    if os.environ.get("LAE_DISTRIBUTED", "") not in ("1", "true", "yes"):
-        return False  # nothing imported: a plain run starts as before (Ctrl-C included)
-    from train import sharding
-
-    if not sharding.maybe_initialize_distributed():
-        return False
-    import jax
-
-    return jax.process_index() != 0
+    return sharding.maybe_initialize_distributed() and jax.process_index() != 0
 
 
 class _Background:

@@ -28,7 +28,6 @@ from lae_jax.eval_configs import write_configs
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, REPLAY_RANGES, range_of
 from train import evaluate as evaluation
-from train import sharding
 
 
 def _is_writer() -> bool:
@@ -96,7 +95,6 @@ class SelectOptions(Checked):
 
 
 def run_select(o: SelectOptions) -> int:
-    sharding.maybe_initialize_distributed()
     if range_of(o.seed_start) not in REPLAY_RANGES:
         raise ConfigError(f"--seed_start {o.seed_start}: outside the evaluation range LAE_EVAL "
                           f"{list(LAE_EVAL)} and the validation range LAE_VALIDATION "
@@ -166,7 +164,6 @@ class EvaluateOptions(Checked):
 
 
 def run_evaluate(o: EvaluateOptions) -> int:
-    sharding.maybe_initialize_distributed()
     t0 = time.perf_counter()
     if not o.probe.is_identity and o.stochastic_runs:
         raise ConfigError("--stochastic_runs with a probe (--probe.trigger/--probe.edit): "
