@@ -43,13 +43,14 @@ def test_two_processes_give_the_one_process_report(tmp_path: Path):
                                        JAX_COORDINATOR_ADDRESS=f"localhost:{port}",
                                        JAX_NUM_PROCESSES="2", JAX_PROCESS_ID=str(i)))
              for i in range(2)]
-    one = subprocess.Popen(LAE + ARGS + ["--out", str(single)], stdout=subprocess.PIPE,
-                           stderr=subprocess.STDOUT, text=True, env=_env())
     outs = [p.communicate(timeout=600)[0] for p in procs]
     for i, (p, out) in enumerate(zip(procs, outs, strict=True)):
         assert p.returncode == 0, f"process {i}:\n{out[-3000:]}"
-    one_out = one.communicate(timeout=600)[0]
-    assert one.returncode == 0, one_out[-3000:]
+    # after the two, not beside them: three compiling processes on CI's 2 cores starve the
+    # other xdist worker's timed tests
+    one = subprocess.run(LAE + ARGS + ["--out", str(single)], capture_output=True, text=True,
+                         env=_env(), timeout=600)
+    assert one.returncode == 0, one.stderr[-3000:]
 
     two_report = json.loads((multi / "evaluation.json").read_text())
     one_report = json.loads((single / "evaluation.json").read_text())

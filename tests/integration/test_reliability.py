@@ -109,7 +109,7 @@ def test_2_a_second_writer_is_refused_before_any_work(tmp_path):
             assert json.loads((run / "config.json").read_text())["seed"] != 2
     finally:
         first.send_signal(signal.SIGINT)  # 5: Ctrl-C while it starts (compiles)
-        _, err = first.communicate(timeout=120)
+        _, err = first.communicate(timeout=300)
     assert first.returncode == 130, err
     _one_line(err, "lae train-policy: interrupted; ")
     assert not list(run.rglob("*orbax-checkpoint-tmp*"))
@@ -182,7 +182,7 @@ def test_5_ctrl_c_after_checkpoints_is_one_line_and_what_was_saved_resumes(tmp_p
             time.time() < deadline and proc.poll() is None:
         time.sleep(0.02)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=300)
     err = _one_line(err, "lae train-policy: interrupted; the last checkpoint is chunk_")
     assert proc.returncode == 130 and f"lae train-policy --out {run} --resume" in err
     assert not list(run.rglob("*orbax-checkpoint-tmp*"))
@@ -193,7 +193,7 @@ def test_5_ctrl_c_after_checkpoints_is_one_line_and_what_was_saved_resumes(tmp_p
     again = _start("train-policy", "--out", str(run), "--resume", "--no_progress")
     _wait_until_locked(run)
     again.send_signal(signal.SIGINT)
-    _, err = again.communicate(timeout=120)
+    _, err = again.communicate(timeout=300)
     assert again.returncode == 130 and "--resume" in _one_line(err, "lae train-policy: ")
 
 
