@@ -106,6 +106,13 @@ def format_report(r: dict) -> str:
              else f", {-v['collision_reduction_pct']:+.1f}%")
           for name, v in r.get("by_scenario", {}).items()),
         *([f"  probe: {r['probe']}"] if r.get("probe") else []),
+        *([f"  trigger on the {tr['safe_drones']:,d} drones safe in the base run: "
+           f"{100 * tr['safe_flagged_rate']:.2f}% of their steps flagged "
+           f"({100 * tr['safe_ever_flagged_fraction']:.1f}% of them ever), "
+           f"{100 * tr['safe_edit_rate']:.2f}% edited; on the {tr['colliding_drones']:,d} "
+           f"colliding: {100 * tr['colliding_flagged_rate']:.2f}% flagged"]
+          if (tr := s.get("trigger")) and tr["safe_drones"] and tr["colliding_drones"]
+          else []),
         f"  drones clean in the base run that collide with LAE: "
         f"{s['clean_drones_colliding_edited']:,d} ({s['collisions_of_clean_drones_edited']:,d} "
         "collisions)",

@@ -374,6 +374,22 @@ def _edit_block(out: dict[str, np.ndarray], steps: int) -> dict:
             "fallback_steps": int(np.sum(out["fallback_steps"]))}
 
 
+def _trigger_by_base_outcome(base: dict, edited: dict, steps: int) -> dict:
+    """How often the trigger fires, in the edited run, on the drones that are safe in the base
+    run (no counted collision: every step of theirs is a safe step by the collection's label)
+    and on those that collide: the paper's "rarely activates on safe trajectories", and 1 -
+    the flagged rate on safe drones as the paper's accuracy on safe trajectories."""
+    safe = base["collisions"] == 0
+    out = {}
+    for name, rows in (("safe", safe), ("colliding", ~safe)):
+        f, e = edited["flagged_steps"][rows], edited["edited_steps"][rows]
+        out[f"{name}_drones"] = int(rows.sum())
+        out[f"{name}_flagged_rate"] = float(f.mean() / steps) if f.size else None
+        out[f"{name}_edit_rate"] = float(e.mean() / steps) if e.size else None
+        out[f"{name}_ever_flagged_fraction"] = float(np.mean(f > 0)) if f.size else None
+    return out
+
+
 def _first_edits(base: dict, edited: dict) -> dict:
     """When LAE first edits each drone that collides in the base run, against that collision:
     lead = first base collision step - first edit step (> 0: edited before it), and what the
@@ -521,7 +537,9 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
     return EvaluationReport(
         configs=int(seeds.size), steps=steps, n_drones=det.n_drones, devices=tb["devices"],
         base=_block(base), edited={**_block(edited), **_edit_block(edited, steps)},
-        stats=_compare(base, edited, expected_base_collisions), numerics=numerics.info(),
+        stats={**_compare(base, edited, expected_base_collisions),
+               "trigger": _trigger_by_base_outcome(base, edited, steps)},
+        numerics=numerics.info(),
         by_scenario=_by_scenario(base, edited), first_edits=_first_edits(base, edited),
         timing=timing, per_config=per_config,
         per_drone=per_drone, stochastic=stochastic,
@@ -556,7 +574,9 @@ class EvaluationReport:
     #              collisions_of_clean_drones_edited (drones without a base collision that
     #              collide with LAE), never_flagged_configs, never_edited_configs,
     #              never_edited_identical and, given expected collisions, base_matches_selection
-    #              and base_configs_differing_from_selection
+    #              and base_configs_differing_from_selection; trigger: the flagged and
+    #              edit rates on drones safe and colliding in the base run
+    #              (`_trigger_by_base_outcome`)
     numerics: dict  # `envs.numerics.info()`
     by_scenario: dict  # per scenario name: configs, base/edited {total, drone and obstacle
     #                    collisions, zero_collision_trajectories, success_rate},

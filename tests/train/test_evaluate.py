@@ -388,3 +388,15 @@ def test_reference_count_beside_ours(often):
             b["obstacle_collisions"] + b["drone_collisions"] // 2
         assert np.all(ref <= pc[f"{mode}_collisions"])
     assert often.stats["reference_collision_reduction_pct"] is not None
+
+
+def test_trigger_rates_on_drones_safe_and_colliding_in_the_base_run(mixed):
+    pd, tr = mixed.per_drone, mixed.stats["trigger"]
+    safe = pd["base_collisions"] == 0
+    assert tr["safe_drones"] + tr["colliding_drones"] == safe.size
+    assert tr["safe_drones"] == int(safe.sum()) > 0 and tr["colliding_drones"] > 0
+    assert tr["safe_flagged_rate"] == pytest.approx(pd["flagged_fraction"][safe].mean())
+    assert tr["colliding_edit_rate"] == pytest.approx(pd["edit_fraction"][~safe].mean())
+    assert tr["safe_ever_flagged_fraction"] == pytest.approx(
+        np.mean(pd["flagged_fraction"][safe] > 0))
+    assert 0.0 <= tr["safe_edit_rate"] <= tr["safe_flagged_rate"] <= 1.0
