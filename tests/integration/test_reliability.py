@@ -41,9 +41,19 @@ def _lae(*argv, env=None, **kw) -> subprocess.CompletedProcess:
                           text=True, timeout=300, cwd=kw.pop("cwd", ROOT), env=_env(env), **kw)
 
 
+def _interruptible() -> None:
+    """In the child before exec: SIGINT back to its default, so that Python installs its
+    KeyboardInterrupt handler. A suite started as a background job of a non-interactive shell
+    (`bash -c 'pytest ... &'`) runs with SIGINT ignored, every child inherits that, and the
+    Ctrl-C these tests send would never arrive."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _start(*argv) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "lae_cli", *argv], cwd=ROOT, env=_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_interruptible)
 
 
 def _one_line(err: str, prefix: str = "lae") -> str:
