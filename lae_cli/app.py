@@ -23,7 +23,7 @@ import jax
 from envs import ConfigError
 from lae_cli import lae_commands, policy_commands, tools
 from lae_cli.cli import UsageError, build_parser, parse
-from lae_jax.artifacts import ArtifactError, OutputLock, WriteError
+from lae_jax.artifacts import ArtifactError, Interruptible, OutputLock, WriteError
 from train import sharding
 
 COMMANDS = (*lae_commands.COMMANDS, *policy_commands.COMMANDS, *tools.COMMANDS)
@@ -47,23 +47,24 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
     command = options = None
     background = _Background()
     try:
-        command, options, config = parse(COMMANDS, argv, parser_ or parser(only=name))
-        check_backend()
-        output = command.writes(options) if command.writes is not None else None
-        if _distributed_follower():
-            output = None  # process 0 writes and holds the lock; the others only compute
-        if output is not None and "--out" not in argv and _has_default_out(command):
-            print(f"{prefix}: writing to {output} (--out chooses another place)",
-                  file=sys.stderr)
-        with background:
-            if output is None:
-                return background.done(_run(command, options, config))
-            with OutputLock(output, f"lae {command.name}") as lock:
-                if lock.stale:
-                    print(f"{prefix}: note: {output} was being written by {lock.stale}, which "
-                          "ended without finishing; its outputs are checked as usual",
-                          file=sys.stderr)
-                return background.done(_run(command, options, config))
+        with Interruptible():  # a Ctrl-C a library swallows still stops the run
+            command, options, config = parse(COMMANDS, argv, parser_ or parser(only=name))
+            check_backend()
+            output = command.writes(options) if command.writes is not None else None
+            if _distributed_follower():
+                output = None  # process 0 writes and holds the lock; the others only compute
+            if output is not None and "--out" not in argv and _has_default_out(command):
+                print(f"{prefix}: writing to {output} (--out chooses another place)",
+                      file=sys.stderr)
+            with background:
+                if output is None:
+                    return background.done(_run(command, options, config))
+                with OutputLock(output, f"lae {command.name}") as lock:
+                    if lock.stale:
+                        print(f"{prefix}: note: {output} was being written by {lock.stale}, which "
+                              "ended without finishing; its outputs are checked as usual",
+                              file=sys.stderr)
+                    return background.done(_run(command, options, config))
     except KeyboardInterrupt:
         kept = command.kept(options) if command is not None and command.kept else \
             "nothing of this run was kept"

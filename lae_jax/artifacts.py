@@ -176,6 +176,44 @@ class OutputLock:
                 self._fd = None
 
 
+# ---- Ctrl-C -------------------------------------------------------------------------------
+_INTERRUPTED: list[bool] = [False]
+
+
+class Interruptible:
+    """While `lae` runs a command: a Ctrl-C is remembered as well as raised. JAX's compile path
+    catches bare exceptions around calls into XLA, so a KeyboardInterrupt that lands just after
+    a long compile can be swallowed there; the long loops (`check_interrupt`: every batch of
+    worlds, training chunk and fitting epoch) raise it again, so the run still stops at the next
+    unit of work, with what it saved whole. Main thread only; elsewhere it does nothing."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        _INTERRUPTED[0] = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            def on_sigint(signum, frame):
+                _INTERRUPTED[0] = True
+                raise KeyboardInterrupt
+            self._previous = signal.signal(signal.SIGINT, on_sigint)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        _INTERRUPTED[0] = False
+
+
+def check_interrupt() -> None:
+    """Raise KeyboardInterrupt if a Ctrl-C came while `Interruptible` was on (see there)."""
+    if _INTERRUPTED[0]:
+        raise KeyboardInterrupt
+
+
 # ---- fingerprints -------------------------------------------------------------------------
 def params_fingerprint(tree: Any) -> str:
     """sha256 (hex) over every leaf in tree-path order: the path string, dtype, shape, bytes."""

@@ -28,6 +28,7 @@ from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
 from envs import ConfigError
+from lae_jax.artifacts import check_interrupt
 from train import sharding
 
 
@@ -90,6 +91,7 @@ def run_seeds(program: Callable, replicated: tuple, seeds, *, batch: int, mesh=N
     t0 = time.perf_counter()
     compiled = _compiled(program, mesh, size, tuple(map(_signature, replicated)))
     compile_s = time.perf_counter() - t0  # ~0 when this program was compiled before
+    check_interrupt()
     parts = []
     t0 = time.perf_counter()
     with tqdm(total=n, desc=desc, unit="world", disable=not progress, leave=False,
@@ -98,6 +100,7 @@ def run_seeds(program: Callable, replicated: tuple, seeds, *, batch: int, mesh=N
             own = seeds[start:start + chunk]
             batch_seeds = sharding.put_batch(sharding.pad_to(own.astype(np.uint32), size), mesh)
             out = sharding.to_host(compiled(*replicated, batch_seeds))
+            check_interrupt()
             k = len(own)
             out = jax.tree_util.tree_map(lambda v: v[:k], out)  # noqa: B023 (used at once)
             bar.update(len(own))

@@ -29,6 +29,7 @@ from tqdm.auto import tqdm
 from envs.checks import Checked, field
 from lae_jax import classifier as clf
 from lae_jax import lcwm, sites
+from lae_jax.artifacts import check_interrupt
 from train.collect import ATTENTION_READS, split_by_seed
 
 
@@ -99,6 +100,7 @@ def fit_loop(loss_fn: Callable, params, opt_state, optimizer, train_args: tuple,
         key, sub = jax.random.split(key)
         params, opt_state, train_loss = epoch(params, opt_state, sub, *train_args)
         v = float(val_loss(params))
+        check_interrupt()
         history.append({"epoch": ep + 1, "train_loss": float(train_loss), "val_loss": v})
         bar.set_postfix(train=f"{float(train_loss):.4f}", val=f"{v:.4f}")
         if v < best[0] - 1e-6:

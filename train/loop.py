@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 
 from lae_jax.artifacts import (
     ArtifactError,
+    check_interrupt,
     params_fingerprint,
     save_params,
     write_atomic,
@@ -145,6 +146,7 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
         t0 = time.perf_counter()
         ts, stats = fn(ts)
         stats = jax.device_get(stats)
+        check_interrupt()
         dt = time.perf_counter() - t0
         row = {"chunk": chunk, "agent_steps": (chunk + 1) * cfg.steps_per_chunk,
                "chunk_s": dt, "steps_per_s": cfg.steps_per_chunk / dt}

@@ -17,7 +17,14 @@ import pytest
 from tiny_runs import TINY
 
 from lae_cli import main
-from lae_jax.artifacts import LOCK, ArtifactError, WriteError, save_figure
+from lae_jax.artifacts import (
+    LOCK,
+    ArtifactError,
+    Interruptible,
+    WriteError,
+    check_interrupt,
+    save_figure,
+)
 from train.config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -208,6 +215,23 @@ def test_5_ctrl_c_after_checkpoints_is_one_line_and_what_was_saved_resumes(tmp_p
 
 
 # ---- 6. a full disk ------------------------------------------------------------------------
+def test_5_a_ctrl_c_a_library_swallows_still_stops_the_next_unit_of_work():
+    """JAX's compile path wraps calls into XLA in bare `except:`; a KeyboardInterrupt raised
+    there is lost (in CI, a Ctrl-C during a resumed run's compile let it train to the end)."""
+    before = signal.getsignal(signal.SIGINT)
+    with Interruptible():
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)  # the handler runs here, in the main thread
+            pytest.fail("no KeyboardInterrupt")
+        except KeyboardInterrupt:
+            pass  # what the library does
+        with pytest.raises(KeyboardInterrupt):
+            check_interrupt()  # every batch of worlds, training chunk and fitting epoch
+    check_interrupt()  # off again once the command is over
+    assert signal.getsignal(signal.SIGINT) is before
+
+
 def test_6_a_full_disk_is_one_line_and_leaves_no_temporary(tmp_path):
     cfg = _tiny_config(tmp_path)
     run = tmp_path / "run"
