@@ -1,2 +1,25 @@
 """Shared by every test folder: this file puts tests/ on the import path (pytest's rootdir
-rule), so the helpers in tests/tiny_runs.py are one import away from any test."""
+rule), so the helpers in tests/tiny_runs.py are one import away from any test.
+
+It also gives the whole run one JAX compilation cache (a fresh directory, removed at the end):
+the suite's two workers and the `lae` processes its tests start compile many of the same
+programs (the evaluation of a few shipped configurations, a tiny training chunk), and a program
+compiled once is read back instead of compiled again. A cached executable is the one XLA built,
+so results are the same bits (the golden and the determinism tests run under it too). A cache
+already named in the environment is used as it is."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+_OWN_CACHE = None
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the first process: pytest, or its controller
+    _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(
+        prefix="lae-tests-jax-cache-")
+
+
+def pytest_unconfigure(config) -> None:
+    if _OWN_CACHE is not None:  # the workers inherit the variable and never own it
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
