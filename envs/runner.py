@@ -7,6 +7,9 @@
 actions (B, N, 4). `carry` is any pytree the caller threads through the scan (policy
 parameters, an editor's per-drone history buffer, RNG keys ...); `extras` is any pytree of
 per-step outputs (latents, edit flags ...), stacked over time only when `record=True`.
+An act_fn with the attribute `sees_world = True` gets the batched world `State` in place of
+obs (the searches of `experiments.search`, which fly candidates ahead from it); every other
+act_fn sees only what a drone observes.
 """
 
 from __future__ import annotations
@@ -90,7 +93,8 @@ def rollout(
 
     def body(c, _):
         carry, state = c
-        carry, actions, extras = act_fn(carry, state.obs)
+        seen = state if getattr(act_fn, "sees_world", False) else state.obs
+        carry, actions, extras = act_fn(carry, seen)
         nxt = batched_step(config, state, actions)
         if not record:
             return (carry, nxt), None

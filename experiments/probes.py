@@ -14,6 +14,9 @@ what the library already plugs in elsewhere: a trigger (`lae_jax.triggers`) or a
 - edit "random_direction": the LCWM's change with its norm kept and its direction drawn
   uniformly at random (a control: does the direction matter, or only that Z moves?).
 (The edit's size, Z + g (target - Z), is the editor's own `EditorConfig.gain`.)
+- search "edit" / "action": at every step, candidate edits or escapes flown ahead in the world,
+  each drone keeping its safest (`experiments.search`: what any edit or intervention at this
+  trigger could avoid).
 
 A `Probe` is what `train.evaluate` runs in the edited run's place: from a recorded base run of
 the same worlds it builds its references (`references`), and its act_fn writes, at each step t,
@@ -28,9 +31,11 @@ from typing import Any, Literal, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from envs.checks import check, field
+from envs.checks import ConfigError, check, field
+from envs.config import EnvConfig
 from envs.ops import hash_normal
 from envs.state import DRONE, OBSTACLE
+from experiments import search
 from lae_jax import act_fns, lcwm, strategies, triggers
 from lae_jax import editor as lae_editor
 
@@ -70,9 +75,17 @@ class Probe:
     horizon_h: int = field(250, ge=0)  # the oracle's H (the classifier's labels use the same)
     lookahead_m: int = field(10, ge=1)  # the true future's m
     seed: int = 0  # random directions
+    # edit / action: at every step fly candidate edits (the LCWM's at several gains) or escapes
+    # (brake, climb, sidestep) search_steps ahead and keep each drone's safest
+    # (`experiments.search`)
+    search: Literal["off", "edit", "action"] = "off"
+    search_steps: int = field(30, ge=1)  # the searches' lookahead, policy steps
 
     def __post_init__(self) -> None:
         check(self)
+        if self.search != "off" and self.edit != "lcwm":
+            raise ConfigError(f"Probe: a search varies the editor's own edit; it runs with "
+                              f"edit 'lcwm', not {self.edit!r}")
 
     @property
     def needs_base_run(self) -> bool:
@@ -81,7 +94,7 @@ class Probe:
     @property
     def is_identity(self) -> bool:
         """The plain LAE step."""
-        return self.trigger == "learned" and self.edit == "lcwm"
+        return self.trigger == "learned" and self.edit == "lcwm" and self.search == "off"
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -97,8 +110,15 @@ class Probe:
         return ProbeInputs(jnp.int32(0), oracle, future,
                            jax.random.fold_in(jax.random.PRNGKey(self.seed), noise_seed))
 
-    def act_fn(self, editor_cfg: lae_editor.EditorConfig, extras=False):
-        return _probed(editor_cfg, self, extras)
+    def act_fn(self, editor_cfg: lae_editor.EditorConfig, extras=False,
+               env_cfg: EnvConfig | None = None):
+        if self.search == "off":
+            return _probed(editor_cfg, self, extras)
+        if env_cfg is None:
+            raise ValueError("Probe.act_fn: a search flies ahead in the world: pass env_cfg")
+        plain = dataclasses.replace(self, search="off")
+        return search.search_act_fn(env_cfg, editor_cfg, self.search, self.search_steps,
+                                    _probed(editor_cfg, plain, ("edited",)), extras)
 
 
 def steps_to_next_collision(collided: jax.Array, far: int) -> jax.Array:

@@ -68,7 +68,8 @@ class Probe(Protocol):
 
     def references(self, events: jax.Array, z_part: jax.Array) -> Any: ...
     def initial(self, references: Any, noise_seed: jax.Array) -> Any: ...
-    def act_fn(self, editor_cfg: lae_editor.EditorConfig, extras: Any = False) -> Callable: ...
+    def act_fn(self, editor_cfg: lae_editor.EditorConfig, extras: Any = False,
+               env_cfg: EnvConfig | None = None) -> Callable: ...
     def to_dict(self) -> dict: ...
 
 
@@ -172,8 +173,8 @@ def _chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | Non
                     refs = probe.references(ref.trace["events"], z[..., editor_cfg.edit_slice])
                 carry = (act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape),
                          probe.initial(refs, noise))
-                res = rollout(env_cfg, probe.act_fn(editor_cfg, ("edited",)), carry, worlds,
-                              steps, record=True)
+                act = probe.act_fn(editor_cfg, ("edited",), env_cfg)
+                res = rollout(env_cfg, act, carry, worlds, steps, record=True)
                 ec = res.carry[0]
             else:
                 carry = act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape)
