@@ -6,7 +6,9 @@ the suite's two workers and the `lae` processes its tests start compile many of 
 programs (the evaluation of a few shipped configurations, a tiny training chunk), and a program
 compiled once is read back instead of compiled again. A cached executable is the one XLA built,
 so results are the same bits (the golden and the determinism tests run under it too). A cache
-already named in the environment is used as it is."""
+already named in the environment is used as it is. (JAX writes an entry in place, unlocked
+without its optional `filelock`: a process that reads one mid-write gets a decompression
+warning and compiles the program itself, never a wrong executable.)"""
 
 from __future__ import annotations
 
