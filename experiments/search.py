@@ -113,9 +113,8 @@ def candidates(kind: str) -> tuple[jax.Array, jax.Array]:
 def _with_gain(editor: dict, gain: jax.Array) -> dict:
     """An editor's params {trigger, strategy} with the strategy at `gain` (the plug-in above)."""
     name = strategies.name_of(editor)
-    inner = editor[name]["strategy"] if name == "searched" else {name: editor[name]}
     out = {k: v for k, v in editor.items() if k != name}
-    out["searched"] = {"strategy": inner, "gain": gain}
+    out["searched"] = {"strategy": {name: editor[name]}, "gain": gain}
     return out
 
 
