@@ -7,7 +7,8 @@ item 1). A probe of `lae evaluate`, never shipped:
 At every step the search flies each candidate `search_steps` ahead from the true world (the
 simulator is deterministic, so the world in the rollout is the future's start), and each drone
 takes the candidate under which its smallest clearance over that lookahead (`clearance`: the
-distance to the nearest neighbour's arm or column surface, <= 0 in contact) is largest; ties go
+distance to the nearest neighbour's arm or column surface, <= 0 in contact;
+`train.outcomes`, which flies the outcome-trained editor's samples the same way) is largest; ties go
 to the first candidate, the shipped step. Receding horizon: only the chosen candidate's first
 action is flown, and the next step searches again. A candidate changes only the drones the
 trigger edits at that step; every other drone flies the shipped LAE step (inside the lookahead
@@ -29,33 +30,17 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from envs.collisions import pair_distances
 from envs.config import EnvConfig
 from envs.observation import OBS_LAYOUT
-from envs.runner import batched_step, rollout
-from envs.sdf import nearest_axis_sq
-from lae_jax import act_fns, strategies
+from lae_jax import act_fns, gain_editor
 from lae_jax import editor as lae_editor
+from train.outcomes import clearance, flown_ahead, with_gain
 
-EDIT_GAINS = (1.0, 0.0, 2.0, 4.0)
+__all__ = ["ESCAPES", "EDIT_GAINS", "candidates", "clearance", "escape_obs", "search_act_fn"]
+
+EDIT_GAINS = gain_editor.GAINS  # the gains the outcome-trained editor chooses among
 ESCAPES = ("lae", "brake", "climb", "left", "right")
 _GOAL = OBS_LAYOUT["rel_goal"]
-
-
-def clearance(config: EnvConfig, pos: jax.Array, obstacles: jax.Array) -> jax.Array:
-    """pos (N, 3), obstacles (M, 2) -> (N,): the distance from each drone's arm to the nearest
-    neighbour's arm or column surface (<= 0 in contact, +inf alone in an empty room)."""
-    arm = config.vehicle.arm
-    _, dist = pair_distances(pos)
-    d2, _ = nearest_axis_sq(pos[:, :2], obstacles, with_axis=False)
-    return jnp.minimum(jnp.min(dist, axis=-1) - 2.0 * arm,
-                       jnp.sqrt(d2) - config.obstacle_radius - arm)
-
-
-def _clearances(config: EnvConfig, pos: jax.Array, obstacles: jax.Array) -> jax.Array:
-    """pos (T, B, N, 3), obstacles (B, M, 2) -> (T, B, N)."""
-    per_world = jax.vmap(lambda p, o: clearance(config, p, o))
-    return jax.vmap(lambda p: per_world(p, obstacles))(pos)
 
 
 def _goals(obs: jax.Array) -> jax.Array:
@@ -87,17 +72,6 @@ def escape_obs(obs: jax.Array, escape) -> jax.Array:
     return obs.at[..., _GOAL].set(goal)
 
 
-def _searched(p, history, z):
-    """The editor's own strategy's rewrite at gain p["gain"] (per drone, (..., 1)): Z + g
-    (target - Z), exactly the target at g = 1."""
-    target = strategies.edit(p["strategy"], history, z)
-    g = p["gain"]
-    return jnp.where(g == 1.0, target, z + g * (target - z))
-
-
-strategies.register("searched", _searched)
-
-
 def candidates(kind: str) -> tuple[jax.Array, jax.Array]:
     """The candidates of a search: (gains (K,) float32, escapes (K,) int32), the first the
     shipped step."""
@@ -108,14 +82,6 @@ def candidates(kind: str) -> tuple[jax.Array, jax.Array]:
         return (jnp.ones(len(ESCAPES), jnp.float32),
                 jnp.arange(len(ESCAPES), dtype=jnp.int32))
     raise ValueError(f"search: expected 'edit' or 'action', got {kind!r}")
-
-
-def _with_gain(editor: dict, gain: jax.Array) -> dict:
-    """An editor's params {trigger, strategy} with the strategy at `gain` (the plug-in above)."""
-    name = strategies.name_of(editor)
-    out = {k: v for k, v in editor.items() if k != name}
-    out["searched"] = {"strategy": {name: editor[name]}, "gain": gain}
-    return out
 
 
 def search_act_fn(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, kind: str,
@@ -129,19 +95,13 @@ def search_act_fn(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, kind:
         """One LAE step with the drones in `mask` told escape `escape` and every edit at `gain`
         (both per drone, (B, N))."""
         (inner, rest) = carry
-        inner = inner._replace(editor=_with_gain(inner.editor, gain[..., None]))
+        inner = inner._replace(editor=with_gain(inner.editor, gain[..., None]))
         seen = jnp.where(mask[..., None], escape_obs(obs, escape), obs)
         (inner, rest), actions, x = inner_act((inner, rest), seen)
         return (inner._replace(editor=carry[0].editor), rest), actions, x
 
-    def held(c, obs):
-        carry, cand = c
-        carry, actions, x = step(carry, obs, *cand)
-        return (carry, cand), actions, x
-
     def act(carry, world):
         obs = world.obs
-        obstacles = world.pipeline_state.obstacles
         # the drones the trigger edits now (the same under every candidate: the edit comes
         # after the trigger, and the buffer holds the unedited latent)
         _, _, now = inner_act(carry, obs)
@@ -150,13 +110,7 @@ def search_act_fn(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, kind:
 
         def score(gain, escape):  # one candidate flown ahead: each drone's smallest clearance
             cand = (jnp.full(shape, gain), jnp.full(shape, escape), mask)
-            c1, actions, _ = step(carry, obs, *cand)
-            first = batched_step(env_cfg, world, actions)
-            pos = first.pipeline_state.pos[None]
-            if steps > 1:
-                ahead = rollout(env_cfg, held, (c1, cand), first, steps - 1, record=True)
-                pos = jnp.concatenate([pos, ahead.trace["pos"]], axis=0)
-            return jnp.min(_clearances(env_cfg, pos, obstacles), axis=0)
+            return flown_ahead(env_cfg, step, carry, world, cand, steps)
 
         best = jnp.argmax(jax.vmap(score)(gains, escapes), axis=0)  # (B, N): ties to the first
         carry, actions, x = step(carry, obs, gains[best], escapes[best], mask)

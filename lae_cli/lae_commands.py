@@ -1,5 +1,5 @@
-"""The LAE commands: `demo`, `select-configs`, `evaluate`, `pipeline`, `sweep`, `table1`,
-`sensitivity`. Each is an options dataclass (its flags) and a run function.
+"""The LAE commands: `demo`, `select-configs`, `evaluate`, `pipeline`, `fit-gain`, `sweep`,
+`table1`, `sensitivity`. Each is an options dataclass (its flags) and a run function.
 
 Several hosts: set LAE_DISTRIBUTED=1 (and JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES,
 JAX_PROCESS_ID unless the cluster provides them) and start the same command on every host; see
@@ -16,7 +16,8 @@ from pathlib import Path
 
 from envs import ConfigError, EnvConfig
 from envs.checks import Checked, field
-from experiments import demo, pipeline, report, sensitivity, sweep, table1
+from experiments import demo, gain, pipeline, report, sensitivity, sweep, table1
+from experiments.gain import DEFAULT_FIT as GAIN_FIT
 from experiments.pipeline import PipelineConfig
 from experiments.probes import Probe
 from lae_cli.cli import Command
@@ -25,9 +26,11 @@ from lae_jax.artifacts import check_output_dir, check_output_file
 from lae_jax.behaviours import BehaviourSettings
 from lae_jax.editor import EditorConfig
 from lae_jax.eval_configs import write_configs
+from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
-from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, REPLAY_RANGES, range_of
+from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, LATENT_COLLECT, REPLAY_RANGES, range_of
 from train import evaluate as evaluation
+from train.fit import FitConfig
 
 
 def _is_writer() -> bool:
@@ -240,6 +243,39 @@ def run_pipeline(o: PipelineOptions, cfg: PipelineConfig) -> int:
     return 0
 
 
+# ---- fit-gain ------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class FitGainOptions(Checked):
+    """The flags of `lae fit-gain`."""
+
+    out: Path  # the editor directory to write (with outcomes.npz, reused by a rerun)
+    policy: Path | None = None  # policy run directory (default: the shipped policy)
+    editor: Path | None = None  # the LCWM editor whose edit the head scales (default: shipped)
+    configs: int = field(1000, ge=2)  # collection configurations the outcomes are flown on
+    seed_start: int = LATENT_COLLECT[0]  # the first of them (the collection range)
+    gain: GainConfig = GainConfig()  # the head, the outcomes and the objective
+    fit: FitConfig = GAIN_FIT  # the head's optimisation
+    batch: int = field(100, ge=1)  # worlds per jitted chunk of the outcomes
+    json: bool = False  # print the fit's report as one JSON object
+    progress: bool = True  # progress bars on stderr
+
+
+def run_fit_gain(o: FitGainOptions) -> int:
+    if o.seed_start < LATENT_COLLECT[0] or o.seed_start + o.configs > LATENT_COLLECT[1]:
+        raise ConfigError(f"--seed_start: the outcomes are flown on the collection range "
+                          f"[{LATENT_COLLECT[0]:,}, {LATENT_COLLECT[1]:,}), got "
+                          f"[{o.seed_start:,}, {o.seed_start + o.configs:,})")
+    check_output_dir(o.out, need_bytes=o.configs * 40_000 + 10_000_000)
+    rep = gain.run_fit_gain(o.out, o.policy, o.editor, o.configs, o.seed_start, o.gain, o.fit,
+                            o.batch, o.progress)
+    if o.json:
+        print(json.dumps(rep))
+        return 0
+    print(gain.format_report(rep))
+    print(f"editor: {o.out} (lae evaluate --editor {o.out})")
+    return 0
+
+
 # ---- sweep ---------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class SweepOptions(Checked):
@@ -341,6 +377,11 @@ def _cache_kept(o) -> str:
             " are kept: the same command reuses them")
 
 
+def _outcomes_kept(o) -> str:
+    return (f"the outcomes flown are kept once complete ({o.out}/outcomes.npz): the same "
+            "command reuses them")
+
+
 COMMANDS = (
     Command("demo", "base policy vs LAE on the shipped evaluation configurations, with the "
             "shipped policy and editor: the results table and the figures", run_demo,
@@ -354,6 +395,9 @@ COMMANDS = (
     Command("evaluate", "replay configurations with and without LAE: the paper's metrics, "
             "the paired t-test, per scenario and kind; probes of the editing step",
             run_evaluate, EvaluateOptions, writes=_out),
+    Command("fit-gain", "the outcome-trained editor: the LCWM's edit at a gain a small head "
+            "chooses per drone-step, trained on what each gain avoided when flown ahead",
+            run_fit_gain, FitGainOptions, writes=_out, kept=_outcomes_kept),
     Command("sweep", "one editor setting over several values (the paper's ablations), each "
             "paired with one base run: table, sweep.json, sweep.png", run_sweep, SweepOptions,
             PipelineConfig, writes=_out, kept=_cache_kept),

@@ -103,6 +103,21 @@ def check_room(directory, nbytes: int) -> None:
         probe.unlink(missing_ok=True)
 
 
+def save_arrays(path, **arrays) -> Path:
+    """`np.savez(path, **arrays)` through a temporary file renamed into place (as
+    `write_atomic`): a reader sees the old file or the whole new one."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise WriteError(path, e) from e
+    return path
+
+
 def save_figure(fig, path, **savefig_kw) -> Path:
     """`fig.savefig(path)` through a temporary file renamed into place, then the figure closed:
     a full disk or a read-only place is one `WriteError` naming `path`, with nothing left."""

@@ -16,6 +16,8 @@ rewrite differs:
             with the unsafe label are scaled by `scale` (0: clamped off) and the change
             decoded: z' = z + W_dec (a * steer - a), a = relu(W_enc (z - b_dec) + b_enc)
             (the reconstruction error is kept, the usual SAE steering).
+    gain    the LCWM's edit at a gain a small head chooses per drone-step, trained on what
+            each gain avoided (`lae_jax.gain_editor`; fitted by `train.fit_gain`)
     umap    parametric UMAP (encoder to `code` dimensions trained with the UMAP objective, and
             a decoder): z' = decode(encode(z))
     barlow  encoder-decoder trained with the Barlow Twins loss plus reconstruction: the same
@@ -43,9 +45,10 @@ import jax
 import jax.numpy as jnp
 
 from envs.checks import Checked, field
-from lae_jax import invariant, lcwm
+from lae_jax import gain_editor, invariant, lcwm
+from lae_jax.gain_editor import GainConfig
 
-NAMES = ("lcwm", "kdtree", "sae", "umap", "barlow", "ae")
+NAMES = ("lcwm", "kdtree", "sae", "umap", "barlow", "ae", "gain")
 ENCODER_DECODERS = ("umap", "barlow", "ae")
 
 
@@ -102,7 +105,7 @@ class AEConfig(Checked):
 
 
 CONFIGS = {"kdtree": KDTreeConfig, "sae": SAEConfig, "umap": UMAPConfig,
-           "barlow": BarlowConfig, "ae": AEConfig}
+           "barlow": BarlowConfig, "ae": AEConfig, "gain": GainConfig}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,6 +118,7 @@ class StrategySettings(Checked):
     umap: UMAPConfig = UMAPConfig()
     barlow: BarlowConfig = BarlowConfig()
     ae: AEConfig = AEConfig()
+    gain: GainConfig = GainConfig()
     # latents a network strategy trains on (seeded subsample)
     max_samples: int = field(100_000, ge=1)
 
@@ -163,6 +167,8 @@ def dim_of(params: dict) -> int:
         return int(p["values"].shape[1])
     if name == "sae":
         return int(p["enc"]["kernel"].shape[0])
+    if name == "gain":
+        return gain_editor.dim_of(p)
     return int(p["mean"].shape[0])
 
 
@@ -264,6 +270,9 @@ def init_params(name: str, key: jax.Array, d: int, history_n: int, config) -> di
         return init_kdtree(d, config.store)
     if name == "sae":
         return init_sae(key, d, config.dict_size)
+    if name == "gain":
+        base = lcwm.init_lcwm(key, "gru", d, history_n, hidden=config.lcwm_hidden)
+        return gain_editor.init_gain(key, base, history_n, d, config.hidden)
     return init_encoder_decoder(key, d, config.hidden, config.code)
 
 
@@ -278,6 +287,8 @@ def edit(params: dict, history: jax.Array, z: jax.Array) -> jax.Array:
         return lcwm.predict(p, history)
     if name == "kdtree":
         return jnp.take(p["values"], kdtree_lookup(p, z), axis=0)
+    if name == "gain":
+        return gain_editor.edit(p, history, z)
     if name == "sae":
         a = sae_codes(p, z)
         return z + (sae_decode(p, a * p["steer"]) - sae_decode(p, a))

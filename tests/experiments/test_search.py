@@ -17,6 +17,7 @@ from lae_jax.editor import EditorConfig
 from lae_jax.policy import init_policy
 from lae_jax.seeds import LAE_EVAL
 from train import evaluate as ev
+from train import outcomes
 
 ENV = EnvConfig(episode_steps=60)
 SEEDS = list(range(LAE_EVAL[0], LAE_EVAL[0] + 2))
@@ -105,10 +106,10 @@ def test_the_search_keeps_each_drones_safest_candidate():
     def by_hand(carry, world, gain):
         inner, rest = carry
         gained = {"classifier": inner.editor["classifier"],
-                  "searched": {"strategy": {"lcwm": inner.editor["lcwm"]}, "gain": gain}}
+                  "at_gain": {"strategy": {"lcwm": inner.editor["lcwm"]}, "gain": gain}}
         c = (inner._replace(editor=gained), rest)
         ahead = rollout(ENV, plain, c, world, steps, record=True)
-        clear = search._clearances(ENV, ahead.trace["pos"], world.pipeline_state.obstacles)
+        clear = outcomes.clearances(ENV, ahead.trace["pos"], world.pipeline_state.obstacles)
         return jnp.min(clear, axis=0), plain(c, world.obs)[1]
 
     scores, acts = zip(*[by_hand(carry, world, jnp.float32(g)) for g in search.EDIT_GAINS],

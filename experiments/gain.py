@@ -1,0 +1,112 @@
+"""`lae fit-gain`: the outcome-trained editor from an LCWM editor (issue 35, item 2).
+
+    lae fit-gain --out DIR [--editor LCWM_EDITOR] [--configs 1000]
+    lae evaluate --configs VAL.json --editor DIR
+
+1. outcomes  the LCWM editor flies `configs` collection configurations (LATENT_COLLECT); every
+             `gain.every` steps each gain of `lae_jax.gain_editor.GAINS` is flown
+             `gain.lookahead` steps ahead for the drones it edits (`train.outcomes`)
+                                                              -> DIR/outcomes.npz
+2. fit       the gain head on those outcomes (`train.fit_gain`) -> DIR (an editor artifact of
+             strategy "gain": the same classifier, the LCWM inside, the head beside it)
+
+The outcomes are kept: rerun with the same settings (after a kill, say) and they are read back,
+checked against what would be flown, instead of flown again. The classifier, the site and the
+settings are the LCWM editor's, so the two editors differ only in what replaces a flagged
+latent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from lae_jax import artifacts, gain_editor, strategies
+from lae_jax.classifier import ClassifierConfig
+from lae_jax.editor_artifact import save_editor
+from lae_jax.gain_editor import GainConfig
+from lae_jax.loading import load
+from lae_jax.seeds import LATENT_COLLECT
+from train.fit import FitConfig
+from train.fit_gain import fit_gain
+from train.outcomes import collect_outcomes
+
+OUTCOMES = "outcomes.npz"
+DEFAULT_FIT = FitConfig(lr=3e-3, batch_size=512, max_epochs=200, patience=20)
+
+
+def _record(fingerprint: str, editor_params: dict, seeds: np.ndarray, cfg: GainConfig,
+            env: dict) -> str:
+    """What the outcomes were flown from, as one hash: a file made otherwise is not reused."""
+    doc = {"policy": fingerprint, "editor": artifacts.params_fingerprint(editor_params),
+           "seeds": [int(seeds[0]), int(seeds[-1]), len(seeds)],
+           "gain": {k: v for k, v in dataclasses.asdict(cfg).items()
+                    if k in ("lookahead", "every")}, "env": env}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def outcomes_for(out: Path, run, seeds: np.ndarray, cfg: GainConfig, batch: int,
+                 progress: bool) -> dict:
+    """The outcomes of `seeds` under `run`'s LCWM editor: read from out/outcomes.npz when it
+    was flown from the same policy, editor, seeds and settings, else flown and written."""
+    record = _record(run.fingerprint, run.editor_params, seeds, cfg, run.env_cfg.to_dict())
+    path = out / OUTCOMES
+    if path.is_file():
+        with np.load(path) as f:
+            if str(f["record"]) == record:
+                return {k: f[k] for k in f.files if k != "record"}
+    got = collect_outcomes(run.actor, run.editor_params, run.editor_cfg, run.env_cfg, seeds,
+                           cfg, batch=batch, progress=progress)
+    got.pop("timing")
+    artifacts.save_arrays(path, record=np.asarray(record), **got)
+    return got
+
+
+def run_fit_gain(out, policy=None, editor=None, configs: int = 1000,
+                 seed_start: int = LATENT_COLLECT[0], cfg: GainConfig | None = None,
+                 fit: FitConfig | None = None, batch: int = 100, progress: bool = True) -> dict:
+    """Fly the outcomes, fit the head, save the editor in `out`; returns the fit's report."""
+    cfg = GainConfig() if cfg is None else cfg
+    fit = DEFAULT_FIT if fit is None else fit
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    run = load(policy, editor, with_configs=False)
+    if strategies.name_of(run.editor_params) != "lcwm":
+        raise ValueError(f"lae fit-gain: --editor must be an LCWM editor (the gains scale its "
+                         f"edit), got strategy {strategies.name_of(run.editor_params)!r}")
+    seeds = np.arange(seed_start, seed_start + configs, dtype=np.int64)
+    outcomes = outcomes_for(out, run, seeds, cfg, batch, progress)
+    lcwm_params = run.editor_params["lcwm"]
+    params, report = fit_gain(outcomes, lcwm_params, cfg, fit, progress)
+    src = run.editor_manifest["config"]
+    history = report.pop("history", [])
+    report.update(configs=configs, seed_start=seed_start, samples=int(len(outcomes["seed"])))
+    save_editor(out, {"classifier": run.editor_params["classifier"], "gain": params},
+                run.editor_cfg, ClassifierConfig(**src["classifier"]), None, run.fingerprint,
+                {**src["dataset"], "outcomes": {"configs": configs, "seed_start": seed_start}},
+                {**run.editor_manifest.get("metrics", {}), "gain": report},
+                strategy_cfg=cfg)
+    artifacts.write_atomic(out / "fit_history.json", json.dumps({"gain": history}, indent=1))
+    report["head_params"] = gain_editor.head_param_count(params)
+    return report
+
+
+def format_report(rep: dict) -> str:
+    """The fit in a few lines: the held-out objective of the head's choice beside the paper's
+    and the oracle's, and how often it chooses each gain."""
+    c, b = rep["val_choice"], rep["val_choice_before"]
+    share = ", ".join(f"{g}: {v:.1%}" for g, v in c["chosen_gain_fraction"].items())
+    return "\n".join([
+        f"outcome-trained editor: {rep['samples']:,} edited drone-steps from {rep['configs']:,} "
+        f"collection configurations ({rep['train_samples']:,} training, "
+        f"{rep['val_samples']:,} held-out); head {rep['head_params']:,} parameters",
+        f"held-out objective (lower is better): head {c['objective']:+.4f}, untrained "
+        f"{b['objective']:+.4f}, paper's gain 1 {c['paper_objective']:+.4f}, oracle "
+        f"{c['oracle_objective']:+.4f}",
+        f"held-out soft loss: {rep['initial_val_loss']:+.4f} -> {rep['best_val_loss']:+.4f} "
+        f"(epoch {rep['best_epoch']})",
+        f"gains chosen (held-out): {share}"])
