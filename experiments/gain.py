@@ -6,9 +6,11 @@
 1. outcomes  the LCWM editor flies `configs` collection configurations (LATENT_COLLECT); every
              `gain.every` steps each gain of `lae_jax.gain_editor.GAINS` is flown
              `gain.lookahead` steps ahead for the drones it edits (`train.outcomes`)
-                                                              -> DIR/outcomes.npz
+                                                              -> DIR/outcomes_1.npz
 2. fit       the gain head on those outcomes (`train.fit_gain`) -> DIR (an editor artifact of
              strategy "gain": the same classifier, the LCWM inside, the head beside it)
+3. with --rounds R > 1: the editor just fitted flies the next `configs` configurations, and the
+   head is refitted on every round's outcomes (DAgger)           -> DIR/outcomes_2.npz, ...
 
 The outcomes are kept: rerun with the same settings (after a kill, say) and they are read back,
 checked against what would be flown, instead of flown again. The classifier, the site and the
@@ -25,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lae_jax import artifacts, gain_editor, strategies
+from lae_jax import artifacts, strategies
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor_artifact import save_editor
 from lae_jax.gain_editor import GainConfig
@@ -35,7 +37,6 @@ from train.fit import FitConfig
 from train.fit_gain import fit_gain
 from train.outcomes import collect_outcomes
 
-OUTCOMES = "outcomes.npz"
 DEFAULT_FIT = FitConfig(lr=3e-3, batch_size=512, max_epochs=200, patience=20)
 
 
@@ -49,27 +50,37 @@ def _record(fingerprint: str, editor_params: dict, seeds: np.ndarray, cfg: GainC
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
-def outcomes_for(out: Path, run, seeds: np.ndarray, cfg: GainConfig, batch: int,
-                 progress: bool) -> dict:
-    """The outcomes of `seeds` under `run`'s LCWM editor: read from out/outcomes.npz when it
-    was flown from the same policy, editor, seeds and settings, else flown and written."""
-    record = _record(run.fingerprint, run.editor_params, seeds, cfg, run.env_cfg.to_dict())
-    path = out / OUTCOMES
+def outcomes_for(path: Path, run, editor_params: dict, seeds: np.ndarray, cfg: GainConfig,
+                 batch: int, progress: bool) -> dict:
+    """The outcomes of `seeds` under `editor_params`: read from `path` when they were flown
+    from the same policy, editor, seeds and settings, else flown and written there."""
+    record = _record(run.fingerprint, editor_params, seeds, cfg, run.env_cfg.to_dict())
     if path.is_file():
         with np.load(path) as f:
             if str(f["record"]) == record:
                 return {k: f[k] for k in f.files if k != "record"}
-    got = collect_outcomes(run.actor, run.editor_params, run.editor_cfg, run.env_cfg, seeds,
-                           cfg, batch=batch, progress=progress)
+    got = collect_outcomes(run.actor, editor_params, run.editor_cfg, run.env_cfg, seeds, cfg,
+                           batch=batch, progress=progress)
     got.pop("timing")
     artifacts.save_arrays(path, record=np.asarray(record), **got)
     return got
 
 
+def _pooled(rounds: list[dict]) -> dict:
+    out = {k: np.concatenate([r[k] for r in rounds]) for k in rounds[0] if k not in ("lo", "hi")}
+    out["lo"] = np.min([r["lo"] for r in rounds], axis=0)
+    out["hi"] = np.max([r["hi"] for r in rounds], axis=0)
+    return out
+
+
 def run_fit_gain(out, policy=None, editor=None, configs: int = 1000,
                  seed_start: int = LATENT_COLLECT[0], cfg: GainConfig | None = None,
-                 fit: FitConfig | None = None, batch: int = 100, progress: bool = True) -> dict:
-    """Fly the outcomes, fit the head, save the editor in `out`; returns the fit's report."""
+                 fit: FitConfig | None = None, batch: int = 100, progress: bool = True,
+                 rounds: int = 1) -> dict:
+    """Fly the outcomes, fit the head, save the editor in `out`; returns the last fit's report
+    (with each round's held-out objective under "rounds"). Round r flies `configs` new
+    configurations from seed_start + (r - 1) configs with the editor of round r - 1 (round 1:
+    the LCWM editor), and its head is fitted on the outcomes of every round so far (DAgger)."""
     cfg = GainConfig() if cfg is None else cfg
     fit = DEFAULT_FIT if fit is None else fit
     out = Path(out)
@@ -78,20 +89,28 @@ def run_fit_gain(out, policy=None, editor=None, configs: int = 1000,
     if strategies.name_of(run.editor_params) != "lcwm":
         raise ValueError(f"lae fit-gain: --editor must be an LCWM editor (the gains scale its "
                          f"edit), got strategy {strategies.name_of(run.editor_params)!r}")
-    seeds = np.arange(seed_start, seed_start + configs, dtype=np.int64)
-    outcomes = outcomes_for(out, run, seeds, cfg, batch, progress)
-    lcwm_params = run.editor_params["lcwm"]
-    params, report = fit_gain(outcomes, lcwm_params, cfg, fit, progress)
+    flying, flown, per_round = run.editor_params, [], []
+    for r in range(1, rounds + 1):
+        start = seed_start + (r - 1) * configs
+        seeds = np.arange(start, start + configs, dtype=np.int64)
+        flown.append(outcomes_for(out / f"outcomes_{r}.npz", run, flying, seeds, cfg, batch,
+                                  progress))
+        data = _pooled(flown)
+        params, report = fit_gain(data, run.editor_params["lcwm"], cfg, fit, progress)
+        per_round.append({"round": r, "samples": int(len(data["seed"])),
+                          "val_choice": report["val_choice"]})
+        flying = {"classifier": run.editor_params["classifier"], "gain": params}
     src = run.editor_manifest["config"]
     history = report.pop("history", [])
-    report.update(configs=configs, seed_start=seed_start, samples=int(len(outcomes["seed"])))
-    save_editor(out, {"classifier": run.editor_params["classifier"], "gain": params},
-                run.editor_cfg, ClassifierConfig(**src["classifier"]), None, run.fingerprint,
-                {**src["dataset"], "outcomes": {"configs": configs, "seed_start": seed_start}},
+    report.update(configs=configs, seed_start=seed_start, rounds=per_round,
+                  samples=int(len(data["seed"])))
+    save_editor(out, flying, run.editor_cfg, ClassifierConfig(**src["classifier"]), None,
+                run.fingerprint,
+                {**src["dataset"], "outcomes": {"configs": configs, "seed_start": seed_start,
+                                                "rounds": rounds}},
                 {**run.editor_manifest.get("metrics", {}), "gain": report},
                 strategy_cfg=cfg)
     artifacts.write_atomic(out / "fit_history.json", json.dumps({"gain": history}, indent=1))
-    report["head_params"] = gain_editor.head_param_count(params)
     return report
 
 
@@ -109,4 +128,6 @@ def format_report(rep: dict) -> str:
         f"{c['oracle_objective']:+.4f}",
         f"held-out soft loss: {rep['initial_val_loss']:+.4f} -> {rep['best_val_loss']:+.4f} "
         f"(epoch {rep['best_epoch']})",
-        f"gains chosen (held-out): {share}"])
+        f"gains chosen (held-out): {share}"]
+        + [f"round {r['round']}: {r['samples']:,} samples, held-out objective "
+           f"{r['val_choice']['objective']:+.4f}" for r in rep.get("rounds", [])[:-1]])

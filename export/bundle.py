@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lae_jax import classifier as clf
-from lae_jax import edit_spec, lcwm
+from lae_jax import edit_spec, gain_editor, lcwm
 from lae_jax import policy as lae_policy
 from lae_jax.artifacts import ArtifactError
 from lae_jax.editor import SITES, EditorConfig
@@ -38,9 +38,14 @@ class ModelBundle:
     lcwm: dict  # GRU LCWM params, edit_dim in and out
     editor: EditorConfig
     sources: dict  # name -> fingerprint (or description) of each source artifact
+    # the outcome-trained editor's head, bounds and standardisation (`lae_jax.gain_editor`:
+    # its params without the LCWM), or None for the paper's editor
+    gain: dict | None = None
 
     @property
     def editor_params(self) -> dict:
+        if self.gain is not None:
+            return {"classifier": self.classifier, "gain": {**self.gain, "lcwm": self.lcwm}}
         return {"classifier": self.classifier, "lcwm": self.lcwm}
 
     def fingerprint(self) -> str:
@@ -50,6 +55,8 @@ class ModelBundle:
         h = hashlib.sha256()
         for tree in (self.actor, self.classifier, self.lcwm):
             h.update(params_fingerprint(tree).encode())
+        if self.gain is not None:
+            h.update(params_fingerprint(self.gain).encode())
         h.update(json.dumps(self.editor.to_dict(), sort_keys=True).encode())
         return h.hexdigest()
 
@@ -62,6 +69,17 @@ class ModelBundle:
                              f" (edits {self.editor.edit_dim} values)")
         if clf.config_of(self.classifier).in_dim != 30:
             raise ValueError("the classifier must read the 30-value site latent")
+        if self.gain is not None:
+            f = gain_editor.features_dim(self.editor.history_n, self.editor.edit_dim)
+            w0, w1 = self.gain["head"]["h0"]["kernel"], self.gain["head"]["h1"]["kernel"]
+            if np.shape(w0)[0] != f or np.shape(w1)[1] != len(gain_editor.GAINS):
+                raise ValueError(f"gain head: expected {f} features in and "
+                                 f"{len(gain_editor.GAINS)} scores out for n = "
+                                 f"{self.editor.history_n}, d = {self.editor.edit_dim}; got "
+                                 f"{np.shape(w0)} and {np.shape(w1)}")
+            for k in ("lo", "hi", "mean", "std"):
+                if not np.all(np.isfinite(self.gain[k])):
+                    raise ValueError(f"gain head: {k} must be finite to export")
 
 
 def _perturb(tree, key, scale: float):
@@ -72,11 +90,24 @@ def _perturb(tree, key, scale: float):
         for x, k in zip(leaves, keys, strict=True)])
 
 
+def random_gain_head(key: jax.Array, lcwm_params: dict, history_n: int, d: int) -> dict:
+    """A seeded random gain head (`lae_jax.gain_editor`, without its LCWM) whose choices vary
+    between the gains, with bounds that bind now and then."""
+    k0, k1, k2 = jax.random.split(key, 3)
+    p = gain_editor.init_gain(k0, lcwm_params, history_n, d)
+    p["head"]["h1"]["kernel"] = jax.random.normal(k1, p["head"]["h1"]["kernel"].shape)
+    p["head"]["h1"]["bias"] = jnp.zeros_like(p["head"]["h1"]["bias"])
+    p["lo"] = -0.3 - jax.random.uniform(k2, (d,))
+    p["hi"] = 0.3 + jax.random.uniform(jax.random.fold_in(k2, 1), (d,))
+    return {k: v for k, v in p.items() if k != "lcwm"}
+
+
 def random_bundle(seed: int = 0, editor: EditorConfig | None = None,
                   calibration_obs: np.ndarray | None = None,
-                  action_gain: float = 30.0) -> ModelBundle:
+                  action_gain: float = 30.0, gain_head: bool = False) -> ModelBundle:
     """Seeded random models of the deployed shapes. `calibration_obs` (K, 40) sets the
-    classifier's logit bias to the median logit (default: 256 `random_observations`)."""
+    classifier's logit bias to the median logit (default: 256 `random_observations`).
+    `gain_head`: the outcome-trained editor's, random (`random_gain_head`)."""
     editor = editor or EditorConfig()
     k_pol, k_clf, k_lcwm, k_p1, k_p2, k_p3, k_obs = jax.random.split(jax.random.PRNGKey(seed), 7)
     actor = lae_policy.init_policy(k_pol)["actor"]
@@ -101,7 +132,9 @@ def random_bundle(seed: int = 0, editor: EditorConfig | None = None,
                                           "bias": p["logit"]["bias"] - med}}
     sources = {"policy": f"random seed {seed}", "classifier": f"random seed {seed}",
                "lcwm": f"random seed {seed}"}
-    return ModelBundle(actor, variables, lcwm_params, editor, sources)
+    gain = (random_gain_head(jax.random.fold_in(k_lcwm, 7), lcwm_params, editor.history_n,
+                             editor.edit_dim) if gain_head else None)
+    return ModelBundle(actor, variables, lcwm_params, editor, sources, gain)
 
 
 # ---- stand-in inputs ---------------------------------------------------------------------
@@ -163,6 +196,10 @@ def load_bundle(policy_dir, classifier_dir, lcwm_dir=None, editor: EditorConfig 
                                 f"{spec.policy_fingerprint[:16]}..., not {policy_dir} "
                                 f"({actor_fp[:16]}...)")
     c_tree, c_info = _load(classifier_dir)
+    gain = None
+    if lcwm_dir is None and "gain" in c_tree:  # the outcome-trained editor: its LCWM + head
+        gain = {k: v for k, v in c_tree["gain"].items() if k != "lcwm"}
+        c_tree = {"classifier": c_tree["classifier"], "lcwm": c_tree["gain"]["lcwm"]}
     if lcwm_dir is None:
         if "lcwm" not in c_tree:
             other = sorted(set(c_tree) - {"classifier"})
@@ -181,6 +218,6 @@ def load_bundle(policy_dir, classifier_dir, lcwm_dir=None, editor: EditorConfig 
         editor = EditorConfig(**{k: v for k, v in conf.items() if k in fields})
     sources = {"policy": p_info["fingerprint"], "classifier": c_info["fingerprint"],
                "lcwm": l_info["fingerprint"]}
-    bundle = ModelBundle(actor, variables, lcwm_params, editor, sources)
+    bundle = ModelBundle(actor, variables, lcwm_params, editor, sources, gain)
     bundle.validate()
     return bundle

@@ -81,6 +81,7 @@ class LaeLib:
         self.n, self.d = int(cfg["LAE_HISTORY_N"]), int(cfg["LAE_EDIT_DIM"])
         self.hidden = int(cfg["LAE_GRU_HIDDEN"])
         self.clf_hidden = int(cfg["LAE_CLF_HIDDEN"])
+        self.gain_k = int(cfg["LAE_GAIN_K"]) if cfg.get("LAE_GAIN_HEAD") else 0
 
         class State(ctypes.Structure):
             _fields_ = [("buffer", ctypes.c_float * (self.n * self.d)),
@@ -96,6 +97,8 @@ class LaeLib:
         L.lae_step.restype = ctypes.c_uint32
         L.lae_step_ex.restype = ctypes.c_uint32
         L.lae_step_ex.argtypes = [ctypes.POINTER(State), _F, _F, ctypes.POINTER(Trace)]
+        if self.gain_k:
+            L.lae_gain_edit.restype = ctypes.c_float
         L.lae_step_many.argtypes = [ctypes.POINTER(State), ctypes.c_size_t, _F, _F,
                                     ctypes.POINTER(ctypes.c_uint32)]
 
@@ -131,6 +134,20 @@ class LaeLib:
         for i in range(len(hist)):
             self.lib.lae_lcwm_predict(_p(hist[i]), _p(out[i]))
         return out
+
+    def gain_edit(self, history, pred) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The outcome-trained editor's head: history (B, n, d), z its last entry, the LCWM's
+        prediction pred (B, d) -> the chosen gain (B,), scores (B, K), the edit (B, d)."""
+        if not self.gain_k:
+            raise ValueError("this runtime was exported without a gain head")
+        hist = np.ascontiguousarray(history, np.float32).reshape(-1, self.n, self.d)
+        pred = np.ascontiguousarray(pred, np.float32).reshape(-1, self.d)
+        z = np.ascontiguousarray(hist[:, -1])
+        out, scores = np.zeros_like(pred), np.zeros((len(hist), self.gain_k), np.float32)
+        g = np.array([self.lib.lae_gain_edit(_p(hist[i]), _p(z[i]), _p(pred[i]), _p(out[i]),
+                                             _p(scores[i])) for i in range(len(hist))],
+                     np.float32)
+        return g, scores, out
 
     # ---- the editor in the loop ------------------------------------------------------------
     def new_states(self, n: int, editor: bool = True):

@@ -14,7 +14,7 @@ import numpy as np
 from export.bundle import ModelBundle
 from lae_jax import classifier as clf
 from lae_jax import editor as lae_editor
-from lae_jax import lcwm
+from lae_jax import gain_editor, lcwm
 from lae_jax import policy as lae_policy
 
 
@@ -54,6 +54,16 @@ def gru_trace(params, history) -> dict[str, np.ndarray]:
             "lcwm_out": np.asarray(lcwm.predict(params, history))}
 
 
+def gain_trace(bundle: ModelBundle, history, pred) -> dict[str, np.ndarray]:
+    """The gain head on histories (G, n, d) with z their last entry and the LCWM's prediction
+    pred (G, d): scores (G, K), the chosen gain (G,) and the edit (G, d)."""
+    p = {**bundle.gain, "lcwm": bundle.lcwm}
+    h, z, t = (jnp.asarray(x, jnp.float32) for x in (history, history[:, -1], pred))
+    return {"gain_scores": np.asarray(gain_editor.scores(p, gain_editor.features(h, z, t))),
+            "gain_chosen": np.asarray(gain_editor.choose(p, h, z, t)[:, 0]),
+            "gain_out": np.asarray(gain_editor.edit(p, h, z))}
+
+
 def sequence_trace(bundle: ModelBundle, obs_seq, enabled: bool = True) -> dict[str, np.ndarray]:
     """One drone through T steps of LAE: obs (T, 40) -> flags (T,) uint32 (bit 0 unsafe, bit 1
     edited, as the C runtime), z_site (T, 30) the forwarded site latent, action (T, 4)."""
@@ -79,6 +89,8 @@ def golden_vectors(bundle: ModelBundle, obs, obs_seq, seed: int = 0) -> dict[str
     n, d = bundle.editor.history_n, bundle.editor.edit_dim
     hist = np.asarray(jax.random.normal(jax.random.PRNGKey(seed), (len(obs), n, d)))
     out.update(gru_trace(bundle.lcwm, hist))
+    if bundle.gain is not None:
+        out.update(gain_trace(bundle, hist, out["lcwm_out"]))
     out.update(sequence_trace(bundle, obs_seq, enabled=True))
     out["seq_action_base"] = sequence_trace(bundle, obs_seq, enabled=False)["seq_action"]
     return out

@@ -18,7 +18,7 @@ import numpy as np
 from export.bundle import ModelBundle
 from export.c_format import c_array, c_define, c_header
 from lae_jax import classifier as clf
-from lae_jax import lcwm
+from lae_jax import gain_editor, lcwm
 from lae_jax.policy import PolicyConfig, param_count
 
 SITE_CODES = {"z1_all": 0, "z1_partial": 1, "z2_all": 2}
@@ -41,7 +41,8 @@ def param_counts(bundle: ModelBundle) -> dict[str, int]:
     folded = clf.fold_batch_norm(bundle.classifier)
     return {"policy": param_count(actor),
             "classifier": int(sum(np.size(x) for x in folded.values())),
-            "gru": param_count(bundle.lcwm)}
+            "gru": param_count(bundle.lcwm),
+            "gain": 0 if bundle.gain is None else gain_editor.head_param_count(bundle.gain)}
 
 
 def config_header(bundle: ModelBundle, fmt: str = "hex") -> str:
@@ -69,6 +70,12 @@ def config_header(bundle: ModelBundle, fmt: str = "hex") -> str:
         d("LAE_EDIT_DIM", e.edit_dim, comment="values the buffer holds and the GRU predicts"),
         d("LAE_HISTORY_N", e.history_n, comment="buffer length n (Algorithm 1)"),
         d("LAE_EDIT_GAIN", np.float32(e.gain), fmt, "edit = z + gain (LCWM - z); 1: the LCWM's"),
+        d("LAE_GAIN_HEAD", int(bundle.gain is not None),
+          "1: the outcome-trained editor's head chooses the gain (lae_gain_edit)"),
+        *([d("LAE_GAIN_HIDDEN", int(np.shape(bundle.gain["head"]["h0"]["bias"])[0])),
+           d("LAE_GAIN_K", len(gain_editor.GAINS)),
+           d("LAE_GAIN_FEATURES", gain_editor.features_dim(e.history_n, e.edit_dim))]
+          if bundle.gain is not None else []),
         d("LAE_THRESHOLD", np.float32(t), fmt, "P(unsafe) threshold"),
         d("LAE_LOGIT_THRESHOLD", clf.logit_threshold(t), fmt,
           "unsafe iff logit > this = log(t / (1 - t))"),
@@ -78,6 +85,7 @@ def config_header(bundle: ModelBundle, fmt: str = "hex") -> str:
         d("LAE_PARAMS_POLICY", counts["policy"]),
         d("LAE_PARAMS_CLASSIFIER", counts["classifier"]),
         d("LAE_PARAMS_GRU", counts["gru"]),
+        d("LAE_PARAMS_GAIN", counts["gain"]),
     ])
     return c_header("LAE_CONFIG_H", body, _preamble(bundle, "LAE model configuration."))
 
@@ -116,6 +124,18 @@ def params_header(bundle: ModelBundle, fmt: str = "hex") -> str:
     parts += [a(f"LAE_GRU_B_{g.upper()}", c[g]["bias"]) for g in ("ir", "iz", "in", "hn")]
     parts += [a("LAE_GRU_W_HEAD", _t(bundle.lcwm["head"]["kernel"]), "Z' = W h + b (eq. 4)"),
               a("LAE_GRU_B_HEAD", bundle.lcwm["head"]["bias"])]
+    if bundle.gain is not None:
+        g = bundle.gain
+        parts += [a("LAE_GAIN_W0", _t(g["head"]["h0"]["kernel"]), "gain head hidden [out][in]"),
+                  a("LAE_GAIN_B0", g["head"]["h0"]["bias"]),
+                  a("LAE_GAIN_W1", _t(g["head"]["h1"]["kernel"]), "one score per gain"),
+                  a("LAE_GAIN_B1", g["head"]["h1"]["bias"]),
+                  a("LAE_GAIN_MEAN", g["mean"], "features standardised: (x - mean) / std"),
+                  a("LAE_GAIN_STD", g["std"]),
+                  a("LAE_GAIN_LO", g["lo"], "the policy's range of the edited values"),
+                  a("LAE_GAIN_HI", g["hi"]),
+                  a("LAE_GAIN_VALUES", np.asarray(gain_editor.GAINS, np.float32),
+                    "the gains the head chooses among")]
     body = '#include "lae_config.h"\n\n' + "\n".join(parts)
     return c_header("LAE_PARAMS_H", body, _preamble(
         bundle, "LAE weights. Include from lae.c only (static const arrays)."))

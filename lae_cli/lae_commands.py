@@ -253,6 +253,9 @@ class FitGainOptions(Checked):
     editor: Path | None = None  # the LCWM editor whose edit the head scales (default: shipped)
     configs: int = field(1000, ge=2)  # collection configurations the outcomes are flown on
     seed_start: int = LATENT_COLLECT[0]  # the first of them (the collection range)
+    # rounds > 1: the editor just fitted flies the next configurations and the head is refitted
+    # on every round's outcomes (DAgger)
+    rounds: int = field(1, ge=1)
     gain: GainConfig = GainConfig()  # the head, the outcomes and the objective
     fit: FitConfig = GAIN_FIT  # the head's optimisation
     batch: int = field(100, ge=1)  # worlds per jitted chunk of the outcomes
@@ -261,13 +264,14 @@ class FitGainOptions(Checked):
 
 
 def run_fit_gain(o: FitGainOptions) -> int:
-    if o.seed_start < LATENT_COLLECT[0] or o.seed_start + o.configs > LATENT_COLLECT[1]:
+    end = o.seed_start + o.rounds * o.configs
+    if o.seed_start < LATENT_COLLECT[0] or end > LATENT_COLLECT[1]:
         raise ConfigError(f"--seed_start: the outcomes are flown on the collection range "
                           f"[{LATENT_COLLECT[0]:,}, {LATENT_COLLECT[1]:,}), got "
-                          f"[{o.seed_start:,}, {o.seed_start + o.configs:,})")
-    check_output_dir(o.out, need_bytes=o.configs * 40_000 + 10_000_000)
+                          f"[{o.seed_start:,}, {end:,})")
+    check_output_dir(o.out, need_bytes=o.rounds * o.configs * 40_000 + 10_000_000)
     rep = gain.run_fit_gain(o.out, o.policy, o.editor, o.configs, o.seed_start, o.gain, o.fit,
-                            o.batch, o.progress)
+                            o.batch, o.progress, o.rounds)
     if o.json:
         print(json.dumps(rep))
         return 0
@@ -378,7 +382,7 @@ def _cache_kept(o) -> str:
 
 
 def _outcomes_kept(o) -> str:
-    return (f"the outcomes flown are kept once complete ({o.out}/outcomes.npz): the same "
+    return (f"the outcomes of each completed round are kept ({o.out}/outcomes_R.npz): the same "
             "command reuses them")
 
 

@@ -8,8 +8,10 @@ future one can fly from it. Every `GainConfig.every` policy steps of an LAE roll
 gains `lae_jax.gain_editor.GAINS` is held by every edited drone of the world for
 `GainConfig.lookahead` steps, and each drone's smallest clearance over that lookahead
 (`clearance`: the distance to the nearest neighbour's arm or column surface, <= 0 in contact) is
-its outcome under that gain. The rollout itself flies the editor it was given (the paper's LCWM
-for the first round), so the samples are the situations that editor meets. A sample is a drone
+its outcome under that gain. The rollout itself flies the editor it was given: the paper's LCWM
+in the first round, the outcome-trained editor of the round before in a later one (DAgger: the
+samples are the situations the editor being trained meets); the gains always scale the LCWM's
+own edit. A sample is a drone
 edited at a sampled step: its history buffer, its latent, its outcome per gain.
 """
 
@@ -84,6 +86,14 @@ def flown_ahead(env_cfg: EnvConfig, step, carry, world, candidate, steps: int) -
     return jnp.min(clearances(env_cfg, pos, world.pipeline_state.obstacles), axis=0)
 
 
+def lcwm_editor(editor: dict) -> dict:
+    """The LCWM editor inside an editor: itself, or an outcome-trained editor's own LCWM with
+    its trigger (the edit its gains scale)."""
+    if strategies.name_of(editor) != "gain":
+        return editor
+    return {**{k: v for k, v in editor.items() if k != "gain"}, "lcwm": editor["gain"]["lcwm"]}
+
+
 def _program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, cfg: GainConfig, mesh):
     """(actor, editor params, noise seed, seeds (C,)) -> per world: at each sampled step
     (S = episode // every) the drones edited (C, S, N), their buffers (C, S, N, n, d) and
@@ -94,9 +104,10 @@ def _program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, cfg: GainC
     segments = env_cfg.episode_steps // cfg.every
     sl = editor_cfg.edit_slice
 
-    def step(carry, obs, gain):  # one LAE step with every edit at `gain` (B, N)
+    def step(carry, obs, gain):  # one LAE step with every edit the LCWM's at `gain` (B, N)
         state, actions, x = lae_editor.lae_forward(
-            carry.actor, with_gain(carry.editor, gain[..., None]), carry.state, obs, editor_cfg)
+            carry.actor, with_gain(lcwm_editor(carry.editor), gain[..., None]), carry.state,
+            obs, editor_cfg)
         return carry._replace(state=state), actions, x
 
     def local(actor, eparams, noise, seeds):
@@ -137,9 +148,10 @@ def collect_outcomes(actor, editor_params: dict, editor_cfg: lae_editor.EditorCo
         raise ValueError(f"collect_outcomes: the gain editor edits the shipped policy at "
                          f"z1_partial, got site {editor_cfg.site!r} (enabled "
                          f"{editor_cfg.enabled})")
-    if strategies.name_of(editor_params) != "lcwm":
-        raise ValueError("collect_outcomes: fly the LCWM editor the gains scale (strategy "
-                         f"'lcwm'), got {strategies.name_of(editor_params)!r}")
+    if strategies.name_of(editor_params) not in ("lcwm", "gain"):
+        raise ValueError("collect_outcomes: fly an LCWM editor (strategy 'lcwm') or an "
+                         "outcome-trained one ('gain'), got "
+                         f"{strategies.name_of(editor_params)!r}")
     cfg = GainConfig() if cfg is None else cfg
     mesh = sharding.world_mesh()
     program = _program(env_cfg, editor_cfg, cfg, mesh)

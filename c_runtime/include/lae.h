@@ -13,7 +13,8 @@
  * Algorithm 1 as lae_jax/editor.py reads it: the buffer holds the last LAE_HISTORY_N flagged
  * site latents (originals, oldest first); a safe step empties it; a flagged step with a full
  * buffer replaces site[LAE_EDIT_OFFSET : LAE_EDIT_OFFSET + LAE_EDIT_DIM] with the GRU's
- * prediction from the buffer. Unsafe iff logit > LAE_LOGIT_THRESHOLD.
+ * prediction from the buffer (with LAE_GAIN_HEAD, at the gain the outcome-trained editor's head
+ * chooses: lae_gain_edit). Unsafe iff logit > LAE_LOGIT_THRESHOLD.
  *
  * Bad input: if any of the 40 observation values is NaN or +-inf (or, with finite but absurd
  * inputs, any action comes out non-finite), lae_step writes LAE_FALLBACK_ACTION (-1: zero
@@ -126,6 +127,17 @@ void lae_gru_step(const float h[LAE_GRU_HIDDEN], const float x[LAE_EDIT_DIM],
 void lae_gru_head(const float h[LAE_GRU_HIDDEN], float out[LAE_EDIT_DIM]);
 /* history: LAE_HISTORY_N x LAE_EDIT_DIM floats, row-major, oldest first */
 void lae_lcwm_predict(const float *history, float out[LAE_EDIT_DIM]);
+
+#if LAE_GAIN_HEAD
+/* The outcome-trained editor (lae_jax/gain_editor.py): the head scores each gain of
+ * LAE_GAIN_VALUES from the buffer (history, oldest first) and the LCWM's step pred - z, and the
+ * edit is z + g (pred - z) at the best-scored gain g (pred itself at g = 1), clipped into
+ * [min(LAE_GAIN_LO, pred), max(LAE_GAIN_HI, pred)]. Returns g; scores may be NULL. Algorithm 1
+ * calls it on every edited step when the exported editor has a head. */
+float lae_gain_edit(const float *history, const float z[LAE_EDIT_DIM],
+                    const float pred[LAE_EDIT_DIM], float out[LAE_EDIT_DIM],
+                    float scores[LAE_GAIN_K]);
+#endif
 
 /* The editor state machine. */
 void lae_state_init(lae_state_t *state, int editor_enabled);

@@ -773,6 +773,49 @@ void lae_lcwm_predict(const float *history, float out[LAE_EDIT_DIM])
 
 void lae_gru_cache_init(lae_gru_cache_t *cache) { memset(cache, 0, sizeof *cache); }
 
+/* ---- the outcome-trained editor's gain head (lae_jax/gain_editor.py) ---------------------- */
+#if LAE_GAIN_HEAD
+float lae_gain_edit(const float *history, const float z[LAE_EDIT_DIM],
+                    const float pred[LAE_EDIT_DIM], float out[LAE_EDIT_DIM],
+                    float scores[LAE_GAIN_K])
+{
+    /* features: the buffer flattened, then the LCWM's step; standardised */
+    float x[LAE_GAIN_FEATURES], h[LAE_GAIN_HIDDEN], s[LAE_GAIN_K];
+    for (int i = 0; i < LAE_HISTORY_N * LAE_EDIT_DIM; ++i) {
+        x[i] = history[i];
+    }
+    for (int i = 0; i < LAE_EDIT_DIM; ++i) {
+        x[LAE_HISTORY_N * LAE_EDIT_DIM + i] = pred[i] - z[i];
+    }
+    for (int i = 0; i < LAE_GAIN_FEATURES; ++i) {
+        x[i] = (x[i] - LAE_GAIN_MEAN[i]) / LAE_GAIN_STD[i];
+    }
+    dense(&LAE_GAIN_W0[0][0], LAE_GAIN_B0, x, h, LAE_GAIN_FEATURES, LAE_GAIN_HIDDEN);
+    for (int i = 0; i < LAE_GAIN_HIDDEN; ++i) {
+        h[i] = h[i] > 0.0f ? h[i] : 0.0f;
+    }
+    dense(&LAE_GAIN_W1[0][0], LAE_GAIN_B1, h, s, LAE_GAIN_HIDDEN, LAE_GAIN_K);
+    int best = 0; /* the first of the best scores, as argmax */
+    for (int k = 1; k < LAE_GAIN_K; ++k) {
+        if (s[k] > s[best]) {
+            best = k;
+        }
+    }
+    const float g = LAE_GAIN_VALUES[best];
+    for (int i = 0; i < LAE_EDIT_DIM; ++i) { /* as the JAX edit: subtract, multiply, add */
+        float v = g == 1.0f ? pred[i] : z[i] + g * (pred[i] - z[i]);
+        const float lo = LAE_GAIN_LO[i] < pred[i] ? LAE_GAIN_LO[i] : pred[i];
+        const float hi = LAE_GAIN_HI[i] > pred[i] ? LAE_GAIN_HI[i] : pred[i];
+        v = v > lo ? v : lo;
+        out[i] = v < hi ? v : hi;
+    }
+    if (scores) {
+        memcpy(scores, s, sizeof s);
+    }
+    return g;
+}
+#endif
+
 /* ---- Algorithm 1 ------------------------------------------------------------------------- */
 
 void lae_state_init(lae_state_t *state, int editor_enabled)
@@ -824,6 +867,13 @@ static uint32_t edit_site(lae_state_t *state, const editor_w_t *w, lae_gru_cache
     }
     float pred[LAE_EDIT_DIM];
     lcwm_predict(w, &state->buffer[0][0], cache, pred);
+#if LAE_GAIN_HEAD /* the edit at the gain the head chooses, in the policy's range */
+    {
+        float chosen[LAE_EDIT_DIM];
+        (void)lae_gain_edit(&state->buffer[0][0], z + LAE_EDIT_OFFSET, pred, chosen, NULL);
+        memcpy(pred, chosen, sizeof chosen);
+    }
+#endif
     if (LAE_EDIT_GAIN == 1.0f) {
         memcpy(z + LAE_EDIT_OFFSET, pred, sizeof pred);
     } else { /* as the JAX step: subtract, multiply, add */

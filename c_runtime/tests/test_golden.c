@@ -170,6 +170,15 @@ static void golden_single(tally_t *t)
         }
         lae_lcwm_predict(&LAE_GOLDEN_GRU_HISTORY[g][0][0], out);
         check(t, "lcwm_out", out, LAE_GOLDEN_LCWM_OUT[g], LAE_EDIT_DIM);
+#if LAE_GAIN_HEAD
+        float edit[LAE_EDIT_DIM], scores[LAE_GAIN_K];
+        const float gain = lae_gain_edit(&LAE_GOLDEN_GRU_HISTORY[g][0][0],
+                                         LAE_GOLDEN_GRU_HISTORY[g][LAE_HISTORY_N - 1],
+                                         LAE_GOLDEN_LCWM_OUT[g], edit, scores);
+        check(t, "gain_scores", scores, LAE_GOLDEN_GAIN_SCORES[g], LAE_GAIN_K);
+        expect(t, "gain_chosen", gain == LAE_GOLDEN_GAIN_CHOSEN[g]);
+        check(t, "gain_out", edit, LAE_GOLDEN_GAIN_OUT[g], LAE_EDIT_DIM);
+#endif
     }
 }
 

@@ -114,6 +114,56 @@ def test_algorithm_1_sequences_match_jax(tmp_path, site, n, gain):
     assert 10 < sum(f >> 1 for f in flags_c) < 110  # edits happened, and not on every step
 
 
+def test_the_outcome_trained_editor_matches_jax_step_by_step(tmp_path):
+    """The gain head (lae_jax.gain_editor) in C: its scores, choices and clipped edits on
+    random histories, then Algorithm 1 with it over a random walk, against JAX."""
+    from lae_jax import gain_editor
+
+    walk = random_walk_observations(jax.random.PRNGKey(5), 200)
+    bundle = random_bundle(6, ed.EditorConfig(), calibration_obs=walk, gain_head=True)
+    lib = runtime_for(bundle, tmp_path)
+    p = bundle.editor_params["gain"]
+    hist = np.asarray(jax.random.normal(jax.random.PRNGKey(8), (500, 3, 20)), np.float32)
+    pred = np.asarray(lcwm.predict(bundle.lcwm, jnp.asarray(hist)))
+    g_c, s_c, out_c = lib.gain_edit(hist, pred)
+    h, z, t = jnp.asarray(hist), jnp.asarray(hist[:, -1]), jnp.asarray(pred)
+    assert_close(s_c, gain_editor.scores(p, gain_editor.features(h, z, t)), "gain scores")
+    g_j = np.asarray(gain_editor.choose(p, h, z, t))[:, 0]
+    assert np.array_equal(g_c, g_j) and len(set(g_j.tolist())) == len(gain_editor.GAINS)
+    assert_close(out_c, gain_editor.edit(p, h, z), "gain edit")
+    free = hist[:, -1] + g_j[:, None] * (pred - hist[:, -1])
+    assert np.mean(np.abs(out_c - np.where(g_j[:, None] == 1.0, pred, free)) > 0) > 0.01  # clips
+    # Algorithm 1 with the head, step by step
+    cfg = bundle.editor
+    fwd = jax.jit(lambda s, o: ed.lae_forward(bundle.actor, bundle.editor_params, s, o, cfg))
+    st_j, st_c = ed.init_state((), cfg), lib.new_states(1)
+    chosen, edits = set(), 0
+    for o in walk:
+        target = lcwm.predict(bundle.lcwm, fwd(st_j, jnp.asarray(o))[0].buffer)
+        st_j, a_j, ex = fwd(st_j, jnp.asarray(o))
+        a_c, f, tr = lib.step_ex(st_c[0], o)
+        assert f == int(ex["flagged"]) | int(ex["edited"]) << 1
+        assert_close(tr["z_site"], ex["z_edited"], "site latent")
+        assert_close(a_c, a_j, "action")
+        if ex["edited"]:
+            edits += 1
+            chosen.add(float(gain_editor.choose(p, st_j.buffer, st_j.buffer[-1], target)[0]))
+    assert edits > 10 and len(chosen) >= 2, (edits, chosen)
+    # and the golden-vector C test (ASan + UBSan) with the head's vectors
+    if subprocess.run(["make", "--version"], capture_output=True).returncode != 0:
+        return
+    from export.golden import golden_vectors
+    from export.headers import write_headers
+
+    vec = golden_vectors(bundle, random_observations(jax.random.PRNGKey(9), 8), walk[:48])
+    assert "gain_scores" in vec and len(set(vec["gain_chosen"].tolist())) >= 2
+    write_headers(bundle, tmp_path / "gen", vec)
+    out = subprocess.run(["make", "-C", str(C_RUNTIME), "test", f"GEN={tmp_path / 'gen'}",
+                          f"BUILD={tmp_path / 'build'}"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "PASS" in out.stdout and "failed 0" in out.stdout
+
+
 def test_editor_off_is_the_base_policy(runtime, sim_obs):
     bundle, lib = runtime
     thrust, flags = lib.step_many(lib.new_states(len(sim_obs), editor=False), sim_obs)
