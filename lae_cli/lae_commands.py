@@ -248,7 +248,7 @@ def run_pipeline(o: PipelineOptions, cfg: PipelineConfig) -> int:
 class FitGainOptions(Checked):
     """The flags of `lae fit-gain`."""
 
-    out: Path  # the editor directory to write (with outcomes.npz, reused by a rerun)
+    out: Path  # the editor directory to write, with each round's outcomes_R.npz (a rerun reuses)
     policy: Path | None = None  # policy run directory (default: the shipped policy)
     editor: Path | None = None  # the LCWM editor whose edit the head scales (default: shipped)
     configs: int = field(1000, ge=2)  # collection configurations the outcomes are flown on
