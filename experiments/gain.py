@@ -1,6 +1,6 @@
 """`lae fit-gain`: the outcome-trained editor from an LCWM editor (issue 35, item 2).
 
-    lae fit-gain --out DIR [--editor LCWM_EDITOR] [--configs 1000]
+    lae fit-gain --out DIR [--editor LCWM_EDITOR] [--configs 500]
     lae evaluate --configs VAL.json --editor DIR
 
 1. outcomes  the LCWM editor flies `configs` collection configurations (LATENT_COLLECT); every
@@ -73,7 +73,7 @@ def _pooled(rounds: list[dict]) -> dict:
     return out
 
 
-def run_fit_gain(out, policy=None, editor=None, configs: int = 1000,
+def run_fit_gain(out, policy=None, editor=None, configs: int = 500,
                  seed_start: int = LATENT_COLLECT[0], cfg: GainConfig | None = None,
                  fit: FitConfig | None = None, batch: int = 100, progress: bool = True,
                  rounds: int = 1) -> dict:

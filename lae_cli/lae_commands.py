@@ -251,7 +251,7 @@ class FitGainOptions(Checked):
     out: Path  # the editor directory to write, with each round's outcomes_R.npz (a rerun reuses)
     policy: Path | None = None  # policy run directory (default: the shipped policy)
     editor: Path | None = None  # the LCWM editor whose edit the head scales (default: shipped)
-    configs: int = field(1000, ge=2)  # collection configurations the outcomes are flown on
+    configs: int = field(500, ge=2)  # collection configurations the outcomes are flown on
     seed_start: int = LATENT_COLLECT[0]  # the first of them (the collection range)
     # rounds > 1: the editor just fitted flies the next configurations and the head is refitted
     # on every round's outcomes (DAgger)

@@ -46,9 +46,11 @@ class GainConfig(Checked):
     # An outcome's utility is min(clearance, safe_clearance) / safe_clearance: a gain is
     # worth choosing only while it keeps the drone closer to contact than this (m)
     safe_clearance: float = field(0.3, gt=0.0)
-    # the edit size penalty: weight of E_p |g - 1| beside the utility
-    penalty: float = field(0.05, ge=0.0)
-    lookahead: int = field(30, ge=1)  # policy steps each gain is flown ahead (0.3 s)
+    # The edit size penalty: weight of E_p |g - 1| beside the utility. Chosen on validation
+    # (docs/lae-diagnosis.md, section 7): 0.05 keeps every edit at gain 1, 0.001 changes little.
+    penalty: float = field(0.0, ge=0.0)
+    # policy steps each gain is flown ahead: 1 s (validation: 0.3 s removes far less, 2 s the same)
+    lookahead: int = field(100, ge=1)
     every: int = field(30, ge=1)  # policy steps between the rollouts' sampled steps
     lcwm_hidden: int = field(32, ge=1)  # the frozen GRU LCWM's hidden size (its shapes)
 
