@@ -180,7 +180,7 @@ def test_artifact_round_trip_and_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="z1_partial"):
         oc.collect_outcomes(ACTOR, {"classifier": None, "lcwm": LCWM},
                             dataclasses.replace(ECFG, site="z1_all"), ENV, SEEDS)
-    with pytest.raises(ValueError, match="'lcwm'"):
-        oc.collect_outcomes(ACTOR, e, ECFG, ENV, SEEDS)
+    with pytest.raises(ValueError, match="'kdtree'"):
+        oc.collect_outcomes(ACTOR, {"classifier": None, "kdtree": {}}, ECFG, ENV, SEEDS)
     with pytest.raises(Exception, match="safe_clearance"):
         GainConfig(safe_clearance=0.0)
