@@ -17,13 +17,14 @@ from train import evaluate
 
 
 def run_demo(limit: int | None = None, out: Path = Path("out"), progress: bool = True,
-             write: bool = True) -> dict:
+             write: bool = True, paper_editor: bool = False) -> dict:
     """Base vs LAE on the first `limit` shipped configurations (default: all) with the
     shipped policy and editor; writes the figures and `demo_report.json` into `out` (unless
     `write` is False: a process other than 0 of a multi-process run) and returns the report
-    (`EvaluationReport.to_json`) with the editor settings and any `selection_warning`."""
+    (`EvaluationReport.to_json`) with the editor settings and any `selection_warning`.
+    `paper_editor`: the shipped editor's LCWM alone (the paper's editor, no gain head)."""
     t0 = time.perf_counter()
-    run = load(limit=limit)
+    run = load(limit=limit, paper_editor=paper_editor)
     rep = evaluate.evaluate_lae(run.actor, run.editor_params, run.editor_cfg, run.env_cfg,
                                 run.seeds, expected_base_collisions=run.base_collisions,
                                 progress=progress)
@@ -36,7 +37,7 @@ def run_demo(limit: int | None = None, out: Path = Path("out"), progress: bool =
     result["seconds_total"] = round(time.perf_counter() - t0, 1)
     if write:
         (out / "demo_report.json").write_text(json.dumps(result, indent=1) + "\n")
-    result["editor"] = run.editor_cfg.to_dict()
+    result["editor"] = {**run.editor_cfg.to_dict(), "strategy": run.edit_spec.strategy}
     result["selection_warning"] = evaluate.selection_warning(rep.stats,
                                                              run.configs.get("numerics"))
     return result

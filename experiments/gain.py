@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from lae_jax import artifacts, strategies
+from lae_jax.assets import shipped
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor_artifact import save_editor
 from lae_jax.gain_editor import GainConfig
@@ -86,20 +87,21 @@ def run_fit_gain(out, policy=None, editor=None, configs: int = 500,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     run = load(policy, editor, with_configs=False)
-    if strategies.name_of(run.editor_params) != "lcwm":
-        raise ValueError(f"lae fit-gain: --editor must be an LCWM editor (the gains scale its "
-                         f"edit), got strategy {strategies.name_of(run.editor_params)!r}")
-    flying, flown, per_round = run.editor_params, [], []
+    try:  # the gains scale an LCWM's edit: an LCWM editor's, or a gain editor's own LCWM
+        lcwm_editor = strategies.paper_editor(run.editor_params)
+    except ValueError as e:
+        raise ValueError(f"lae fit-gain: --editor: {e}") from None
+    flying, flown, per_round = lcwm_editor, [], []
     for r in range(1, rounds + 1):
         start = seed_start + (r - 1) * configs
         seeds = np.arange(start, start + configs, dtype=np.int64)
         flown.append(outcomes_for(out / f"outcomes_{r}.npz", run, flying, seeds, cfg, batch,
                                   progress))
         data = _pooled(flown)
-        params, report = fit_gain(data, run.editor_params["lcwm"], cfg, fit, progress)
+        params, report = fit_gain(data, lcwm_editor["lcwm"], cfg, fit, progress)
         per_round.append({"round": r, "samples": int(len(data["seed"])),
                           "val_choice": report["val_choice"]})
-        flying = {"classifier": run.editor_params["classifier"], "gain": params}
+        flying = {"classifier": lcwm_editor["classifier"], "gain": params}
     src = run.editor_manifest["config"]
     history = report.pop("history", [])
     report.update(configs=configs, seed_start=seed_start, rounds=per_round,
@@ -110,7 +112,11 @@ def run_fit_gain(out, policy=None, editor=None, configs: int = 500,
                                                 "rounds": rounds}},
                 {**run.editor_manifest.get("metrics", {}), "gain": report},
                 strategy_cfg=cfg)
-    artifacts.write_atomic(out / "fit_history.json", json.dumps({"gain": history}, indent=1))
+    # beside the LCWM editor's own fit histories (classifier, LCWM), as its manifest's metrics
+    src_history = Path(editor if editor is not None else shipped("editor")) / "fit_history.json"
+    before = json.loads(src_history.read_text()) if src_history.is_file() else {}
+    artifacts.write_atomic(out / "fit_history.json",
+                           json.dumps({**before, "gain": history}, indent=1))
     return report
 
 

@@ -3,13 +3,15 @@ the held-out LCWM windows of a collected dataset (offline: no simulator)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from envs import ConfigError
 from envs.ops import hash_normal
-from lae_jax import lcwm
+from lae_jax import lcwm, strategies
 from lae_jax import policy as lae_policy
 from lae_jax.loading import load
 from train.collect import load_dataset, split_by_seed
@@ -75,6 +77,8 @@ def run(dataset_dir, policy_dir=None, editor_dir=None, windows: int = 20000) -> 
     if windows < 1:
         raise ConfigError(f"--windows: must be >= 1, got {windows}")
     run = load(policy_dir, editor_dir, with_configs=False)
+    if strategies.name_of(run.editor_params) == "gain":  # its LCWM: the edit its head scales
+        run = dataclasses.replace(run, editor_params=strategies.paper_editor(run.editor_params))
     if run.editor_cfg.site != "z1_partial":
         raise ConfigError(f"--editor: a z1_partial editor is needed, this one edits "
                           f"{run.editor_cfg.site}")

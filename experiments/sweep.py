@@ -276,7 +276,8 @@ def _row(value, report, ref_edited, fit_s: float, fit_metrics: dict | None,
 def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=None,
               editor_dir=None, pipeline: PipelineConfig | None = None, reference=None,
               limit: int | None = None, cache_dir=None, progress: bool = True,
-              name: str = "sweep", warn_unless_validation: bool = True) -> dict:
+              name: str = "sweep", warn_unless_validation: bool = True,
+              paper_editor: bool = False) -> dict:
     """Evaluate `param` = each of `values` on the configurations of `configs_file`, paired with
     one base run; writes out_dir/sweep.json and sweep.png and returns the JSON. `reference`:
     the value the others are compared with (default: the current one: the editor's threshold
@@ -286,17 +287,19 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
     out_dir/<name>.json (the figure sweep.png is drawn for "sweep" only: `experiments.table1`
     draws its own); `warn_unless_validation` False for a run that reports on evaluation
     configurations on purpose (Table I, its choices made beforehand). The chunk size is
-    `pipeline.batch`."""
+    `pipeline.batch`. `paper_editor`: a threshold / gain sweep of the editor's LCWM alone (an
+    outcome-trained editor's, `lae_jax.strategies.paper_editor`)."""
     spec = param_spec(param)
     pipeline = PipelineConfig() if pipeline is None else pipeline
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(cache_dir) if cache_dir is not None else out
     t_start = time.perf_counter()
-    if spec.kind == "fit" and editor_dir is not None:
-        raise ConfigError(f"--editor: a '{param}' sweep fits its own editors")
+    if spec.kind == "fit" and (editor_dir is not None or paper_editor):
+        raise ConfigError(f"--{'editor' if editor_dir is not None else 'paper_editor'}: a "
+                          f"'{param}' sweep fits its own editors")
     run = load(policy_dir, editor_dir, configs_file, with_editor=spec.kind == "eval",
-               limit=limit)
+               limit=limit, paper_editor=paper_editor)
     doc = run.configs
     if doc.get("seed_range_name") != "lae_validation" and warn_unless_validation:
         print(f"lae sweep: WARNING: {doc['path']} holds {doc.get('seed_range_name')} "

@@ -21,8 +21,8 @@ import dataclasses
 from typing import Any
 
 from envs import ConfigError, EnvConfig
-from lae_jax import behaviours
-from lae_jax.artifacts import ArtifactError
+from lae_jax import behaviours, strategies
+from lae_jax.artifacts import ArtifactError, params_fingerprint
 from lae_jax.edit_spec import EditSpec
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_editor_onto
@@ -58,11 +58,14 @@ class Loaded:
 
 
 def load(policy=None, editor=None, configs=None, *, with_editor: bool = True,
-         with_configs: bool = True, limit: int | None = None, **editor_overrides) -> Loaded:
+         with_configs: bool = True, limit: int | None = None, paper_editor: bool = False,
+         **editor_overrides) -> Loaded:
     """Load the policy run `policy` (default: shipped), and unless told otherwise the editor
     `editor` and the evaluation configurations `configs` (default: the shipped ones), checked
     against it. `limit`: keep the first N configurations. `editor_overrides`: EditorConfig
-    fields replacing the saved ones (threshold, gain, ...; None values are ignored)."""
+    fields replacing the saved ones (threshold, gain, ...; None values are ignored).
+    `paper_editor`: the paper's LCWM editor inside the editor (an outcome-trained editor's
+    LCWM without its gain head, `lae_jax.strategies.paper_editor`); the spec says so."""
     actor, net, policy_manifest = load_policy_network(policy)
     policy_cfg = net.cfg if isinstance(net, Actor) else None
     fingerprint = policy_fingerprint(actor)
@@ -76,7 +79,14 @@ def load(policy=None, editor=None, configs=None, *, with_editor: bool = True,
             raise
         except (TypeError, ValueError) as e:  # an override the EditorConfig refuses
             raise ConfigError(str(e)) from e
-    elif editor is not None or editor_overrides:
+        if paper_editor:
+            try:
+                editor_params = strategies.paper_editor(editor_params)
+            except ValueError as e:
+                raise ConfigError(f"--paper_editor: {e}") from None
+            spec = dataclasses.replace(spec, strategy="lcwm",
+                                       editor_fingerprint=params_fingerprint(editor_params))
+    elif editor is not None or editor_overrides or paper_editor:
         raise ValueError("load: an editor was given but with_editor is False")
     doc, seeds, expected = None, (), None
     env_dict = policy_manifest["config"].get("env")

@@ -157,6 +157,19 @@ def name_of(params: dict) -> str:
     return names[0]
 
 
+def paper_editor(params: dict) -> dict:
+    """The paper's LCWM editor inside an editor: an LCWM editor itself, or an outcome-trained
+    ('gain') editor's own LCWM with its trigger (the edit its head scales), the head dropped.
+    Another strategy holds no LCWM: ValueError."""
+    name = name_of(params)
+    if name == "lcwm":
+        return params
+    if name != "gain":
+        raise ValueError(f"the paper's editor: an editor of strategy {name!r} holds no LCWM "
+                         "(only 'lcwm' and the outcome-trained 'gain' do)")
+    return {**{k: v for k, v in params.items() if k != "gain"}, "lcwm": params["gain"]["lcwm"]}
+
+
 def dim_of(params: dict) -> int:
     """The latent size d an editor's strategy reads and writes, off its params' shapes."""
     name = name_of(params)

@@ -86,14 +86,6 @@ def flown_ahead(env_cfg: EnvConfig, step, carry, world, candidate, steps: int) -
     return jnp.min(clearances(env_cfg, pos, world.pipeline_state.obstacles), axis=0)
 
 
-def lcwm_editor(editor: dict) -> dict:
-    """The LCWM editor inside an editor: itself, or an outcome-trained editor's own LCWM with
-    its trigger (the edit its gains scale)."""
-    if strategies.name_of(editor) != "gain":
-        return editor
-    return {**{k: v for k, v in editor.items() if k != "gain"}, "lcwm": editor["gain"]["lcwm"]}
-
-
 def _program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, cfg: GainConfig, mesh):
     """(actor, editor params, noise seed, seeds (C,)) -> per world: at each sampled step
     (S = episode // every) the drones edited (C, S, N), their buffers (C, S, N, n, d) and
@@ -105,9 +97,9 @@ def _program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, cfg: GainC
     sl = editor_cfg.edit_slice
 
     def step(carry, obs, gain):  # one LAE step with every edit the LCWM's at `gain` (B, N)
-        state, actions, x = lae_editor.lae_forward(
-            carry.actor, with_gain(lcwm_editor(carry.editor), gain[..., None]), carry.state,
-            obs, editor_cfg)
+        editor = with_gain(strategies.paper_editor(carry.editor), gain[..., None])
+        state, actions, x = lae_editor.lae_forward(carry.actor, editor, carry.state, obs,
+                                                   editor_cfg)
         return carry._replace(state=state), actions, x
 
     def local(actor, eparams, noise, seeds):

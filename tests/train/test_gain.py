@@ -182,5 +182,12 @@ def test_artifact_round_trip_and_clear_errors(tmp_path):
                             dataclasses.replace(ECFG, site="z1_all"), ENV, SEEDS)
     with pytest.raises(ValueError, match="'kdtree'"):
         oc.collect_outcomes(ACTOR, {"classifier": None, "kdtree": {}}, ECFG, ENV, SEEDS)
+    # the paper's editor inside: the gain editor's own LCWM and classifier, the head dropped
+    paper = st.paper_editor(loaded)
+    assert set(paper) == {"classifier", "lcwm"} and st.paper_editor(paper) is paper
+    assert (artifacts.params_fingerprint(paper["lcwm"])
+            == artifacts.params_fingerprint(LCWM))
+    with pytest.raises(ValueError, match="holds no LCWM"):
+        st.paper_editor({"classifier": None, "kdtree": {}})
     with pytest.raises(Exception, match="safe_clearance"):
         GainConfig(safe_clearance=0.0)
