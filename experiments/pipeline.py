@@ -3,12 +3,15 @@
 Stages (each with its own progress bar, the whole under one stage bar):
   1. collect  latents of the frozen policy on LATENT_COLLECT seeds -> out/dataset/
   2. fit      the behaviour classifier and the LCWM                -> out/editor/
-  3. select   the first N colliding configurations of LAE_EVAL     -> out/eval_configs.json
-  4. evaluate base vs LAE on them                                  -> out/report.json
-  5. figures  Fig. 3 (bars) and Fig. 5 (one configuration twice)   -> out/*.png, out/report.md
+  3. gain     the outcome-trained gain head on the LCWM's edit     -> out/gain/
+              (`experiments.gain`, `lae fit-gain`'s; --gain_configs 0 skips it)
+  4. select   the first N colliding configurations of LAE_EVAL     -> out/eval_configs.json
+  5. evaluate base vs LAE (the gain editor, else the LCWM) on them -> out/report.json
+  6. figures  Fig. 3 (bars) and Fig. 5 (one configuration twice)   -> out/*.png, out/report.md
 
 Every number in `report.md` is read from `report.json`, which this command writes. The
-defaults are the settings of the shipped editor: `lae pipeline --out DIR --ship` refits it.
+defaults are the settings of the shipped editor: `lae pipeline --out DIR --ship` refits it and
+installs the editor it evaluated (the gain editor; with --gain_configs 0 the paper's LCWM).
 
 Any policy network and any behaviour: `--policy RUN` may be a run of another network
 (`lae_jax.networks`, e.g. `lae distill-policy`'s MLP), edited at a site by name
@@ -34,6 +37,8 @@ from tqdm.auto import tqdm
 from envs import ConfigError, EnvConfig
 from envs.checks import check, field
 from experiments import figures, report
+from experiments.gain import DEFAULT_FIT as GAIN_FIT
+from experiments.gain import run_fit_gain
 from lae_jax import behaviours, edit_spec, networks, sites
 from lae_jax.artifacts import write_atomic
 from lae_jax.assets import assets_dir
@@ -42,6 +47,7 @@ from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_checked_editor, save_editor
 from lae_jax.eval_configs import read_configs, write_configs
+from lae_jax.gain_editor import GainConfig
 from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
@@ -77,6 +83,13 @@ class PipelineConfig:
     lcwm_fit: FitConfig = FitConfig(lr=2e-3, batch_size=512, max_epochs=40, patience=5)
     strategies: StrategySettings = StrategySettings()
     strategy_fit: FitConfig = FitConfig(lr=1e-3, batch_size=512, max_epochs=40, patience=5)
+    # The outcome-trained gain head on the LCWM's edit (stage 3, `lae fit-gain`): collection
+    # configurations its outcomes are flown on. Default: 500 where it applies (a GRU LCWM at
+    # z1_partial of the shipped network, against collisions), else none; 0: the paper's
+    # editor alone is evaluated and shipped.
+    gain_configs: int | None = field(None, ge=0)
+    gain: GainConfig = GainConfig()  # the head, its outcomes and its objective
+    gain_fit: FitConfig = GAIN_FIT
     batch: int = field(512, ge=1)  # worlds per jitted chunk of the selection and evaluation
 
     def __post_init__(self) -> None:
@@ -97,6 +110,29 @@ class PipelineConfig:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+GAIN_CONFIGS = 500  # the gain stage's default where it applies
+
+
+def gain_configs(cfg: PipelineConfig, net) -> int:
+    """How many configurations the gain stage flies for `cfg` on the policy network `net`:
+    `cfg.gain_configs`, or by default GAIN_CONFIGS where the gain head applies and 0 where it
+    does not. Asked for where it does not apply: `ConfigError` naming why."""
+    why = [w for w, bad in (
+        (f"strategy {cfg.strategy!r}", cfg.strategy != "lcwm"),
+        (f"LCWM {cfg.lcwm_kind!r}", cfg.lcwm_kind != "gru"),
+        (f"site {cfg.editing.site!r}", cfg.editing.site != "z1_partial"),
+        (f"behaviour {cfg.behaviour!r}", cfg.behaviour != "collision"),
+        (f"a {type(net).__name__} policy", not networks.is_attention(net))) if bad]
+    if cfg.gain_configs is None:
+        return 0 if why else GAIN_CONFIGS
+    if cfg.gain_configs and why:
+        raise ConfigError(f"--gain_configs {cfg.gain_configs}: the gain head scales a GRU "
+                          "LCWM's edit at z1_partial of the shipped network against "
+                          f"collisions, not with {', '.join(why)}; leave --gain_configs out "
+                          "or set it to 0")
+    return cfg.gain_configs
 
 
 def collect_config(cfg: PipelineConfig) -> CollectConfig:
@@ -187,7 +223,7 @@ def done_stages(out: Path, record: dict) -> list[str]:
         print(f"lae pipeline: {out} holds a run of another config or policy; restarting from "
               "the first stage", file=sys.stderr)
         return []
-    done = [s for s in ("collect", "fit", "select") if s in previous.get("done", [])]
+    done = [s for s in ("collect", "fit", "gain", "select") if s in previous.get("done", [])]
     if done:
         print(f"lae pipeline: resuming {out} after {', '.join(done)} (same config and policy)",
               file=sys.stderr)
@@ -200,10 +236,11 @@ def _mark_done(out: Path, record: dict, done: list[str]) -> None:
 
 def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
                  progress: bool = True) -> dict:
-    """Run the five stages; returns the JSON report (also written to out_dir/report.json).
+    """Run the six stages; returns the JSON report (also written to out_dir/report.json).
 
     Rerun on the same directory with the same config and policy (after a kill, say), it
-    resumes after the last completed stage of collect, fit and select (`pipeline_stages.json`
+    resumes after the last completed stage of collect, fit, gain and select
+    (`pipeline_stages.json`
     records them, atomically, once a stage's output is complete), loading and checking their
     outputs; otherwise it says so and starts from the first stage."""
     out = Path(out_dir)
@@ -211,12 +248,13 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     run = load(policy_dir, with_editor=False, with_configs=False)
     actor, fingerprint, net = run.actor, run.fingerprint, run.net
     editor_cfg0, width = resolve_site(cfg, net, actor)
+    n_gain = gain_configs(cfg, net)
     behaviour = cfg.behaviour_obj
     env_cfg = dataclasses.replace(cfg.env, stochastic=False)
     record = {"config": json.loads(json.dumps(cfg.to_dict())), "policy_fingerprint": fingerprint}
     done = done_stages(out, record)
     times: dict[str, float] = {}
-    stages = tqdm(total=5, desc="lae pipeline", unit="stage", disable=not progress)
+    stages = tqdm(total=6, desc="lae pipeline", unit="stage", disable=not progress)
 
     def stage(name: str) -> None:
         times[name] = time.perf_counter()
@@ -242,6 +280,18 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
         _mark_done(out, record, done := ["collect", "fit"])
     stages.update()
 
+    stage("gain")
+    if n_gain:
+        if "gain" not in done:
+            run_fit_gain(out / "gain", policy_dir, out / "editor", configs=n_gain,
+                         seed_start=cfg.collect_seed_start, cfg=cfg.gain, fit=cfg.gain_fit,
+                         batch=cfg.batch, progress=progress)
+            _mark_done(out, record, done := ["collect", "fit", "gain"])
+        editor_params, editor_cfg, editor_manifest = load_checked_editor(out / "gain",
+                                                                         fingerprint)
+        fit_metrics = editor_manifest["metrics"]
+    stages.update()
+
     stage("select")
     if "select" in done:
         doc = read_configs(out / "eval_configs.json", policy_fingerprint=fingerprint)
@@ -252,7 +302,7 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
                                       batch=cfg.batch, progress=progress, net=net,
                                       behaviour=behaviour, base_site=editor_cfg)
         write_configs(out / "eval_configs.json", selection, fingerprint, env_cfg, behaviour)
-        _mark_done(out, record, ["collect", "fit", "select"])
+        _mark_done(out, record, [*done, "select"])
     stages.update()
 
     stage("evaluate")
@@ -266,6 +316,7 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     result = rep.to_json(arrays=True)
     result["pipeline"] = cfg.to_dict()
     result["fit"] = fit_metrics
+    result["editor_dir"] = "gain" if n_gain else "editor"  # what was evaluated and ships
     result["policy_fingerprint"] = fingerprint
     figures.write_figures(out, rep, env_cfg, actor, editor_params, editor_cfg, net=net)
     stages.update()
@@ -281,21 +332,27 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
 
 
 def ship(out_dir, assets=None) -> Path:
-    """Copy a finished report's editor and evaluation configurations into the package
-    (`lae_jax/assets/editor/`, `lae_jax/assets/eval_configs.json`): the defaults of
-    `lae evaluate` and `lae demo`. Returns the assets directory."""
+    """Copy a finished report's editor (the one it evaluated: the gain editor, or the LCWM
+    editor of a run without the gain stage; its artifact only, not the outcomes it was
+    fitted on) and evaluation configurations into the package (`lae_jax/assets/editor/`,
+    `lae_jax/assets/eval_configs.json`): the defaults of `lae evaluate` and `lae demo`.
+    Returns the assets directory."""
     out = Path(out_dir)
-    for need in ("editor/manifest.json", "eval_configs.json", "report.json"):
+    for need in ("eval_configs.json", "report.json"):
         if not (out / need).exists():
             raise FileNotFoundError(f"{out}: no {need}; run the whole pipeline first")
-    spec = edit_spec.read(out / "editor")
+    editor = out / json.loads((out / "report.json").read_text()).get("editor_dir", "editor")
+    if not (editor / "manifest.json").exists():
+        raise FileNotFoundError(f"{out}: no {editor.name}/manifest.json; run the whole "
+                                "pipeline first")
+    spec = edit_spec.read(editor)
     if spec is not None and (spec.network or {}).get("name") != "attention":
-        raise ConfigError(f"{out}/editor: edits a {(spec.network or {}).get('name')} policy; "
+        raise ConfigError(f"{editor}: edits a {(spec.network or {}).get('name')} policy; "
                           "only an editor of the shipped (attention) policy ships")
     assets = Path(assets) if assets is not None else assets_dir()
     if (assets / "editor").exists():
         shutil.rmtree(assets / "editor")
-    shutil.copytree(out / "editor", assets / "editor")
+    shutil.copytree(editor, assets / "editor", ignore=shutil.ignore_patterns("outcomes_*"))
     shutil.copy2(out / "eval_configs.json", assets / "eval_configs.json")
     return assets
 

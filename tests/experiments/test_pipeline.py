@@ -9,12 +9,15 @@ import pytest
 from envs import EnvConfig
 from experiments.pipeline import PipelineConfig
 from lae_jax import artifacts
+from lae_jax.gain_editor import GainConfig
 from lae_jax.policy import PolicyConfig, init_policy
 from train.collect import CollectConfig
+from train.fit import FitConfig
 
 TINY = PipelineConfig(env=EnvConfig(episode_steps=300), collect_configs=24, eval_configs=6,
                       collect=CollectConfig(horizon_h=60, lookahead_m=10, safe_fraction=0.05),
-                      batch=8)
+                      gain_configs=6, gain=GainConfig(lookahead=20, every=60),
+                      gain_fit=FitConfig(max_epochs=3, patience=3), batch=8)
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +29,8 @@ def random_policy_dir(tmp_path_factory):
 
 
 def test_small_pipeline_end_to_end(random_policy_dir, tmp_path):
-    from experiments.pipeline import run_pipeline
+    from experiments.pipeline import run_pipeline, ship
+    from lae_jax import strategies
     from lae_jax.editor_artifact import load_editor
 
     cfg = TINY
@@ -46,12 +50,41 @@ def test_small_pipeline_end_to_end(random_policy_dir, tmp_path):
     for name in ("fig3_base_vs_lae.png", "report.md", "editor/manifest.json",
                  "eval_configs.json", "dataset/manifest.json"):
         assert (out / name).exists(), name
-    # The editor is bound to this policy and loads back.
+    # The editors are bound to this policy and load back; the gain editor is what was
+    # evaluated, and it holds the LCWM editor's LCWM and classifier bit for bit.
     params, ecfg, manifest = load_editor(out / "editor",
                                          policy_fingerprint=saved["policy_fingerprint"])
     assert ecfg.site == "z1_partial" and manifest["config"]["dataset"]["horizon_h"] == 60
+    gain, gcfg, gmanifest = load_editor(out / "gain",
+                                        policy_fingerprint=saved["policy_fingerprint"])
+    assert saved["editor_dir"] == "gain" and gcfg == ecfg
+    assert gmanifest["config"]["strategy"]["name"] == "gain"
+    assert saved["fit"]["gain"]["configs"] == 6
+    assert (artifacts.params_fingerprint(strategies.paper_editor(gain))
+            == artifacts.params_fingerprint(params))
     md = (out / "report.md").read_text()
     assert f"{saved['base']['total_collisions']:,}" in md
+    # --ship installs the evaluated editor's artifact (not the outcomes it was fitted on)
+    assets = ship(out, tmp_path / "assets")
+    assert (artifacts.params_fingerprint(load_editor(assets / "editor")[0])
+            == artifacts.params_fingerprint(gain))
+    assert not list((assets / "editor").glob("outcomes_*"))
+    assert (assets / "eval_configs.json").read_bytes() == (out / "eval_configs.json").read_bytes()
+
+
+def test_the_gain_stage_runs_where_it_applies_and_is_refused_elsewhere():
+    from envs import ConfigError
+    from experiments.pipeline import GAIN_CONFIGS, gain_configs
+    from lae_jax.policy import Actor
+
+    net = Actor()
+    assert gain_configs(PipelineConfig(), net) == GAIN_CONFIGS
+    assert gain_configs(PipelineConfig(gain_configs=0), net) == 0
+    assert gain_configs(PipelineConfig(strategy="sae"), net) == 0  # by default: skipped
+    with pytest.raises(ConfigError, match="strategy 'sae'"):
+        gain_configs(PipelineConfig(strategy="sae", gain_configs=10), net)
+    with pytest.raises(ConfigError, match="behaviour 'near_speeding'"):
+        gain_configs(PipelineConfig(behaviour="near_speeding", gain_configs=10), net)
 
 
 def test_pipeline_rejects_horizon_shorter_than_lookahead_and_a_short_collected_history():
@@ -73,7 +106,8 @@ def test_rerun_resumes_after_the_completed_stages(random_policy_dir, tmp_path, c
     cfg = TINY
     out = tmp_path / "report"
     first = run_pipeline(random_policy_dir, out, cfg, progress=False)
-    assert json.loads((out / STAGES_FILE).read_text())["done"] == ["collect", "fit", "select"]
+    assert json.loads((out / STAGES_FILE).read_text())["done"] == ["collect", "fit", "gain",
+                                                                   "select"]
     capsys.readouterr()
     again = run_pipeline(random_policy_dir, out, cfg, progress=False)
     assert "resuming" in capsys.readouterr().err
