@@ -47,6 +47,8 @@ class DemoOptions(Checked):
     # only the first N shipped configurations (default: all 2,600; two for the paired test)
     limit: int | None = field(None, ge=2)
     out: Path = Path("out")  # figures and demo_report.json
+    # the paper's LCWM editor: the shipped editor's LCWM without its outcome-trained gain head
+    paper_editor: bool = False
     json: bool = False  # print one JSON object
     progress: bool = True  # progress bars on stderr
 
@@ -55,7 +57,8 @@ def run_demo(o: DemoOptions) -> int:
     writer = _is_writer()
     if writer:
         check_output_dir(o.out)
-    result = demo.run_demo(o.limit, o.out, progress=o.progress, write=writer)
+    result = demo.run_demo(o.limit, o.out, progress=o.progress, write=writer,
+                           paper_editor=o.paper_editor)
     if result.get("selection_warning"):
         print(f"lae demo: {result['selection_warning']}", file=sys.stderr)
     if o.json:
@@ -63,7 +66,8 @@ def run_demo(o: DemoOptions) -> int:
         return 0
     editor = result["editor"]
     print(f"lae demo: {result['configs']} evaluation configurations (8 drones, 20% density, "
-          f"deterministic), editor at {editor['site']}, n = {editor['history_n']}")
+          f"deterministic), editor {editor['strategy']} at {editor['site']}, n = "
+          f"{editor['history_n']}")
     print(report.results_markdown(result))
     if writer:
         print(f"figures: {o.out}/fig3_base_vs_lae.png, {o.out}/fig5_trajectories.png "
@@ -150,6 +154,8 @@ class EvaluateOptions(Checked):
 
     configs: Path | None = None  # evaluation-configuration file (default: the shipped one)
     editor: Path | None = None  # editor directory (default: the shipped editor)
+    # the paper's LCWM editor inside --editor: an outcome-trained editor without its gain head
+    paper_editor: bool = False
     policy: Path | None = None  # policy run directory (default: the shipped policy)
     limit: int | None = field(None, ge=2)  # only the first N configurations (at least two)
     stochastic_runs: int = 0  # also K runs with motor and sensor noise (the paper's Fig. 4: 10)
@@ -172,11 +178,16 @@ def run_evaluate(o: EvaluateOptions) -> int:
         raise ConfigError("--stochastic_runs with a probe (--probe.trigger/--probe.edit): "
                           "probes run deterministic only")
     run = load(o.policy, o.editor, o.configs, limit=o.limit, threshold=o.threshold,
-               gain=o.gain)
+               gain=o.gain, paper_editor=o.paper_editor)
     if _is_writer():
         check_output_dir(o.out)
     if not o.probe.is_identity and not networks.is_attention(run.net):
         raise ConfigError("--probe: probes of the editing step run on the shipped network only")
+    if ((o.probe.edit == "random_direction" or o.probe.search != "off")
+            and run.edit_spec.strategy != "lcwm"):
+        raise ConfigError(f"--probe: the LCWM's direction and the edit search need an LCWM "
+                          f"editor, this one is {run.edit_spec.strategy!r}; add --paper_editor "
+                          "for its LCWM")
     rep = evaluation.evaluate_lae(
         run.actor, run.editor_params, run.editor_cfg, run.env_cfg, run.seeds, batch=o.batch,
         stochastic_runs=o.stochastic_runs, noise_seed_start=o.noise_seed_start,
@@ -186,6 +197,7 @@ def run_evaluate(o: EvaluateOptions) -> int:
     result = rep.to_json()
     result["configs_file"] = run.configs["path"]
     result["editor"] = {**run.editor_cfg.to_dict(), "dir": str(o.editor or "shipped"),
+                        "strategy": run.edit_spec.strategy,
                         "edit_spec": run.edit_spec.to_dict()}
     selected_for = (run.configs.get("behaviour") or {}).get("name", "collision")
     if selected_for != run.behaviour.name:
@@ -298,6 +310,8 @@ class SweepOptions(Checked):
     out: Path
     policy: Path | None = None  # policy run directory (default: the shipped policy)
     editor: Path | None = None  # the editor of a threshold / gain sweep (default: shipped)
+    # a threshold / gain sweep of the paper's LCWM editor inside --editor (no gain head)
+    paper_editor: bool = False
     reference: str | None = None  # the value the others are compared with (default: current)
     # where collected latents and fitted editors are kept and reused (default: --out);
     # sweeps sharing it share their fits
@@ -312,7 +326,8 @@ def run_sweep(o: SweepOptions, cfg: PipelineConfig) -> int:
     check_output_dir(o.out)
     result = sweep.run_sweep(o.param, values, o.configs, o.out, policy_dir=o.policy,
                              editor_dir=o.editor, pipeline=cfg, reference=o.reference,
-                             limit=o.limit, cache_dir=o.cache, progress=o.progress)
+                             limit=o.limit, cache_dir=o.cache, progress=o.progress,
+                             paper_editor=o.paper_editor)
     if o.json:
         print(json.dumps(result))
     else:
@@ -391,7 +406,8 @@ COMMANDS = (
             "shipped policy and editor: the results table and the figures", run_demo,
             DemoOptions, writes=_out),
     Command("pipeline", "from a policy to a report: collect latents, fit the classifier and "
-            "the LCWM, select colliding configurations, evaluate base vs LAE, figures",
+            "the LCWM, the gain head on outcomes, select colliding configurations, evaluate "
+            "base vs LAE, figures",
             run_pipeline, PipelineOptions, PipelineConfig, writes=_out, kept=_pipeline_kept),
     Command("select-configs", "the first N configurations of a seed range in which the base "
             "policy collides (LAE_EVAL, or LAE_VALIDATION for the editor's choices)",

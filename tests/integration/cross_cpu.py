@@ -34,11 +34,13 @@ def _digest(*arrays) -> str:
 
 
 def evaluation() -> dict:
-    """Base and LAE (shipped policy and editor) on EVAL_SEEDS: per-configuration collisions and
-    a hash of every drone's final position and velocity."""
+    """Base, LAE (shipped policy and editor: the gain editor) and the paper's editor inside it
+    (`--paper_editor`: its LCWM alone) on EVAL_SEEDS: per-configuration collisions and a hash
+    of every drone's final position and velocity."""
     from envs import EnvConfig
     from lae_jax import stats
     from lae_jax.loading import load
+    from lae_jax.strategies import paper_editor
     from train import evaluate as ev
 
     run = load(with_configs=False)
@@ -46,7 +48,8 @@ def evaluation() -> dict:
     seeds = list(EVAL_SEEDS)
     env = EnvConfig()
     out = {"seeds": seeds}
-    for name, params, cfg in (("base", None, None), ("lae", editor_params, editor_cfg)):
+    for name, params, cfg in (("base", None, None), ("lae", editor_params, editor_cfg),
+                              ("paper_editor", paper_editor(editor_params), editor_cfg)):
         res, _ = ev.run_worlds(actor, params, cfg, env, seeds, progress=False)
         out[name] = {"collisions": stats.config_collisions(res["collisions"]).tolist(),
                      "final_state_sha256": _digest(res["final_pos"], res["final_vel"])}

@@ -96,6 +96,15 @@ BAD_INPUTS = {
     "unwritable output directory": (["train-policy", "--out", "{tmp}/bad.json/run"],
                                     "cannot write here"),
     "output under a file": (["pipeline", "--out", "{tmp}/bad.json/p"], "cannot write here"),
+    "a probe of the LCWM on the gain editor": (["evaluate", "--limit", "2", "--probe.edit",
+                                                "random_direction"], "--paper_editor"),
+    "the paper's editor of a refitting sweep": (["sweep", "--param", "horizon", "--values",
+                                                 "50", "--configs", "{tmp}/c.json", "--out",
+                                                 "{tmp}/s", "--paper_editor"],
+                                                "--paper_editor"),
+    "the gain stage where it does not apply": (["pipeline", "--out", "{tmp}/p", "--strategy",
+                                                "sae", "--gain_configs", "5"],
+                                               "--gain_configs"),
 }
 
 

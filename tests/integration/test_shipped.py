@@ -32,6 +32,22 @@ def test_lae_demo_on_the_first_shipped_configurations(tmp_path, capsys):
     assert (tmp_path / "fig3_base_vs_lae.png").exists()
 
 
+def test_the_shipped_editor_is_the_gain_editor_and_the_papers_is_one_flag_away():
+    from lae_jax import artifacts
+    from lae_jax.loading import load
+
+    run = load(with_configs=False)
+    paper = load(with_configs=False, paper_editor=True)
+    assert run.edit_spec.strategy == "gain" and paper.edit_spec.strategy == "lcwm"
+    assert set(paper.editor_params) == {"classifier", "lcwm"} and paper.editor_cfg == run.editor_cfg
+    assert paper.edit_spec.editor_fingerprint == artifacts.params_fingerprint(paper.editor_params)
+    assert (artifacts.params_fingerprint(paper.editor_params["lcwm"])
+            == artifacts.params_fingerprint(run.editor_params["gain"]["lcwm"]))
+    # it was fitted by the pipeline's gain stage on the collection range, 500 configurations
+    outcomes = run.editor_manifest["config"]["dataset"]["outcomes"]
+    assert outcomes == {"configs": 500, "seed_start": 100_000_000, "rounds": 1}
+
+
 def test_export_bundle_takes_the_editor_settings_from_an_editor_artifact(tmp_path):
     """An editor directory nests its settings under config.editor: the C export must use them
     (a threshold or site other than the defaults), not the defaults."""
