@@ -4,6 +4,12 @@ prints. Every number is read from the report."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+from envs import ConfigError
+from lae_jax import stats
+
 
 def results_markdown(r: dict) -> str:
     """The results table (paper Fig. 3 / Table I row) from a pipeline or evaluate report."""
@@ -128,9 +134,50 @@ def format_report(r: dict) -> str:
         lines.append(f"  stochastic, {st['runs']} noise seeds (mean [95% CI]):")
         for m in ("total_collisions", "zero_collision_trajectories", "success_rate"):
             lines.append(f"    {m:28s} base {_ci(st['base'][m])}   LAE {_ci(st['edited'][m])}")
+    if r.get("against"):
+        lines.append(against_line(r["against"]))
     if r.get("files"):
         lines.append("  wrote " + ", ".join(r["files"]))
     return "\n".join(lines)
+
+
+def read_against(other_file, seeds, base_collisions=None) -> dict:
+    """The per-configuration arrays of the evaluation.json `other_file` (`lae evaluate --out`),
+    checked to be of the configurations `seeds` (and their base collisions), before anything
+    runs: otherwise a ConfigError naming --against."""
+    path = Path(other_file)
+    try:
+        other = json.loads(path.read_text())["per_config"]
+        other_seeds = [int(x) for x in other["seeds"]]
+        other["edited_collisions"], other["base_collisions"]  # noqa: B018 - both must be there
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"--against {path}: not an evaluation.json of `lae evaluate --out` "
+                          f"({type(e).__name__}: {e})") from None
+    if other_seeds != [int(x) for x in seeds] or (
+            base_collisions is not None
+            and [int(x) for x in other["base_collisions"]] != [int(x) for x in base_collisions]):
+        raise ConfigError(f"--against {path}: evaluated on other configurations than these "
+                          f"{len(seeds)} (its seeds or base collisions differ)")
+    return {**other, "file": str(path)}
+
+
+def against(result: dict, other: dict) -> dict:
+    """Two editors on the same configurations: `result` (an evaluation with per_config arrays)
+    paired against `other` (`read_against`): the paired t-test of per-configuration edited
+    collisions, other - this (positive: this run has fewer)."""
+    mine = result["per_config"]
+    if list(mine["base_collisions"]) != [int(x) for x in other["base_collisions"]]:
+        raise ConfigError(f"--against {other['file']}: its base run differs from this one")
+    test = stats.paired_collision_test(other["edited_collisions"], mine["edited_collisions"])
+    return {"file": other["file"],
+            "other_total_collisions": int(sum(other["edited_collisions"])),
+            "total_collisions": int(sum(mine["edited_collisions"])), **test}
+
+
+def against_line(a: dict) -> str:
+    return (f"  against {a['file']}: {a['other_total_collisions']:,d} -> "
+            f"{a['total_collisions']:,d} collisions, {a['mean_reduction']:.3f} fewer per "
+            f"configuration, 95% CI [{a['ci95'][0]:.3f}, {a['ci95'][1]:.3f}], p {a['p_text']}")
 
 
 def _ci(m: dict) -> str:

@@ -170,6 +170,9 @@ class EvaluateOptions(Checked):
     progress: bool = True  # progress bars on stderr
     # a probe of the editing step (experiments/probes.py; deterministic only)
     probe: Probe = Probe()
+    # another editor's evaluation.json (lae evaluate --out DIR) on the same configurations:
+    # this run's edited collisions paired against its, per configuration
+    against: Path | None = None
 
 
 def run_evaluate(o: EvaluateOptions) -> int:
@@ -181,6 +184,8 @@ def run_evaluate(o: EvaluateOptions) -> int:
                gain=o.gain, paper_editor=o.paper_editor)
     if _is_writer():
         check_output_dir(o.out)
+    other = (None if o.against is None else
+             report.read_against(o.against, run.seeds, run.base_collisions))
     if not o.probe.is_identity and not networks.is_attention(run.net):
         raise ConfigError("--probe: probes of the editing step run on the shipped network only")
     if ((o.probe.edit == "random_direction" or o.probe.search != "off")
@@ -195,6 +200,8 @@ def run_evaluate(o: EvaluateOptions) -> int:
         probe=None if o.probe.is_identity else o.probe, net=run.net,
         behaviour=run.behaviour)
     result = rep.to_json()
+    if other is not None:
+        result["against"] = report.against(rep.to_json(arrays=True), other)
     result["configs_file"] = run.configs["path"]
     result["editor"] = {**run.editor_cfg.to_dict(), "dir": str(o.editor or "shipped"),
                         "strategy": run.edit_spec.strategy,

@@ -26,7 +26,7 @@ def test_lae_demo_on_the_first_shipped_configurations(tmp_path, capsys):
     rc = main(["demo", "--limit", "3", "--out", str(tmp_path), "--json", "--no_progress"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out["configs"] == 3
+    assert out["configs"] == 3 and out["editor"]["strategy"] == "gain"
     # Replaying the shipped configurations reproduces the selection's base collisions exactly.
     assert out["stats"]["base_matches_selection"] is True
     assert (tmp_path / "fig3_base_vs_lae.png").exists()
@@ -46,6 +46,28 @@ def test_the_shipped_editor_is_the_gain_editor_and_the_papers_is_one_flag_away()
     # it was fitted by the pipeline's gain stage on the collection range, 500 configurations
     outcomes = run.editor_manifest["config"]["dataset"]["outcomes"]
     assert outcomes == {"configs": 500, "seed_start": 100_000_000, "rounds": 1}
+
+
+def test_evaluate_pairs_the_shipped_editor_against_the_papers(tmp_path, capsys):
+    """`lae evaluate --against` (the README's comparison column): the paper's editor's run,
+    then the shipped editor's paired against it on the same configurations."""
+    argv = ["evaluate", "--limit", "2", "--no_figures", "--no_progress", "--json"]
+    paper = tmp_path / "paper"
+    assert main([*argv, "--paper_editor", "--out", str(paper)]) == 0
+    first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert first["editor"]["strategy"] == "lcwm"
+    assert main([*argv, "--out", str(tmp_path / "gain"), "--against",
+                 str(paper / "evaluation.json")]) == 0
+    second = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    a = second["against"]
+    assert second["editor"]["strategy"] == "gain"
+    assert a["other_total_collisions"] == first["edited"]["total_collisions"]
+    assert a["total_collisions"] == second["edited"]["total_collisions"]
+    assert a["mean_reduction"] == (a["other_total_collisions"] - a["total_collisions"]) / 2
+    # other configurations are refused before anything runs, naming the flag
+    assert main(["evaluate", "--limit", "3", "--out", str(tmp_path / "x"), "--against",
+                 str(paper / "evaluation.json")]) == 2
+    assert "--against" in capsys.readouterr().err
 
 
 def test_export_bundle_takes_the_editor_settings_from_an_editor_artifact(tmp_path):
