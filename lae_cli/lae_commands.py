@@ -328,7 +328,19 @@ class SweepOptions(Checked):
     progress: bool = True  # progress bars on stderr
 
 
+def _no_gain_stage(command: str, cfg: PipelineConfig) -> None:
+    """`lae sweep` and `lae table1` refit the paper's editor (stages 1-2): the gain stage's
+    flags would do nothing there, so they are refused rather than ignored."""
+    given = [f for f, v in (("--gain_configs", cfg.gain_configs is not None),
+                            ("--gain.*", cfg.gain != GainConfig()),
+                            ("--gain_fit.*", cfg.gain_fit != GAIN_FIT)) if v]
+    if given:
+        raise ConfigError(f"{given[0]}: {command} refits and evaluates the paper's editor; "
+                          "the gain head is fitted by the pipeline's stage 3 and by fit-gain")
+
+
 def run_sweep(o: SweepOptions, cfg: PipelineConfig) -> int:
+    _no_gain_stage("sweep", cfg)
     values = sweep.parse_values(o.param, o.values)
     check_output_dir(o.out)
     result = sweep.run_sweep(o.param, values, o.configs, o.out, policy_dir=o.policy,
@@ -359,6 +371,7 @@ class Table1Options(Checked):
 
 
 def run_table1(o: Table1Options, cfg: PipelineConfig) -> int:
+    _no_gain_stage("table1", cfg)
     check_output_dir(o.out)
     result = table1.run_table1(o.out, o.configs, limit=o.limit, policy_dir=o.policy,
                                pipeline=cfg, progress=o.progress)
