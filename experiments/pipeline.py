@@ -240,9 +240,8 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
 
     Rerun on the same directory with the same config and policy (after a kill, say), it
     resumes after the last completed stage of collect, fit, gain and select
-    (`pipeline_stages.json`
-    records them, atomically, once a stage's output is complete), loading and checking their
-    outputs; otherwise it says so and starts from the first stage."""
+    (`pipeline_stages.json` records them, atomically, once a stage's output is complete),
+    loading and checking their outputs; otherwise it says so and starts from the first stage."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     run = load(policy_dir, with_editor=False, with_configs=False)

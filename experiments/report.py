@@ -142,36 +142,36 @@ def format_report(r: dict) -> str:
 
 
 def read_against(other_file, seeds, base_collisions=None) -> dict:
-    """The per-configuration arrays of the evaluation.json `other_file` (`lae evaluate --out`),
-    checked to be of the configurations `seeds` (and their base collisions), before anything
-    runs: otherwise a ConfigError naming --against."""
+    """The per-configuration collisions of the evaluation.json `other_file` (`lae evaluate
+    --out`), checked to be of the configurations `seeds` (and their base collisions) before
+    anything runs: otherwise a ConfigError naming --against. Returns {'file', 'seeds',
+    'base_collisions', 'edited_collisions'} (lists of ints)."""
     path = Path(other_file)
     try:
-        other = json.loads(path.read_text())["per_config"]
-        other_seeds = [int(x) for x in other["seeds"]]
-        other["edited_collisions"], other["base_collisions"]  # noqa: B018 - both must be there
+        per = json.loads(path.read_text())["per_config"]
+        other = {k: [int(x) for x in per[k]]
+                 for k in ("seeds", "base_collisions", "edited_collisions")}
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ConfigError(f"--against {path}: not an evaluation.json of `lae evaluate --out` "
                           f"({type(e).__name__}: {e})") from None
-    if other_seeds != [int(x) for x in seeds] or (
+    if other["seeds"] != [int(x) for x in seeds] or (
             base_collisions is not None
-            and [int(x) for x in other["base_collisions"]] != [int(x) for x in base_collisions]):
+            and other["base_collisions"] != [int(x) for x in base_collisions]):
         raise ConfigError(f"--against {path}: evaluated on other configurations than these "
                           f"{len(seeds)} (its seeds or base collisions differ)")
     return {**other, "file": str(path)}
 
 
-def against(result: dict, other: dict) -> dict:
-    """Two editors on the same configurations: `result` (an evaluation with per_config arrays)
-    paired against `other` (`read_against`): the paired t-test of per-configuration edited
-    collisions, other - this (positive: this run has fewer)."""
-    mine = result["per_config"]
-    if list(mine["base_collisions"]) != [int(x) for x in other["base_collisions"]]:
+def against(per_config: dict, other: dict) -> dict:
+    """Two editors on the same configurations: this run's per-configuration arrays
+    (`EvaluationReport.per_config`) paired against `other` (`read_against`): the paired t-test
+    of per-configuration edited collisions, other - this (positive: this run has fewer)."""
+    mine = [int(x) for x in per_config["edited_collisions"]]
+    if [int(x) for x in per_config["base_collisions"]] != other["base_collisions"]:
         raise ConfigError(f"--against {other['file']}: its base run differs from this one")
-    test = stats.paired_collision_test(other["edited_collisions"], mine["edited_collisions"])
-    return {"file": other["file"],
-            "other_total_collisions": int(sum(other["edited_collisions"])),
-            "total_collisions": int(sum(mine["edited_collisions"])), **test}
+    test = stats.paired_collision_test(other["edited_collisions"], mine)
+    return {"file": other["file"], "other_total_collisions": sum(other["edited_collisions"]),
+            "total_collisions": sum(mine), **test}
 
 
 def against_line(a: dict) -> str:

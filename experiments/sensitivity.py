@@ -3,8 +3,6 @@ the held-out LCWM windows of a collected dataset (offline: no simulator)."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -77,14 +75,14 @@ def run(dataset_dir, policy_dir=None, editor_dir=None, windows: int = 20000) -> 
     if windows < 1:
         raise ConfigError(f"--windows: must be >= 1, got {windows}")
     run = load(policy_dir, editor_dir, with_configs=False)
-    if strategies.name_of(run.editor_params) == "gain":  # its LCWM: the edit its head scales
-        run = dataclasses.replace(run, editor_params=strategies.paper_editor(run.editor_params))
     if run.editor_cfg.site != "z1_partial":
         raise ConfigError(f"--editor: a z1_partial editor is needed, this one edits "
                           f"{run.editor_cfg.site}")
-    if "lcwm" not in run.editor_params:
+    try:  # an LCWM editor, or a gain editor's own LCWM (the edit its head scales)
+        lcwm_params = strategies.paper_editor(run.editor_params)["lcwm"]
+    except ValueError:
         raise ConfigError("--editor: an LCWM editor is needed (this one rewrites with "
-                          f"{sorted(set(run.editor_params) - {'classifier'})[0]})")
+                          f"{strategies.name_of(run.editor_params)})") from None
     data = load_dataset(dataset_dir)
     if data["manifest"]["config"].get("policy_fingerprint", run.fingerprint) != run.fingerprint:
         raise ConfigError(f"--dataset {dataset_dir}: collected with another policy")
@@ -95,7 +93,7 @@ def run(dataset_dir, policy_dir=None, editor_dir=None, windows: int = 20000) -> 
     if win.size == 0:
         raise ConfigError(f"--dataset {dataset_dir}: no held-out LCWM windows")
     pick = np.random.default_rng(0).choice(len(win), min(windows, len(win)), replace=False)
-    return action_sensitivity(run.actor, run.editor_params["lcwm"], data["seg_z1"],
+    return action_sensitivity(run.actor, lcwm_params, data["seg_z1"],
                               win[np.sort(pick)], n)
 
 

@@ -201,7 +201,7 @@ def run_evaluate(o: EvaluateOptions) -> int:
         behaviour=run.behaviour)
     result = rep.to_json()
     if other is not None:
-        result["against"] = report.against(rep.to_json(arrays=True), other)
+        result["against"] = report.against(rep.per_config, other)
     result["configs_file"] = run.configs["path"]
     result["editor"] = {**run.editor_cfg.to_dict(), "dir": str(o.editor or "shipped"),
                         "strategy": run.edit_spec.strategy,

@@ -181,6 +181,17 @@ def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
     with pytest.raises(ArtifactError, match="no retained checkpoint within"):
         select_checkpoint(run, n_configs=2, out=tmp_path / "budget", progress=False,
                           max_wall_s=walls[0] / 2)
+    # the two commands docs/training.md names, as written: pick, then install (elsewhere here)
+    from lae_cli import main
+
+    assert main(["pick-checkpoint", "--run", str(run), "--count", "2", "--trim_configs", "0",
+                 "--out", str(tmp_path / "picked"), "--no_progress"]) == 0
+    picked = read_manifest(tmp_path / "picked")
+    assert picked["kind"] == "policy" and picked["selected_chunk"] in (1, 2, 3, 4)
+    assert main(["ship-policy", "--run", str(tmp_path / "picked"), "--dest",
+                 str(tmp_path / "shipped")]) == 0
+    assert (read_manifest(tmp_path / "shipped")["params_fingerprint"]
+            == picked["params_fingerprint"])
 
 
 def test_schedule_agent_steps_ends_the_schedules_and_holds_them():
