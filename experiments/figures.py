@@ -222,8 +222,8 @@ def table1_figure(table: dict, path) -> Path:
         ax = fig.add_subplot(1, 3, i + 1)
         ax.bar(x - 0.2, [ours(r) for r in rows], 0.4, label=f"ours ({n:,} configs)",
                color="tab:blue")
-        ax.bar(x + 0.2, [theirs(r) for r in rows], 0.4, label=f"paper ({n_paper:,}, its policy)",
-               color="tab:orange")
+        ax.bar(x + 0.2, [float("nan") if r["paper"] is None else theirs(r) for r in rows], 0.4,
+               label=f"paper ({n_paper:,}, its policy)", color="tab:orange")
         if i == 0:
             ax.set_yscale("log")
             ax.axhline(100.0, color="tab:gray", ls="--", lw=1)

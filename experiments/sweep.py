@@ -8,10 +8,12 @@ Two kinds of setting:
 - evaluation settings (`threshold`, `gain`): the editor (`--editor`, default the shipped
   one) is evaluated once per value;
 - fitted settings (`horizon` H, `lookahead` m, `history` n, `site`, `lcwm`, `collect_configs`,
-  `strategy`: Table I's edit strategies by their stable names, `STRATEGY_ROWS`):
+  `strategy`: Table I's edit strategies by their stable names, `STRATEGY_ROWS`, and `gain`,
+  the GRU LCWM with the pipeline's stage 3, the outcome-trained gain head on its edit):
   per value, latents are collected (`train.collect`, cached under CACHE/datasets/, shared by
   the values that need the same collection) and the classifier and LCWM refitted
-  (`experiments.pipeline.fit_editor`, cached under CACHE/editors/), the rest of the
+  (`experiments.pipeline.fit_editor`, cached under CACHE/editors/; the gain head by
+  `experiments.gain.run_fit_gain` on that LCWM editor, cached beside it), the rest of the
   pipeline's settings as `PipelineConfig` (its flags, e.g. `--editor.site z1_all`). CACHE is
   `--cache` (default DIR).
 
@@ -40,9 +42,12 @@ import numpy as np
 
 from envs import ConfigError
 from experiments import figures, paper
-from experiments.pipeline import PipelineConfig, collect, fit_editor
+from experiments.gain import DEFAULT_FIT as GAIN_FIT
+from experiments.gain import run_fit_gain
+from experiments.pipeline import GAIN_CONFIGS, PipelineConfig, collect, fit_editor, gain_configs
 from lae_jax import stats
 from lae_jax.editor_artifact import load_checked_editor
+from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
 from train import evaluate as evaluation
 from train.collect import load_dataset
@@ -64,26 +69,36 @@ class Param:
 
 
 # Table I's edit strategies (Sec. V-C) by their stable names: the LCWM in its two variants and
-# the five alternatives of `lae_jax.strategies`.
+# the five alternatives of `lae_jax.strategies`; past the paper, GAIN_ROW: the GRU LCWM's edit
+# at the gain the outcome-trained head chooses (the pipeline's stage 3, the shipped editor).
 STRATEGY_ROWS = tuple(paper.table1())
+GAIN_ROW = "gain"
 TABLE1_PAPER = {k: paper.triple(v) for k, v in paper.table1().items()}
 
 
 def _strategy(name: str) -> str:
-    if name not in STRATEGY_ROWS:
-        raise ValueError(f"strategy: must be one of {STRATEGY_ROWS}, got {name!r}")
+    if name not in STRATEGY_ROWS + (GAIN_ROW,):
+        raise ValueError(f"strategy: must be one of {STRATEGY_ROWS + (GAIN_ROW,)}, got {name!r}")
     return name
 
 
-def strategy_settings(name: str) -> dict:
-    """A Table I row's PipelineConfig fields: lcwm_gru -> strategy lcwm, lcwm_kind gru."""
+def strategy_config(cfg: PipelineConfig, name: str) -> PipelineConfig:
+    """A Table I row's PipelineConfig: lcwm_gru -> strategy lcwm, lcwm_kind gru, no gain stage;
+    gain -> the same with the gain stage over `cfg.gain_configs` configurations (default
+    the pipeline's GAIN_CONFIGS)."""
+    if name == GAIN_ROW:
+        n = GAIN_CONFIGS if cfg.gain_configs is None else cfg.gain_configs
+        return dataclasses.replace(cfg, strategy="lcwm", lcwm_kind="gru", gain_configs=n)
     if name.startswith("lcwm_"):
-        return {"strategy": "lcwm", "lcwm_kind": name[len("lcwm_"):]}
-    return {"strategy": name}
+        return dataclasses.replace(cfg, strategy="lcwm", lcwm_kind=name[len("lcwm_"):],
+                                   gain_configs=None)
+    return dataclasses.replace(cfg, strategy=name, gain_configs=None)
 
 
 def strategy_row(cfg: PipelineConfig) -> str:
     """The Table I row name of a PipelineConfig's strategy."""
+    if cfg.gain_configs:
+        return GAIN_ROW
     return f"lcwm_{cfg.lcwm_kind}" if cfg.strategy == "lcwm" else cfg.strategy
 
 
@@ -98,8 +113,7 @@ PARAMS: dict[str, Param] = {
     "lcwm": Param("fit", str, ("lcwm_kind",), paper.ablation("lcwm")),
     "collect_configs": Param("fit", int, ("collect_configs",)),
     "strategy": Param("fit", _strategy, None, TABLE1_PAPER,
-                      lambda cfg, v: dataclasses.replace(cfg, **strategy_settings(v)),
-                      strategy_row),
+                      strategy_config, strategy_row),
 }
 
 
@@ -191,8 +205,11 @@ def _dataset_dir(out: Path, cfg: PipelineConfig, fingerprint: str) -> Path:
 
 
 def _editor_name(cfg: PipelineConfig, fingerprint: str) -> str:
-    """The cache name of an editor: its pipeline settings' and policy's digest."""
+    """The cache name of an editor: its pipeline settings' and policy's digest (of an LCWM
+    editor with a gain stage: "gain-" and the digest of the LCWM editor's name and the
+    stage's settings)."""
     d = cfg.to_dict()
+    gain = {k: d.pop(k) for k in ("gain_configs", "gain", "gain_fit")}
     # only the settings the editor depends on: an LCWM editor does not change with another
     # strategy's hyper-parameters, nor one strategy's editor with another's
     if cfg.strategy == "lcwm":
@@ -203,19 +220,32 @@ def _editor_name(cfg: PipelineConfig, fingerprint: str) -> str:
                            "max_samples": d["strategies"]["max_samples"]}
     for k in ("eval_configs", "eval_seed_start", "batch"):
         d.pop(k)
-    return _digest({"cfg": d, "policy": fingerprint})
+    name = _digest({"cfg": d, "policy": fingerprint})
+    if gain["gain_configs"]:
+        return "gain-" + _digest({"lcwm": name, "seed_start": cfg.collect_seed_start, **gain})
+    return name
 
 
-def _fitted_editor(actor, fingerprint: str, cfg: PipelineConfig, out: Path,
-                   progress: bool) -> tuple[dict, object, dict, float]:
+def _fitted_editor(actor, fingerprint: str, cfg: PipelineConfig, out: Path, progress: bool,
+                   policy_dir=None) -> tuple[dict, object, dict, float]:
     """The editor of pipeline settings `cfg`, fitted once (CACHE/editors/<digest>) on latents
     collected once per collection setting (CACHE/datasets/...): (params, EditorConfig, fit
-    metrics, seconds spent here)."""
+    metrics, seconds spent here). With `cfg.gain_configs`, the gain editor fitted on the LCWM
+    editor of the same settings (itself fitted once, shared with the lcwm_gru row)."""
     t0 = time.perf_counter()
     edir = out / "editors" / _editor_name(cfg, fingerprint)
     if (edir / "manifest.json").is_file():
         params, ecfg, manifest = load_checked_editor(edir, fingerprint)
         return params, ecfg, manifest["metrics"], 0.0
+    if cfg.gain_configs:
+        lcwm_cfg = dataclasses.replace(cfg, gain_configs=None, gain=GainConfig(),
+                                       gain_fit=GAIN_FIT)
+        *_, lcwm_s = _fitted_editor(actor, fingerprint, lcwm_cfg, out, progress)
+        run_fit_gain(edir, policy_dir, out / "editors" / _editor_name(lcwm_cfg, fingerprint),
+                     configs=cfg.gain_configs, seed_start=cfg.collect_seed_start, cfg=cfg.gain,
+                     fit=cfg.gain_fit, batch=cfg.batch, progress=progress)
+        params, ecfg, manifest = load_checked_editor(edir, fingerprint)
+        return params, ecfg, manifest["metrics"], time.perf_counter() - t0
     ddir = _dataset_dir(out, cfg, fingerprint)
     if not (ddir / "manifest.json").is_file():
         collect(actor, cfg, ddir, fingerprint, progress)
@@ -318,6 +348,8 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
         try:
             settings[v] = (settings_of(spec, pipeline, v) if spec.kind == "fit"
                            else dataclasses.replace(run.editor_cfg, **{spec.field: v}))
+            if spec.kind == "fit" and settings[v].gain_configs:
+                gain_configs(settings[v], run.net)  # the gain head applies, or ConfigError
         except (ValueError, ConfigError) as e:
             raise ConfigError(f"{param} = {v}: {e}") from e
     base_run = evaluation.run_worlds(run.actor, None, None, env_cfg, seeds, batch=batch,
@@ -329,7 +361,8 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
             params, ecfg = run.editor_params, settings[v]
         else:
             params, ecfg, fit_metrics, fit_s = _fitted_editor(run.actor, run.fingerprint,
-                                                              settings[v], cache, progress)
+                                                              settings[v], cache, progress,
+                                                              policy_dir)
         reports[v] = evaluation.evaluate_lae(run.actor, params, ecfg, env_cfg, seeds,
                                              batch=batch, progress=progress, base_run=base_run)
         fits[v] = (fit_s, fit_metrics)

@@ -1,5 +1,7 @@
 """`lae table1`: the paper's Table I (Sec. V-C): every edit strategy on the same configurations,
-one base run, our numbers beside the paper's.
+one base run, our numbers beside the paper's; and a row past the paper, `gain`: the GRU LCWM's
+edit at the gain the outcome-trained head chooses (the pipeline's stage 3, `lae fit-gain`,
+fitted on the lcwm_gru row's editor; `--gain_configs`, `--gain.*`, `--gain_fit.*` set it).
 
     lae table1 --out DIR                  # the shipped 2,600 evaluation configurations
     lae table1 --configs VAL.json --out DIR --limit 500
@@ -9,14 +11,15 @@ fitted once on the collection and cached under DIR/editors/, DIR/datasets/; eval
 with the base run), on the settings of the shipped editor (site, H, n, m, threshold, gain and
 its collection's size: `shipped_pipeline`) so that only the rewrite of a flagged latent
 differs between rows (`lae_jax.strategies`): the classifier of every row is fitted on the same
-data with the same seed, hence the same. The strategies' hyper-parameters are
-`lae_jax.strategies.StrategySettings`' defaults, chosen on the validation configurations
-(docs/table1.md); `--strategies.sae.scale 2` overrides one.
+data with the same seed, hence the same (the gain row's is the lcwm_gru row's). The
+strategies' hyper-parameters are `lae_jax.strategies.StrategySettings`' defaults, chosen on
+the validation configurations (docs/table1.md); `--strategies.sae.scale 2` overrides one.
 
 DIR/table1.json: the rows keyed by the stable names of `ROWS` (total_collisions,
 zero_collision_trajectories, success_rate, edit_rate, reduction with its 95% CI, fit and
-evaluation seconds, the paper's figures); DIR/strategies.json the sweep's full rows (per
-scenario, first edits, the paired test against lcwm_gru); DIR/table1.png the figure.
+evaluation seconds, the paper's figures: None for the gain row); DIR/strategies.json the
+sweep's full rows (per scenario, first edits, the paired test against lcwm_gru);
+DIR/table1.png the figure.
 """
 
 from __future__ import annotations
@@ -27,12 +30,12 @@ from pathlib import Path
 
 from experiments import figures, paper
 from experiments.pipeline import PipelineConfig
-from experiments.sweep import STRATEGY_ROWS, TABLE1_PAPER, run_sweep
+from experiments.sweep import GAIN_ROW, STRATEGY_ROWS, TABLE1_PAPER, run_sweep
 from lae_jax.assets import shipped
 from lae_jax.editor_artifact import load_editor
 from train.collect import CollectConfig
 
-ROWS = ("base",) + STRATEGY_ROWS
+ROWS = ("base",) + STRATEGY_ROWS + (GAIN_ROW,)
 PAPER = {"base": paper.triple(paper.PAPER["base"]), **TABLE1_PAPER}
 
 
@@ -55,7 +58,7 @@ def run_table1(out_dir, configs_file=None, *, limit: int | None = None, policy_d
     t0 = time.perf_counter()
     configs_file = shipped("eval_configs") if configs_file is None else configs_file
     pipeline = shipped_pipeline() if pipeline is None else pipeline
-    sw = run_sweep("strategy", list(STRATEGY_ROWS), configs_file, out_dir,
+    sw = run_sweep("strategy", list(ROWS[1:]), configs_file, out_dir,
                    policy_dir=policy_dir, pipeline=pipeline, reference="lcwm_gru", limit=limit,
                    progress=progress, name="strategies",
                    warn_unless_validation=False)
@@ -70,6 +73,7 @@ def run_table1(out_dir, configs_file=None, *, limit: int | None = None, policy_d
             "fit")
     for r in sw["rows"]:
         rows[r["value"]] = {k: r[k] for k in keep if k in r}
+        rows[r["value"]]["paper"] = None  # past the paper (the gain row) unless set below
     for name, (coll, zero, succ) in PAPER.items():
         rows[name]["paper"] = {"total_collisions": coll, "zero_collision_trajectories": zero,
                                "success_rate": succ,
@@ -94,12 +98,13 @@ def format_table1(r: dict) -> str:
     for name, row in r["rows"].items():
         p = row["paper"]
         red = "-" if row["reduction_pct"] is None else f"{row['reduction_pct']:.1f}"
+        theirs = ("(not in the paper)" if p is None else
+                  f"{p['total_collisions']:>11,} {p['reduction_pct']:>8.1f} "
+                  f"{p['zero_collision_trajectories']:>6,} {p['success_rate']:>5.2f}")
         lines.append(
             f"{paper.label(name):<20} {row['total_collisions']:>10,} {red:>8} "
             f"{row['zero_collision_trajectories']:>9,} {row['success_rate']:>7.3f} "
             f"{100 * row['edit_rate']:>6.2f} {row['fit_seconds']:>6.0f} "
-            f"{row['eval_seconds']:>6.0f} | {p['total_collisions']:>11,} "
-            f"{p['reduction_pct']:>8.1f} {p['zero_collision_trajectories']:>6,} "
-            f"{p['success_rate']:>5.2f}")
+            f"{row['eval_seconds']:>6.0f} | {theirs}")
     lines.append(f"({r['seconds_total']:.0f} s in all)")
     return "\n".join(lines)

@@ -329,19 +329,25 @@ class SweepOptions(Checked):
 
 
 def _no_gain_stage(command: str, cfg: PipelineConfig) -> None:
-    """`lae sweep` and `lae table1` refit the paper's editor (stages 1-2): the gain stage's
-    flags would do nothing there, so they are refused rather than ignored."""
+    """`lae sweep` refits the paper's editor (stages 1-2) unless a strategy sweep names the
+    gain row: the gain stage's flags would do nothing there, so they are refused rather than
+    ignored."""
     given = [f for f, v in (("--gain_configs", cfg.gain_configs is not None),
                             ("--gain.*", cfg.gain != GainConfig()),
                             ("--gain_fit.*", cfg.gain_fit != GAIN_FIT)) if v]
     if given:
         raise ConfigError(f"{given[0]}: {command} refits and evaluates the paper's editor; "
-                          "the gain head is fitted by the pipeline's stage 3 and by fit-gain")
+                          "the gain head is fitted by the pipeline's stage 3, by fit-gain, "
+                          "by lae table1's gain row and by lae sweep --param strategy "
+                          "--values ...,gain")
 
 
 def run_sweep(o: SweepOptions, cfg: PipelineConfig) -> int:
-    _no_gain_stage("sweep", cfg)
     values = sweep.parse_values(o.param, o.values)
+    if not (o.param == "strategy" and sweep.GAIN_ROW in values):
+        _no_gain_stage("sweep", cfg)
+    if cfg.gain_configs == 0:
+        raise ConfigError("--gain_configs 0: the gain row flies at least one configuration")
     check_output_dir(o.out)
     result = sweep.run_sweep(o.param, values, o.configs, o.out, policy_dir=o.policy,
                              editor_dir=o.editor, pipeline=cfg, reference=o.reference,
@@ -371,7 +377,9 @@ class Table1Options(Checked):
 
 
 def run_table1(o: Table1Options, cfg: PipelineConfig) -> int:
-    _no_gain_stage("table1", cfg)
+    if cfg.gain_configs == 0:
+        raise ConfigError("--gain_configs 0: Table I's gain row flies at least one "
+                          "configuration (leave it out: 500)")
     check_output_dir(o.out)
     result = table1.run_table1(o.out, o.configs, limit=o.limit, policy_dir=o.policy,
                                pipeline=cfg, progress=o.progress)

@@ -1,5 +1,6 @@
 """`lae table1` on a small collection of a random policy: a row per strategy beside the
-paper's, cached fits on a rerun; a strategy's hyper-parameter as a sweep parameter."""
+paper's and the gain row past it (on the lcwm_gru row's own LCWM), cached fits on a rerun; a
+strategy's hyper-parameter as a sweep parameter."""
 
 import json
 
@@ -13,6 +14,8 @@ from experiments.table1 import ROWS, format_table1, run_table1
 from lae_jax import artifacts, eval_configs
 from lae_jax import strategies as st
 from lae_jax.editor import EditorConfig
+from lae_jax.editor_artifact import load_editor
+from lae_jax.gain_editor import GainConfig
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import policy_fingerprint
 from lae_jax.seeds import LAE_VALIDATION
@@ -39,7 +42,8 @@ def test_table1_writes_a_row_per_strategy(tmp_path):
     cfg = PipelineConfig(collect_configs=16, env=ENV, editing=EditorConfig(threshold=0.3),
                          collect=CollectConfig(horizon_h=60, lookahead_m=10, safe_fraction=0.05),
                          batch=4, strategies=SMALL, strategy_fit=FIT, lcwm_fit=FIT,
-                         classifier_fit=FIT)
+                         classifier_fit=FIT, gain_configs=2,
+                         gain=GainConfig(lookahead=20, every=60), gain_fit=FIT)
     r = run_table1(tmp_path / "t1", tmp_path / "val.json", policy_dir=tmp_path / "policy",
                    pipeline=cfg, progress=False)
     assert tuple(r["rows"]) == ROWS and r["configs"] == 4
@@ -50,11 +54,25 @@ def test_table1_writes_a_row_per_strategy(tmp_path):
     for name in ROWS[1:]:
         row = r["rows"][name]
         assert row["fit_seconds"] > 0 and 0.0 <= row["edit_rate"] <= 1.0
-        assert set(row["paper"]) >= {"total_collisions", "zero_collision_trajectories"}
+        if name == "gain":
+            assert row["paper"] is None
+        else:
+            assert set(row["paper"]) >= {"total_collisions", "zero_collision_trajectories"}
         assert ("vs_reference" in row) == (name != "lcwm_gru")
     assert (tmp_path / "t1" / "table1.png").stat().st_size > 0
     text = format_table1(r)
     assert "KD-tree retrieval" in text and "37,749" in text
+    assert "gain head (ours)" in text and "(not in the paper)" in text
+    # the gain row scales the lcwm_gru row's own LCWM: one LCWM fit, shared, bit for bit
+    editors = {p.name: p for p in (tmp_path / "t1" / "editors").iterdir()}
+    (gain_dir,) = [p for n, p in editors.items() if n.startswith("gain-")]
+    gain, _, gm = load_editor(gain_dir, fp)
+    assert gm["config"]["strategy"]["name"] == "gain"
+    assert gm["config"]["dataset"]["outcomes"]["configs"] == 2
+    others = [artifacts.params_fingerprint(load_editor(p, fp)[0])
+              for p in editors.values() if p != gain_dir]
+    assert len(others) == len(ROWS) - 2  # a fit per paper row, none twice
+    assert others.count(artifacts.params_fingerprint(st.paper_editor(gain))) == 1
     # rerun: every fit is read back from the cache
     again = run_table1(tmp_path / "t1", tmp_path / "val.json", policy_dir=tmp_path / "policy",
                        pipeline=cfg, progress=False)
