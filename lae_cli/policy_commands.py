@@ -1,10 +1,12 @@
-"""The base-policy commands: `train-policy`, `pick-checkpoint`, `eval-policy`, `ship-policy`.
+"""The base-policy commands: `train-policy`, `pick-checkpoint`, `eval-policy`, `ship-policy`,
+`distill-policy`.
 
     lae train-policy --out runs/policy [--config cfg.json] [--lr 3e-4 --env.n_drones 1]
     lae train-policy --out runs/policy --resume           # continue a killed run, bitwise
     lae pick-checkpoint --run RUN_DIR [--count 1000] [--max_minutes M] [--trim_configs 200]
     lae eval-policy [--policy RUN_DIR] [--count N] [--seed_start S] [--json]
     lae ship-policy --run RUN_DIR [--eval_json FILE]      # install as lae_jax/assets/policy
+    lae distill-policy --out DIR [--configs 64 --rounds 3]  # an MLP imitating the shipped one
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from lae_jax.artifacts import ArtifactError, check_output_dir, check_output_file
 from lae_jax.loading import load
 from lae_jax.seeds import POLICY_EVAL, range_of
 from train.config import TrainConfig
+from train.distill import DistillConfig
 
 
 # ---- train-policy --------------------------------------------------------------------------
@@ -202,6 +205,36 @@ def run_ship_policy(o: ShipOptions) -> int:
     return 0
 
 
+# ---- distill-policy ------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class DistillOptions(Checked):
+    """The flags of `lae distill-policy` besides its DistillConfig."""
+
+    out: Path  # the policy run directory written (network "mlp")
+    teacher: Path | None = None  # the policy imitated (default: the shipped policy)
+    json: bool = False  # print one JSON object
+    progress: bool = True  # progress bars on stderr
+
+
+def run_distill_policy(o: DistillOptions, cfg: DistillConfig) -> int:
+    from train.distill import distill
+
+    m = distill(o.out, cfg, o.teacher, progress=o.progress)
+    if o.json:
+        print(json.dumps(m))
+        return 0
+    print(f"lae distill-policy: an MLP {list(cfg.hidden)} imitating "
+          f"{o.teacher or 'the shipped policy'} ({m['seconds']:.0f} s)")
+    for r in m["rounds"]:
+        print(f"  round {r['round']}: {r['flown']:7s} flown on seeds {r['seeds'][0]}.."
+              f"{r['seeds'][1]}: success {r['success_rate']:.3f}, collisions per drone "
+              f"{r['collisions_per_drone']:.3f}; {r['samples']:,} samples, held-out MSE "
+              f"{r['val_mse_initial']:.4f} -> {r['val_mse']:.4f}")
+    print(f"wrote {o.out} (fingerprint {m['fingerprint'][:16]}...); score it with "
+          f"lae eval-policy --policy {o.out}")
+    return 0
+
+
 def _train_kept(o: TrainOptions) -> str:
     from train.checkpoint import checkpoint_dirs
 
@@ -222,6 +255,9 @@ COMMANDS = (
     Command("ship-policy", "install a finished policy run as the package default "
             "(lae_jax/assets/policy); refit the editor on it with lae pipeline --ship",
             run_ship_policy, ShipOptions, writes=lambda o: o.dest),
+    Command("distill-policy", "a second policy of another network: a plain MLP imitating the "
+            "shipped one (DAgger), for LAE by site name (docs/library.md)", run_distill_policy,
+            DistillOptions, DistillConfig, writes=lambda o: o.out),
     Command("eval-policy", "deterministic evaluation of a policy on N configurations and a "
             "trajectory figure", run_eval_policy, EvalPolicyOptions,
             writes=lambda o: Path(o.figure) if o.figure else None),
