@@ -141,8 +141,9 @@ def check(spec: EditSpec, net, actor, policy_fingerprint: str | None, params: di
             name = type(net).__name__
         if name != spec.network["name"]:
             raise ArtifactError(
-                f"{head}this editor edits a {spec.network['name']} policy at "
-                f"{sites.Site(spec.site['module'], spec.site['method'])}, not a {name} policy")
+                f"{head}this editor edits a policy of network {spec.network['name']!r} at "
+                f"{sites.Site(spec.site['module'], spec.site['method'])}, not one of network "
+                f"{name!r}")
     try:
         sites.check(net, actor, networks.obs_dim(net), spec.site_spec,
                     width=int(spec.site["width"]))

@@ -77,7 +77,8 @@ def test_a_wrong_policy_is_refused_in_one_line(tmp_path):
         return msg
 
     # the shipped (attention) policy has no hidden_1
-    assert "edits a mlp policy at hidden_1:__call__, not a attention policy" in refused(None)
+    assert ("edits a policy of network 'mlp' at hidden_1:__call__, not one of network "
+            "'attention'") in refused(None)
     # the same network with another width at the site
     _mlp_run(tmp_path / "narrow", hidden=(64, 32))
     assert "gives 32 values there, the editor was fitted on 64" in refused(tmp_path / "narrow")
@@ -90,7 +91,8 @@ def test_a_wrong_policy_is_refused_in_one_line(tmp_path):
         tmp_path / "mlp", tmp_path / "ed2")
     # the shipped editor (no spec: its manifest implies one) on the MLP policy
     msg = refused(tmp_path / "mlp", None)
-    assert "edits a attention policy at trunk:encode, not a mlp policy" in msg
+    assert ("edits a policy of network 'attention' at trunk:encode, not one of network "
+            "'mlp'") in msg
 
 
 def test_a_damaged_spec_or_another_editor_s_params_are_refused(tmp_path):
