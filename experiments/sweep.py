@@ -287,13 +287,17 @@ def _row(value, report, ref_edited, fit_s: float, fit_metrics: dict | None,
                                "collisions_fewer": int(ref_edited.sum() - e.sum())}
     if fit_metrics:
         c = fit_metrics.get("classifier", {})
-        edit = next((v for k, v in fit_metrics.items() if k != "classifier"), {})
+        # The edit's own fit: a gain editor's head (its LCWM's fit is kept beside it), else
+        # the one strategy fitted next to the classifier.
+        edit = fit_metrics.get("gain") or next(
+            (v for k, v in fit_metrics.items() if k != "classifier"), {})
         row["fit"] = {"classifier_val_accuracy_all_steps": c.get("val_accuracy_all_steps"),
                       "edit_val_loss": edit.get("best_val_loss"),
                       "edit_val_loss_initial": edit.get("initial_val_loss")}
         if "lcwm" in fit_metrics:
-            row["fit"].update(lcwm_val_mse=edit.get("best_val_loss"),
-                              lcwm_val_mse_persistence=edit.get("val_mse_persistence"))
+            lcwm = fit_metrics["lcwm"]
+            row["fit"].update(lcwm_val_mse=lcwm.get("best_val_loss"),
+                              lcwm_val_mse_persistence=lcwm.get("val_mse_persistence"))
     if paper_row is not None:
         coll, zero, succ = paper_row
         row["paper"] = {"total_collisions": coll, "zero_collision_trajectories": zero,

@@ -90,9 +90,10 @@ def run_table1(out_dir, configs_file=None, *, limit: int | None = None, policy_d
 
 def format_table1(r: dict) -> str:
     """The printed table (every number from `run_table1`'s JSON)."""
+    w = max(20, *(len(paper.label(name)) for name in r["rows"]))
     lines = [f"Table I on {r['configs']:,} {r['seed_range_name']} configurations (paper: "
              f"{r['paper_configs']:,}, its own policy)",
-             f"{'strategy':<20} {'collisions':>10} {'fewer %':>8} {'zero-coll':>9} "
+             f"{'strategy':<{w}} {'collisions':>10} {'fewer %':>8} {'zero-coll':>9} "
              f"{'success':>7} {'edit %':>6} {'fit s':>6} {'eval s':>6} | {'paper coll.':>11} "
              f"{'fewer %':>8} {'zero':>6} {'succ.':>5}"]
     for name, row in r["rows"].items():
@@ -102,7 +103,7 @@ def format_table1(r: dict) -> str:
                   f"{p['total_collisions']:>11,} {p['reduction_pct']:>8.1f} "
                   f"{p['zero_collision_trajectories']:>6,} {p['success_rate']:>5.2f}")
         lines.append(
-            f"{paper.label(name):<20} {row['total_collisions']:>10,} {red:>8} "
+            f"{paper.label(name):<{w}} {row['total_collisions']:>10,} {red:>8} "
             f"{row['zero_collision_trajectories']:>9,} {row['success_rate']:>7.3f} "
             f"{100 * row['edit_rate']:>6.2f} {row['fit_seconds']:>6.0f} "
             f"{row['eval_seconds']:>6.0f} | {theirs}")

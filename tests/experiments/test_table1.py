@@ -73,6 +73,10 @@ def test_table1_writes_a_row_per_strategy(tmp_path):
               for p in editors.values() if p != gain_dir]
     assert len(others) == len(ROWS) - 2  # a fit per paper row, none twice
     assert others.count(artifacts.params_fingerprint(st.paper_editor(gain))) == 1
+    # its fit block: the head's own loss, and the LCWM's MSE that of the shared LCWM
+    gfit, lfit = r["rows"]["gain"]["fit"], r["rows"]["lcwm_gru"]["fit"]
+    assert gfit["edit_val_loss"] == gm["metrics"]["gain"]["best_val_loss"]
+    assert gfit["lcwm_val_mse"] == lfit["lcwm_val_mse"] > 0
     # rerun: every fit is read back from the cache
     again = run_table1(tmp_path / "t1", tmp_path / "val.json", policy_dir=tmp_path / "policy",
                        pipeline=cfg, progress=False)
