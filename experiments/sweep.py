@@ -45,7 +45,7 @@ from experiments import figures, paper
 from experiments.gain import DEFAULT_FIT as GAIN_FIT
 from experiments.gain import run_fit_gain
 from experiments.pipeline import GAIN_CONFIGS, PipelineConfig, collect, fit_editor, gain_configs
-from lae_jax import stats
+from lae_jax import networks, stats
 from lae_jax.editor_artifact import load_checked_editor
 from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
@@ -280,6 +280,8 @@ def _row(value, report, ref_edited, fit_s: float, fit_metrics: dict | None,
            "first_edits": report.first_edits,
            "fit_seconds": round(fit_s, 1),
            "eval_seconds": round(report.timing["seconds_edited"], 1)}
+    if report.behaviour is not None:  # a behaviour other than collisions: its block too
+        row["behaviour"] = report.behaviour
     if ref_edited is not None:
         t = stats.paired_collision_test(ref_edited, e)  # > 0: this value has fewer
         row["vs_reference"] = {"mean_fewer_per_config": t["mean_reduction"], "ci95": t["ci95"],
@@ -356,8 +358,21 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
                 gain_configs(settings[v], run.net)  # the gain head applies, or ConfigError
         except (ValueError, ConfigError) as e:
             raise ConfigError(f"{param} = {v}: {e}") from e
+    # The policy's network and the behaviour steered away from: the editor's (an eval sweep)
+    # or the pipeline's (a fit sweep). Another network's base run reads the editor's site (an
+    # optimisation barrier there, as in its edited runs), so its sites cannot differ by value.
+    if spec.kind == "eval":
+        behaviour, base_site = run.behaviour, run.editor_cfg
+    else:
+        behaviour, base_site = pipeline.behaviour_obj, settings[reference].editing
+        if not networks.is_attention(run.net) and len({settings[v].editing.site
+                                                        for v in values}) > 1:
+            raise ConfigError(f"--param {param}: the sites differ by value, and a policy of "
+                              f"network {networks.describe(run.net)[0]!r} runs its base with the "
+                              "editor's site; run lae pipeline once per site")
     base_run = evaluation.run_worlds(run.actor, None, None, env_cfg, seeds, batch=batch,
-                                     progress=progress, desc="base")
+                                     progress=progress, desc="base", net=run.net,
+                                     behaviour=behaviour, base_site=base_site)
     reports, fits = {}, {}
     for v in values:
         fit_s, fit_metrics = 0.0, None
@@ -368,7 +383,8 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
                                                               settings[v], cache, progress,
                                                               policy_dir)
         reports[v] = evaluation.evaluate_lae(run.actor, params, ecfg, env_cfg, seeds,
-                                             batch=batch, progress=progress, base_run=base_run)
+                                             batch=batch, progress=progress, base_run=base_run,
+                                             net=run.net, behaviour=behaviour)
         fits[v] = (fit_s, fit_metrics)
     ref_e = reports[reference].per_config["edited_collisions"]
     rows = [_row(v, reports[v], None if v == reference else ref_e, *fits[v],

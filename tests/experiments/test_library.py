@@ -1,7 +1,8 @@
 """docs/library.md's commands at a tiny size: `lae pipeline` on a network not written for LAE
 (the plain MLP, edited at a hidden layer by name) and on a second behaviour (near_speeding),
 through the command line; the edit spec that comes out names the network, the site and the
-behaviour, and the report holds the behaviour block with its paired statistics."""
+behaviour, and the report holds the behaviour block with its paired statistics; `lae sweep`
+flies such an editor on its own network and counts its behaviour."""
 
 import json
 
@@ -59,6 +60,17 @@ def test_pipeline_on_an_mlp_by_site_name(mlp_dir, tmp_path, capsys):
     assert main(["evaluate", "--editor", str(out / "editor"), "--limit", "2",
                  "--no_figures", "--no_progress", "--out", str(tmp_path / "F")]) == 2
     assert "network 'mlp' at hidden_1:__call__" in capsys.readouterr().err  # not the shipped
+    # lae sweep flies the editor's own network: its gain 1 is the pipeline's run, bit for bit
+    sweep = ["sweep", "--policy", str(mlp_dir), "--configs", str(out / "eval_configs.json"),
+             "--batch", "8", "--no_progress", "--json"]
+    assert main([*sweep, "--editor", str(out / "editor"), "--param", "gain", "--values", "0.5,1",
+                 "--out", str(tmp_path / "SW")]) == 0
+    rows = {row["value"]: row for row in _report(capsys)["rows"]}
+    assert rows[1.0]["total_collisions"] == r["edited"]["total_collisions"]
+    # its base run reads the editor's site, so a sweep over sites is one line, before any run
+    assert main([*sweep, "--param", "site", "--values", "hidden_0:__call__,hidden_1:__call__",
+                 "--out", str(tmp_path / "SW2")]) == 2
+    assert "run lae pipeline once per site" in capsys.readouterr().err
 
 
 def test_pipeline_on_a_second_behaviour(tmp_path, capsys):
@@ -79,3 +91,10 @@ def test_pipeline_on_a_second_behaviour(tmp_path, capsys):
     assert 0.0 <= bh["success"]["edited_rate"] <= 1.0
     spec = json.loads((out / "editor" / edit_spec.FILE).read_text())
     assert spec["behaviour"]["name"] == "near_speeding"
+    # a sweep of that editor counts its behaviour too, each row as the pipeline's report
+    assert main(["sweep", "--policy", str(policy), "--editor", str(out / "editor"),
+                 "--configs", str(out / "eval_configs.json"), "--param", "threshold",
+                 "--values", "0.5", "--batch", "8", "--no_progress", "--json",
+                 "--out", str(tmp_path / "SW")]) == 0
+    (row,) = _report(capsys)["rows"]
+    assert row["behaviour"]["steps"] == bh["steps"] and row["behaviour"]["name"] == bh["name"]
