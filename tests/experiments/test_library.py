@@ -60,6 +60,12 @@ def test_pipeline_on_an_mlp_by_site_name(mlp_dir, tmp_path, capsys):
     assert main(["evaluate", "--editor", str(out / "editor"), "--limit", "2",
                  "--no_figures", "--no_progress", "--out", str(tmp_path / "F")]) == 2
     assert "network 'mlp' at hidden_1:__call__" in capsys.readouterr().err  # not the shipped
+    # lae select-configs on that network (its base run reads the site) picks the same ones
+    assert main(["select-configs", "--policy", str(mlp_dir), "--site", "hidden_1:__call__",
+                 "--count", "2", "--batch", "8", "--no_progress", *TINY[:4],
+                 "--out", str(tmp_path / "sel.json")]) == 0
+    picked = json.loads((tmp_path / "sel.json").read_text())["seeds"]
+    assert picked == json.loads((out / "eval_configs.json").read_text())["seeds"][:2]
     # lae sweep flies the editor's own network: its gain 1 is the pipeline's run, bit for bit
     sweep = ["sweep", "--policy", str(mlp_dir), "--configs", str(out / "eval_configs.json"),
              "--batch", "8", "--no_progress", "--json"]
