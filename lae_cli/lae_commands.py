@@ -338,8 +338,8 @@ def _no_gain_stage(command: str, cfg: PipelineConfig) -> None:
     if given:
         raise ConfigError(f"{given[0]}: {command} refits and evaluates the paper's editor; "
                           "the gain head is fitted by the pipeline's stage 3, by fit-gain, "
-                          "by lae table1's gain row and by lae sweep --param strategy "
-                          "--values ...,gain")
+                          "by table1's gain row and by a strategy sweep (--param strategy "
+                          "--values ...,gain)")
 
 
 def run_sweep(o: SweepOptions, cfg: PipelineConfig) -> int:

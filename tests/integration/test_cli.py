@@ -104,6 +104,7 @@ BAD_INPUTS = {
                                                 "--paper_editor"),
     "a gain flag of a sweep without the gain row": (["sweep", "--param", "threshold",
                                                      "--values", "0.5", "--out", "{tmp}/s",
+                                                     "--configs", "{tmp}/none.json",
                                                      "--gain_configs", "5"], "--gain_configs"),
     "Table I's gain row on no configuration": (["table1", "--out", "{tmp}/t",
                                                 "--gain_configs", "0"], "--gain_configs 0"),
