@@ -21,6 +21,7 @@ from experiments.gain import DEFAULT_FIT as GAIN_FIT
 from experiments.pipeline import PipelineConfig
 from experiments.probes import Probe
 from lae_cli.cli import Command
+from lae_cli.policy_commands import world_differences
 from lae_jax import behaviours, networks, sites
 from lae_jax.artifacts import check_output_dir, check_output_file
 from lae_jax.behaviours import BehaviourSettings
@@ -114,6 +115,10 @@ def run_select(o: SelectOptions) -> int:
     behaviour = o.behaviours.of(o.behaviour)
     check_output_file(o.out)
     run = load(o.policy, with_editor=False, with_configs=False)
+    own = world_differences(run.policy_manifest["config"].get("env"), env_cfg)
+    if own:
+        print(f"lae select-configs: note: the policy was trained in another world "
+              f"({', '.join(own)}); selecting in the one --env gives", file=sys.stderr)
     base_site = None
     if not networks.is_attention(run.net):
         if o.site is None:

@@ -66,6 +66,11 @@ def test_pipeline_on_an_mlp_by_site_name(mlp_dir, tmp_path, capsys):
                  "--out", str(tmp_path / "sel.json")]) == 0
     picked = json.loads((tmp_path / "sel.json").read_text())["seeds"]
     assert picked == json.loads((out / "eval_configs.json").read_text())["seeds"][:2]
+    assert "trained in another world" not in capsys.readouterr().err  # the manifest's world
+    assert main(["select-configs", "--policy", str(mlp_dir), "--site", "hidden_1:__call__",
+                 "--count", "1", "--batch", "2", "--no_progress", "--env.episode_steps", "300",
+                 "--out", str(tmp_path / "sel2.json")]) == 0
+    assert "another world (obstacle_density=0.8)" in capsys.readouterr().err  # said, not silent
     # lae sweep flies the editor's own network: its gain 1 is the pipeline's run, bit for bit
     sweep = ["sweep", "--policy", str(mlp_dir), "--configs", str(out / "eval_configs.json"),
              "--batch", "8", "--no_progress", "--json"]
