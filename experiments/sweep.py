@@ -240,7 +240,7 @@ def _fitted_editor(actor, fingerprint: str, cfg: PipelineConfig, out: Path, prog
     if cfg.gain_configs:
         lcwm_cfg = dataclasses.replace(cfg, gain_configs=None, gain=GainConfig(),
                                        gain_fit=GAIN_FIT)
-        *_, lcwm_s = _fitted_editor(actor, fingerprint, lcwm_cfg, out, progress)
+        _fitted_editor(actor, fingerprint, lcwm_cfg, out, progress)  # the LCWM editor, cached
         run_fit_gain(edir, policy_dir, out / "editors" / _editor_name(lcwm_cfg, fingerprint),
                      configs=cfg.gain_configs, seed_start=cfg.collect_seed_start, cfg=cfg.gain,
                      fit=cfg.gain_fit, batch=cfg.batch, progress=progress)

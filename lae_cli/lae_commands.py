@@ -333,7 +333,7 @@ class SweepOptions(Checked):
     progress: bool = True  # progress bars on stderr
 
 
-def _no_gain_stage(command: str, cfg: PipelineConfig) -> None:
+def _no_gain_stage(cfg: PipelineConfig) -> None:
     """`lae sweep` refits the paper's editor (stages 1-2) unless a strategy sweep names the
     gain row: the gain stage's flags would do nothing there, so they are refused rather than
     ignored."""
@@ -341,7 +341,7 @@ def _no_gain_stage(command: str, cfg: PipelineConfig) -> None:
                             ("--gain.*", cfg.gain != GainConfig()),
                             ("--gain_fit.*", cfg.gain_fit != GAIN_FIT)) if v]
     if given:
-        raise ConfigError(f"{given[0]}: {command} refits and evaluates the paper's editor; "
+        raise ConfigError(f"{given[0]}: sweep refits and evaluates the paper's editor; "
                           "the gain head is fitted by the pipeline's stage 3, by fit-gain, "
                           "by table1's gain row and by a strategy sweep (--param strategy "
                           "--values ...,gain)")
@@ -350,7 +350,7 @@ def _no_gain_stage(command: str, cfg: PipelineConfig) -> None:
 def run_sweep(o: SweepOptions, cfg: PipelineConfig) -> int:
     values = sweep.parse_values(o.param, o.values)
     if not (o.param == "strategy" and sweep.GAIN_ROW in values):
-        _no_gain_stage("sweep", cfg)
+        _no_gain_stage(cfg)
     if cfg.gain_configs == 0:
         raise ConfigError("--gain_configs 0: the gain row flies at least one configuration")
     check_output_dir(o.out)

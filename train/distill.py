@@ -14,7 +14,7 @@ of round 1's samples, set once and held fixed. Each round's flown student is sco
 configurations (success, collisions per drone), which is the learning curve of the manifest.
 
 It is a minutes-long stand-in for "a policy of another network", not a policy as good as the
-teacher: the point is a network whose latents LAE reads by site name (`hidden_1:__call__`,
+teacher: the point is a network whose latents LAE reads by site name (`hidden_0:__call__`,
 docs/library.md).
 """
 
@@ -49,8 +49,8 @@ class DistillConfig(Checked):
     """The imitation: configurations per round, rounds, the kept steps, the MLP, its fit."""
 
     configs: int = field(64, ge=2)  # training configurations flown per round
-    # 1: the teacher's states alone; more: DAgger rounds (the student flown in round 2 fails
-    # most of its episodes, in round 4 it is as good as the teacher: docs/library.md)
+    # 1: the teacher's states alone; more: DAgger rounds (the student flown in round 2
+    # collides ten times as often as the teacher, in round 4 it is as good: docs/library.md)
     rounds: int = field(4, ge=1)
     every: int = field(5, ge=1)  # keep every every-th step of a flown episode
     # the first configuration seed: in POLICY_TRAIN, far beyond the PPO run's episodes
