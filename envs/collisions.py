@@ -40,11 +40,23 @@ applied in its order: downwash, drone pairs, obstacles, room), except where "cho
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
 from envs.config import EnvConfig
-from envs.ops import any_last, argmin_last, box_muller, dot3, norm2, norm3, sum_axis, sum_last
+from envs.ops import (
+    any_last,
+    argmin_last,
+    box_muller,
+    dot3,
+    hash_uniform,
+    norm2,
+    norm3,
+    sum_axis,
+    sum_last,
+)
 from envs.sdf import nearest_axis_sq
 from envs.state import OBSTACLE, WALL
 
@@ -113,14 +125,22 @@ def proximity_penalty(config: EnvConfig, dist: jax.Array) -> jax.Array:
     return sum_last(jnp.where(dist < zone, 1.0 - dist / zone, 0.0))
 
 
-def downwash(config: EnvConfig, rel, dist, rot, vel, omega, u):
-    """Velocity and body-rate changes over one policy step from the drones above (see the module
-    docstring). rel, dist from `pair_distances`; u (N, N_UNIFORMS)."""
-    dt = config.policy_dt
+def downwash_pairs(config: EnvConfig, rel, dist, rot) -> jax.Array:
+    """(N, N) bool: drone j within the downwash of drone i (rel, dist from `pair_distances`)."""
     z = rot[:, :, 2]  # (N, 3) body z axis of each drone i, world frame
     along = dot3(rel, z[:, None, :])  # (N, N): p_j - p_i along z_i
     across = jnp.sqrt(jnp.maximum(dist * dist - along * along, 0.0))
-    under = (along > -config.downwash_depth) & (along < 0.0) & (across < config.downwash_radius)
+    return (along > -config.downwash_depth) & (along < 0.0) & (across < config.downwash_radius)
+
+
+def downwash(config: EnvConfig, rel, dist, rot, vel, omega, u, under=None):
+    """Velocity and body-rate changes over one policy step from the drones above (see the module
+    docstring). rel, dist from `pair_distances`; u (N, N_UNIFORMS); under from
+    `downwash_pairs`. A drone under no other keeps its velocity and body rate bit for bit."""
+    dt = config.policy_dt
+    if under is None:
+        under = downwash_pairs(config, rel, dist, rot)
+    z = rot[:, :, 2]
     acc = jnp.maximum((6.0 / 17.0) * (7.0 - 10.0 * dist) + (0.2 * u[None, :, _DW_ACC] - 0.1),
                       1e-6)
     push = -_unit(z + (0.2 * u[:, _DW_AXIS] - 0.1))  # (N, 3) each pusher's noisy -z axis
@@ -128,7 +148,8 @@ def downwash(config: EnvConfig, rel, dist, rot, vel, omega, u):
     spin = jnp.maximum(0.3 * (dist - 1.0) ** 2 + (0.02 * u[None, :, _DW_SPIN] - 0.01), 1e-6)
     dw = sum_axis(jnp.where(under, spin * dt, 0.0), axis=0)[:, None] * _unit(
         2.0 * u[:, _DW_SPIN_AXIS] - 1.0)
-    return vel + dv, omega + dw
+    pushed = any_last(under.T)[:, None]
+    return jnp.where(pushed, vel + dv, vel), jnp.where(pushed, omega + dw, omega)
 
 
 def _drone_pairs(config: EnvConfig, pos, vel, omega, dist, new_pair, g, u):
@@ -202,19 +223,66 @@ def _room(config: EnvConfig, pos, vel, omega, contact, new, u):
     return pos, vel, omega
 
 
+class Contacts(NamedTuple):
+    """What the detection of one step hands to the responses (shapes per world)."""
+
+    contact: jax.Array  # (N, 4) bool, touching now, by kind
+    events: jax.Array  # (N, 4) bool, new contacts
+    pair: jax.Array  # (N, N) bool, the pairs in contact
+    new_pair: jax.Array  # (N, N) bool, the pairs in contact now and not the step before
+    rel: jax.Array  # (N, N, 3) p_j - p_i
+    dist: jax.Array  # (N, N) pair distances, inf on the diagonal
+    axis: jax.Array  # (N, 2) the nearest column axis
+    under: jax.Array  # (N, N) bool, drone j in the downwash of drone i (all False: downwash off)
+    needs_draws: jax.Array  # (N,) bool, the drones whose responses read their uniforms
+
+
+def contacts(config: EnvConfig, pos, rot, obstacles, prev_contact, prev_pair) -> Contacts:
+    """Detection, new contacts, the downwash geometry, and which drones need random draws: the
+    only ones whose responses read them (a new drone pair, column or wall contact, pushing or
+    pushed by downwash). A drone outside that set is unaffected by its draws."""
+    contact, (rel, dist, pair, axis) = detect(config, pos, obstacles)
+    events = contact & ~prev_contact
+    n = pos.shape[0]
+    if config.downwash:
+        under = downwash_pairs(config, rel, dist, rot)
+    else:
+        under = jnp.zeros((n, n), bool)
+    new_pair = pair & ~prev_pair
+    needs = (any_last(new_pair) | events[:, OBSTACLE] | events[:, WALL]
+             | any_last(under) | any_last(under.T))
+    return Contacts(contact, events, pair, new_pair, rel, dist, axis, under, needs)
+
+
+def draws(key: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
+    """The step's uniforms (n, N_UNIFORMS) and normals (n, 18) of one world from its step key."""
+    u = hash_uniform(key, (n, N_UNIFORMS))
+    return u, normals(u[:, _NORMALS])
+
+
+def draw_row(key: jax.Array, drone: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Row `drone` of `draws(key, n)` alone, bit for bit: (N_UNIFORMS,), (18,)."""
+    u = hash_uniform(key, (N_UNIFORMS,), offset=drone * N_UNIFORMS)
+    return u, normals(u[_NORMALS])
+
+
+def respond(config: EnvConfig, pos, vel, rot, omega, c: Contacts, u, g):
+    """Downwash and the responses to the new contacts. u (N, N_UNIFORMS) uniforms and g (N, 18)
+    normals: only the rows of `c.needs_draws` are read. Returns (pos, vel, omega)."""
+    if config.downwash:
+        vel, omega = downwash(config, c.rel, c.dist, rot, vel, omega, u, c.under)
+    vel, omega = _drone_pairs(config, pos, vel, omega, c.dist, c.new_pair, g, u)
+    vel, omega = _obstacle(config, pos, vel, omega, c.axis, c.events[:, OBSTACLE], g, u)
+    return _room(config, pos, vel, omega, c.contact[:, WALL], c.events[:, WALL], u)
+
+
 def resolve(config: EnvConfig, pos, vel, rot, omega, obstacles, prev_contact, prev_pair, u):
-    """Detect contacts, apply downwash and the responses to the new ones.
+    """Detect contacts, apply downwash and the responses to the new ones (one world, dense).
 
     prev_contact (N, 4), prev_pair (N, N): the contacts of the step before; u: (N, N_UNIFORMS)
     uniforms. Returns (pos, vel, omega, contact, events, pair, dist): contact/events (N, 4)
     bool, pair (N, N) bool the pairs in contact, dist (N, N) the pair distances for the reward.
     """
-    contact, (rel, dist, pair, axis) = detect(config, pos, obstacles)
-    events = contact & ~prev_contact
-    g = normals(u[:, _NORMALS])
-    if config.downwash:
-        vel, omega = downwash(config, rel, dist, rot, vel, omega, u)
-    vel, omega = _drone_pairs(config, pos, vel, omega, dist, pair & ~prev_pair, g, u)
-    vel, omega = _obstacle(config, pos, vel, omega, axis, events[:, OBSTACLE], g, u)
-    pos, vel, omega = _room(config, pos, vel, omega, contact[:, WALL], events[:, WALL], u)
-    return pos, vel, omega, contact, events, pair, dist
+    c = contacts(config, pos, rot, obstacles, prev_contact, prev_pair)
+    pos, vel, omega = respond(config, pos, vel, rot, omega, c, u, normals(u[:, _NORMALS]))
+    return pos, vel, omega, c.contact, c.events, c.pair, c.dist

@@ -12,28 +12,33 @@ never poison a batch silently.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
 from envs import reward as _reward
-from envs.collisions import N_UNIFORMS, resolve
+from envs.collisions import Contacts, contacts, draws, respond
 from envs.config import ConfigError, EnvConfig
 from envs.dynamics import orthonormalise, physics_substep
 from envs.observation import observe
-from envs.ops import all_last, hash_normal, hash_uniform, norm3, sum_last
+from envs.ops import all_last, hash_normal, norm3, step_key, sum_last
 from envs.sdf import sdf
 from envs.state import COLLISION_KINDS, DRONE, FLOOR, OBSTACLE, State, WorldState
 from envs.world import make_world
 
+# The world's random streams, each keyed by (world key, step): `envs.ops.step_key`.
+_RESPONSES, _THRUST, _SENSORS = 0, 1, 2
 
-def _obs_key(config: EnvConfig, key: jax.Array) -> jax.Array | None:
-    return jax.random.fold_in(key, 1) if config.stochastic else None
+
+def _obs_key(config: EnvConfig, key: jax.Array, step: jax.Array) -> jax.Array | None:
+    return step_key(key, step, _SENSORS) if config.stochastic else None
 
 
 def reset(config: EnvConfig, seed, noise_seed=0) -> State:
     """State of world `seed` at t = 0."""
     world = make_world(seed, config, noise_seed)
-    obs = observe(config, world, _obs_key(config, world.key))
+    obs = observe(config, world, _obs_key(config, world.key, world.step))
     n = config.n_drones
     zero = jnp.float32(0.0)
     return State(
@@ -72,21 +77,34 @@ def _step_metrics(config: EnvConfig, events, step, bad_now) -> dict[str, jax.Arr
     return out
 
 
-def step(config: EnvConfig, state: State, action: jax.Array) -> State:
-    """Advance every drone of one world by one 100 Hz policy step."""
+class Advanced(NamedTuple):
+    """One world after the physics sub-steps and the detection, before the responses (the
+    stages of `step`; a batch of worlds draws its noise between them, `envs.runner`)."""
+
+    action: jax.Array  # (N, 4) sanitised
+    bad: jax.Array  # (N,) bool, a non-finite action component
+    pos: jax.Array  # (N, 3)
+    vel: jax.Array  # (N, 3)
+    rot: jax.Array  # (N, 3, 3)
+    omega: jax.Array  # (N, 3)
+    motor: jax.Array  # (N, 4)
+    thrust_noise: jax.Array  # (N, 4)
+    contacts: Contacts
+
+
+def advance(config: EnvConfig, state: State, action: jax.Array) -> Advanced:
+    """The first stage of a step: actions, thrust noise, physics sub-steps, detection."""
     w: WorldState = state.pipeline_state
     action, bad = sanitise_actions(config, action)
     cmd = 0.5 * (action + 1.0)
-    key, k_resp, k_ou, k_obs = jax.random.split(w.key, 4)
-
     thrust_noise = w.thrust_noise
     if config.stochastic:  # multiplicative OU noise on thrust, one draw per policy step
         thrust_noise = (
             thrust_noise
             - config.thrust_noise_theta * thrust_noise
-            + config.thrust_noise_sigma * hash_normal(k_ou, thrust_noise.shape)
+            + config.thrust_noise_sigma * hash_normal(step_key(w.key, w.step, _THRUST),
+                                                      thrust_noise.shape)
         )
-
     pos, vel, rot, omega, motor = w.pos, w.vel, w.rot, w.omega, w.motor
     on_floor = w.contact[:, FLOOR]
     for _ in range(config.sim_substeps):  # static and small: unrolled
@@ -94,11 +112,24 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
             config, pos, vel, rot, omega, motor, cmd, thrust_noise, on_floor
         )
     rot = orthonormalise(rot)
+    c = contacts(config, pos, rot, w.obstacles, w.contact, w.pair_contact)
+    return Advanced(action, bad, pos, vel, rot, omega, motor, thrust_noise, c)
 
-    u = hash_uniform(k_resp, (config.n_drones, N_UNIFORMS))  # raw (2,) uint32 keys throughout
-    pos, vel, omega, contact, events, pair, dist = resolve(
-        config, pos, vel, rot, omega, w.obstacles, w.contact, w.pair_contact, u
-    )
+
+def response_key(state: State) -> jax.Array:
+    """The (2,) key of this step's collision-response draws (`envs.collisions.draws`)."""
+    w = state.pipeline_state
+    return step_key(w.key, w.step, _RESPONSES)
+
+
+def finish(config: EnvConfig, state: State, a: Advanced, u: jax.Array, g: jax.Array) -> State:
+    """The second stage of a step: the responses with the step's draws (u, g: rows of the drones
+    in `a.contacts.needs_draws` read, the others may hold anything), bookkeeping, reward and
+    observation."""
+    w: WorldState = state.pipeline_state
+    c = a.contacts
+    pos, vel, omega = respond(config, a.pos, a.vel, a.rot, a.omega, c, u, g)
+    rot, action, contact, events = a.rot, a.action, c.contact, c.events
     counted = w.step >= config.grace_steps
     # The reference's "reached": the mean distance to the goal over the last 5 steps within the
     # scenario's radius, at any time of the episode.
@@ -109,15 +140,14 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         vel=vel,
         rot=rot,
         omega=omega,
-        motor=motor,
-        thrust_noise=thrust_noise,
-        key=key,
+        motor=a.motor,
+        thrust_noise=a.thrust_noise,
         step=w.step + 1,
         contact=contact,
-        pair_contact=pair,
+        pair_contact=c.pair,
         events=events,
         collisions=w.collisions + (events & counted).astype(jnp.int32),
-        nonfinite_actions=w.nonfinite_actions + bad.astype(jnp.int32),
+        nonfinite_actions=w.nonfinite_actions + a.bad.astype(jnp.int32),
         recent_dist=recent,
         reached_ever=w.reached_ever | reached_now,
     )
@@ -126,19 +156,27 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
         gap = sdf(pos[:, :2], w.obstacles, config) - config.vehicle.arm
     x = _reward.RewardInputs(pos=pos, prev_pos=w.pos, goal=w.goal, goal_radius=w.goal_radius,
                              rot=rot, omega=omega, action=action, contact=contact, events=events,
-                             dist=dist, obstacle_gap=gap, penalty_scale=w.penalty_scale)
+                             dist=c.dist, obstacle_gap=gap, penalty_scale=w.penalty_scale)
     r = _reward.reward(config, x)
     terms = _reward.reward_terms(config, x)
-    obs = observe(config, world, k_obs if config.stochastic else None)
+    obs = observe(config, world, _obs_key(config, w.key, world.step))
     done = (world.step >= config.episode_steps).astype(jnp.float32)
     return state.replace(
         pipeline_state=world,
         obs=obs,
         reward=r,
         done=done,
-        metrics={**_step_metrics(config, events, world.step, bad),
+        metrics={**_step_metrics(config, events, world.step, a.bad),
                  **{f"reward/{k}": sum_last(v) for k, v in terms.items()}},
     )
+
+
+def step(config: EnvConfig, state: State, action: jax.Array) -> State:
+    """Advance every drone of one world by one 100 Hz policy step (every drone's draws made;
+    `envs.runner.batched_step` makes only the rows a batch reads, with the same result)."""
+    a = advance(config, state, action)
+    u, g = draws(response_key(state), config.n_drones)
+    return finish(config, state, a, u, g)
 
 
 def episode_metrics(config: EnvConfig, world: WorldState) -> dict[str, jax.Array]:

@@ -107,15 +107,26 @@ def _fmix32(x: jax.Array) -> jax.Array:
     return x ^ (x >> 16)
 
 
-def hash_uniform(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+def step_key(key: jax.Array, step: jax.Array, stream: int) -> jax.Array:
+    """The (2,) uint32 key of one random stream of a world at one step: the world's fixed key
+    hashed with the step and the stream's number. It replaces a `jax.random.split` (threefry)
+    of every world's key at every step; a world's draws depend only on (key, step, stream)."""
+    s = _fmix32(jnp.asarray(step).astype(jnp.uint32) * jnp.uint32(0x9E3779B9)
+                + jnp.uint32((0x632BE5AB * (stream + 1)) & 0xFFFFFFFF))
+    return jnp.stack([_fmix32(key[0] ^ s), _fmix32(key[1] + s)])
+
+
+def hash_uniform(key: jax.Array, shape: tuple[int, ...], offset=0) -> jax.Array:
     """Uniforms in [0, 1) from a (2,) uint32 key by a counter hash: deterministic, and about
     10x cheaper on XLA:CPU than `jax.random.uniform` (threefry) for the few hundred thousand
     numbers the collision responses of a large batch draw each step. Statistical quality is
-    ample for bounce, motor and sensor noise."""
+    ample for bounce, motor and sensor noise. The counters start at `offset` (a traced int
+    allowed): a row of a larger block is drawn alone, bit for bit."""
     n = 1
     for d in shape:
         n *= d
-    counter = jnp.arange(n, dtype=jnp.uint32).reshape(shape)
+    start = jnp.asarray(offset).astype(jnp.uint32)
+    counter = (jnp.arange(n, dtype=jnp.uint32) + start).reshape(shape)
     x = _fmix32(counter * jnp.uint32(0x9E3779B9) ^ key[0])
     x = _fmix32(x ^ key[1])
     return (x >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)

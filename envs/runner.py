@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import env as _env
+from envs.collisions import draw_row, draws
 from envs.config import EnvConfig
 from envs.state import State
 
@@ -69,8 +70,45 @@ def check_batch(config: EnvConfig, worlds: State) -> None:
                          f"got {pos}")
 
 
+def draw_capacity(n_drones: int) -> int:
+    """Rows of random draws a batch of `n_drones` drones makes in one step without falling back
+    to drawing all of them: 1/16 of the drones (at least 8). A drone needs its draws only in the
+    step it starts a contact or feels downwash, well under 1% of its steps in the evaluation."""
+    return max(8, -(-n_drones // 16))
+
+
+def sparse_draws(config: EnvConfig, keys: jax.Array, needs: jax.Array):
+    """The batch's collision-response draws (B, N, N_UNIFORMS), (B, N, 18), made only for the
+    drones in `needs` (B, N) (the others hold zeros, which nothing reads): each row bitwise the
+    world's own `envs.collisions.draws`, so the result is that of every world stepped alone. When
+    more drones need draws than `draw_capacity` rows, every row is drawn."""
+    b, n = needs.shape
+    cap = draw_capacity(b * n)
+    flat = needs.reshape(-1)
+
+    def dense(_):
+        return jax.vmap(lambda k: draws(k, n))(keys)
+
+    def sparse(_):
+        (idx,) = jnp.nonzero(flat, size=cap, fill_value=b * n)  # the fill is dropped below
+        world = jnp.minimum(idx // n, b - 1)
+        u, g = jax.vmap(draw_row)(keys[world], (idx % n).astype(jnp.uint32))
+        u_all = jnp.zeros((b * n, u.shape[-1]), u.dtype).at[idx].set(u, mode="drop")
+        g_all = jnp.zeros((b * n, g.shape[-1]), g.dtype).at[idx].set(g, mode="drop")
+        return u_all.reshape(b, n, -1), g_all.reshape(b, n, -1)
+
+    if cap >= b * n:
+        return dense(None)
+    return jax.lax.cond(jnp.sum(flat.astype(jnp.int32)) <= cap, sparse, dense, None)
+
+
 def batched_step(config: EnvConfig, state: State, actions: jax.Array) -> State:
-    return jax.vmap(lambda s, a: _env.step(config, s, a))(state, actions)
+    """`envs.env.step` over a batch of worlds (B, ...), bitwise each world's own step; the
+    collision responses' random draws are made only for the drones that read them."""
+    adv = jax.vmap(lambda s, a: _env.advance(config, s, a))(state, actions)
+    keys = jax.vmap(_env.response_key)(state)
+    u, g = sparse_draws(config, keys, adv.contacts.needs_draws)
+    return jax.vmap(lambda s, a, uu, gg: _env.finish(config, s, a, uu, gg))(state, adv, u, g)
 
 
 @functools.partial(

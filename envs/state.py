@@ -34,7 +34,7 @@ class WorldState:
     goal_radius: jax.Array  # () m: 0.5 for o_random, 1.0 for o_static_same_goal
     scenario: jax.Array  # () int32 scenario id
     obstacles: jax.Array  # (M, 2) column axes (x, y); a far sentinel when the room is empty
-    key: jax.Array  # (2,) uint32 PRNG key of the dynamics (collision responses, noise)
+    key: jax.Array  # (2,) uint32 the world's noise key, fixed: each step hashes it with the step
     step: jax.Array  # () int32 policy steps taken
     contact: jax.Array  # (N, 4) bool: in contact after the last step, per kind
     pair_contact: jax.Array  # (N, N) bool: drone pairs in contact after the last step

@@ -25,6 +25,7 @@ import optax
 from flax import struct
 
 from envs import env as _env
+from envs.runner import batched_step
 from envs.state import DRONE, OBSTACLE, State
 from lae_jax import policy as _policy
 from train import replay as replay_buffer
@@ -289,7 +290,7 @@ def rollout(cfg: TrainConfig, ts: TrainState):
         eps = jax.random.normal(k_act, mean.shape)
         action = mean + jnp.exp(log_std) * eps
         logp = gaussian_logp(action, mean, log_std)
-        nxt = jax.vmap(lambda s, a: _env.step(cfg.env, s, a))(ts.env, action)
+        nxt = batched_step(cfg.env, ts.env, action)
         ts = ts.replace(key=key, ep_return=ts.ep_return + nxt.reward)
         ts = _insert_collisions(cfg, ts, nxt, replay_on)
         zeros_ep = {k: jnp.float32(0.0) for k in ("episodes", "success", "collided", "collisions",
