@@ -1,7 +1,8 @@
 """Per-drone reward of one policy step, as named terms (reference: Huang et al. 2024; the
 shaping terms are ours, for training only, and off in `EnvConfig()`).
 
-    reference         -0.005 (|p - g| + 0.05 |a| + [on floor] - R[2,2] + 0.1 |w|)
+    reference         -0.005 (|p - g| + 0.05 |a| + [on floor] + orient + 0.1 |w|)
+                      orient = -R[2,2] in the air, +1 on the floor (the reference's)
     collision         -5 s (new drone-drone + new drone-column collisions)
     proximity         -0.04 s sum_j (1 - d_ij / 0.184) over neighbours closer than 0.184 m
     room              -h s (new floor contact + new wall/ceiling contact)     h = room_penalty
@@ -50,10 +51,12 @@ class RewardInputs(NamedTuple):
 
 # ---- the terms: (config, inputs) -> (N,) -------------------------------------------------
 def reference(config: EnvConfig, x: RewardInputs) -> jax.Array:
+    floor = x.contact[:, FLOOR]
+    orient = jnp.where(floor, 1.0, -x.rot[:, 2, 2])  # the reference's cost_orient_raw
     return -0.005 * (norm3(x.pos - x.goal)
                      + 0.05 * jnp.sqrt(sum_last(x.action * x.action))
-                     + x.contact[:, FLOOR].astype(jnp.float32)
-                     - x.rot[:, 2, 2]
+                     + floor.astype(jnp.float32)
+                     + orient
                      + 0.1 * norm3(x.omega))
 
 

@@ -42,6 +42,20 @@ def test_reference_terms_distance_uprightness_and_collisions():
     np.testing.assert_allclose(r_hit - r, [-2.5, -2.5], rtol=1e-6)  # ramp s = 0.5 of -5
 
 
+def test_on_the_floor_the_orientation_costs_one_whatever_the_attitude():
+    # The reference's cost_orient_raw: -R22 in the air, +1 on the floor (upright or not), so an
+    # upright drone on the floor pays [on floor] + 1 = 2 more than the same drone in the air.
+    pos = jnp.asarray([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    x = _inputs(pos)
+    tilted = jnp.asarray([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # R22 = 0
+    floor = x.contact.at[:, FLOOR].set(jnp.asarray([True, False]))
+    r_up = np.asarray(reward(CFG, x._replace(contact=floor)))
+    np.testing.assert_allclose(r_up, [-0.005 * (1.0 + 1.0 + 1.0), -0.005 * (1.0 - 1.0)], atol=1e-8)
+    rot = jnp.stack([tilted, tilted])
+    r_tilt = np.asarray(reward(CFG, x._replace(contact=floor, rot=rot)))
+    np.testing.assert_allclose(r_tilt, [-0.005 * 3.0, -0.005 * 1.0], atol=1e-8)
+
+
 def test_room_penalty_charges_new_floor_and_wall_contacts_ramped_and_is_off_by_default():
     pos = jnp.asarray([[0.0, 0.0, 0.0], [3.0, 4.0, 0.0], [1.0, 0.0, 0.0]])
     ev = jnp.zeros((3, 4), bool).at[0, FLOOR].set(True).at[1, WALL].set(True)
