@@ -129,10 +129,10 @@ def physics_substep(config: EnvConfig, pos, vel, rot, omega, motor, cmd, thrust_
 
     inertia = jnp.asarray(v.inertia, jnp.float32)
     omega_dot = (torque - cross(omega, inertia * omega)) / inertia
-    force = rot[..., :, 2] * thrust[..., None]  # world frame, N
 
     # Attitude by the exponential map of the body rate, then the rate by explicit Euler.
     rot = matmul3(rot, exp_so3(omega * dt))
+    force = rot[..., :, 2] * thrust[..., None]  # world frame, N; the updated attitude's z axis
     omega = jnp.clip(omega + dt * omega_dot, -v.max_body_rate, v.max_body_rate)
     # Position, the floor, then velocity (position uses the velocity of the start of the step).
     pos = pos + dt * vel
