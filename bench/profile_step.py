@@ -32,11 +32,10 @@ import jax.numpy as jnp
 from envs import EnvConfig
 from envs import env as _env
 from envs import reward as _reward
-from envs.collisions import N_UNIFORMS, detect, downwash, normals, resolve
+from envs.collisions import N_UNIFORMS, contacts, detect, downwash, draws, resolve
 from envs.dynamics import orthonormalise, physics_substep
 from envs.observation import observe
-from envs.ops import hash_uniform
-from envs.runner import make_worlds, rollout
+from envs.runner import batched_step, make_worlds, rollout, sparse_draws
 from envs.sdf import sdf
 from envs.state import FLOOR
 from lae_jax import act_fns, strategies, triggers
@@ -173,7 +172,7 @@ def record(cfg: EnvConfig, actor, eparams, ecfg, state, carry, k: int):
         def body(c, _):
             carry, st = c
             new_carry, a, _ = lae_act(carry, st.obs)
-            nxt = jax.vmap(lambda s, x: _env.step(cfg, s, x))(st, a)
+            nxt = batched_step(cfg, st, a)
             rec = (st, carry.state, carry.flagged_steps, carry.edited_steps, carry.t,
                    carry.first_edit_step, carry.first_edit_obs, a)
             return (new_carry, nxt), rec
@@ -191,7 +190,7 @@ def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, carry):
     pcfg = lae_policy.PolicyConfig()
     cmd = 0.5 * (acts + 1.0)
     prep = jax.jit(lambda w, obs, es: _derived(cfg, actor, pcfg, ecfg, w, obs, es))
-    u, z1, z2, part, flagged, edited = prep(w, obs, es)
+    u, needs, z1, z2, part, flagged, edited = prep(w, obs, es)
 
     def sub(pos, vel, rot, omega, motor, cmd, noise, on_floor):
         return vm(lambda *a: physics_substep(cfg, *a))(pos, vel, rot, omega, motor, cmd, noise,
@@ -220,13 +219,14 @@ def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, carry):
             return _reward.reward(cfg, x), _reward.reward_terms(cfg, x)
         return vm(one)(pos, goal, radius, rot, omega, act, contact, events, obstacles, scale)
 
-    def draws(key):
-        k_resp = vm(lambda kk: jax.random.split(kk, 4)[1])(key)
-        uu = vm(lambda kk: hash_uniform(kk, (cfg.n_drones, N_UNIFORMS)))(k_resp)
-        return uu, vm(normals)(uu[..., :18])
+    def dense_draws(w):
+        return vm(lambda ww: draws(_env.response_key(ww), cfg.n_drones))(w)
+
+    def needed_draws(w, needs):
+        return sparse_draws(cfg, vm(_env.response_key)(w), needs)
 
     def env_step(s, a):
-        return vm(lambda s1, a1: _env.step(cfg, s1, a1))(s, a)
+        return batched_step(cfg, s, a)
 
     base_act = act_fns.base(pcfg)
     lae_act = act_fns.edited(ecfg, ("edited",))
@@ -251,7 +251,10 @@ def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, carry):
             "scan", sub, (), (w.pos, w.vel, w.rot, w.omega, w.motor, cmd, w.thrust_noise,
                               w.contact[..., FLOOR])),
         "sim/orthonormalise": ("scan", vm(orthonormalise), (), (w.rot,)),
-        f"sim/draws: {N_UNIFORMS} hashed uniforms, 18 normals": ("scan", draws, (), (w.key,)),
+        f"sim/draws of every drone: {N_UNIFORMS} hashed uniforms, 18 normals": (
+            "scan", dense_draws, (), (w,)),
+        "sim/draws of the drones that read them (the step's)": (
+            "scan", needed_draws, (), (w, needs)),
         "sim/collision detection": ("scan", det, (), (w.pos, w.obstacles)),
         "sim/downwash (with detection)": (
             "scan", dwash, (), (w.pos, w.rot, w.vel, w.omega, w.obstacles, u)),
@@ -290,12 +293,13 @@ def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, carry):
 
 def _derived(cfg, actor, pcfg, ecfg, w, obs, es):
     vm = jax.vmap
-    k_resp = vm(vm(lambda kk: jax.random.split(kk, 4)[1]))(w.key)
-    u = vm(vm(lambda kk: hash_uniform(kk, (cfg.n_drones, N_UNIFORMS))))(k_resp)
+    u = vm(vm(lambda ww: draws(_env.response_key(ww), cfg.n_drones)[0]))(w)
+    needs = vm(vm(lambda ww: contacts(cfg, ww.pos, ww.rot, ww.obstacles, ww.contact,
+                                      ww.pair_contact).needs_draws))(w)
     z1 = lae_policy.encode(actor, obs, pcfg)
     z2 = lae_policy.mix(actor, z1, pcfg)
     part = z1[..., ecfg.edit_slice]
-    return u, z1, z2, part, es.count > 0, es.count >= ecfg.history_n
+    return u, needs, z1, z2, part, es.count > 0, es.count >= ecfg.history_n
 
 
 def main() -> None:

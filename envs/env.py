@@ -116,10 +116,10 @@ def advance(config: EnvConfig, state: State, action: jax.Array) -> Advanced:
     return Advanced(action, bad, pos, vel, rot, omega, motor, thrust_noise, c)
 
 
-def response_key(state: State) -> jax.Array:
-    """The (2,) key of this step's collision-response draws (`envs.collisions.draws`)."""
-    w = state.pipeline_state
-    return step_key(w.key, w.step, _RESPONSES)
+def response_key(world: WorldState) -> jax.Array:
+    """The (2,) key of the collision-response draws (`envs.collisions.draws`) of the step that
+    starts from `world`."""
+    return step_key(world.key, world.step, _RESPONSES)
 
 
 def finish(config: EnvConfig, state: State, a: Advanced, u: jax.Array, g: jax.Array) -> State:
@@ -175,7 +175,7 @@ def step(config: EnvConfig, state: State, action: jax.Array) -> State:
     """Advance every drone of one world by one 100 Hz policy step (every drone's draws made;
     `envs.runner.batched_step` makes only the rows a batch reads, with the same result)."""
     a = advance(config, state, action)
-    u, g = draws(response_key(state), config.n_drones)
+    u, g = draws(response_key(state.pipeline_state), config.n_drones)
     return finish(config, state, a, u, g)
 
 

@@ -106,7 +106,7 @@ def batched_step(config: EnvConfig, state: State, actions: jax.Array) -> State:
     """`envs.env.step` over a batch of worlds (B, ...), bitwise each world's own step; the
     collision responses' random draws are made only for the drones that read them."""
     adv = jax.vmap(lambda s, a: _env.advance(config, s, a))(state, actions)
-    keys = jax.vmap(_env.response_key)(state)
+    keys = jax.vmap(_env.response_key)(state.pipeline_state)
     u, g = sparse_draws(config, keys, adv.contacts.needs_draws)
     return jax.vmap(lambda s, a, uu, gg: _env.finish(config, s, a, uu, gg))(state, adv, u, g)
 

@@ -67,3 +67,45 @@ def test_stochastic_mode_differs_across_noise_seeds_only():
     w = make_worlds(CFG, seeds).pipeline_state
     z_obs = np.asarray(d.trace["obs"][0, :, :, 18])
     np.testing.assert_array_equal(z_obs, np.asarray(w.pos[..., 2]))
+
+
+def _bytes_equal(a, b):
+    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    return len(la) == len(lb) and all(
+        np.asarray(x).tobytes() == np.asarray(y).tobytes() for x, y in zip(la, lb, strict=True))
+
+
+def test_draws_made_only_where_read_give_every_world_its_dense_step_byte_for_byte(monkeypatch):
+    # batched_step draws the responses' noise only for the drones that read it (envs.runner);
+    # the step of one world alone draws every drone's. Byte for byte (signed zeros included)
+    # the same trajectory, with the sparse path, and with the capacity forced below the need
+    # (every step that needs a draw falls back to drawing all).
+    import jax.numpy as jnp
+
+    from envs import env as _env
+    from envs import runner
+    from envs.collisions import contacts
+
+    worlds = make_worlds(CFG, np.arange(300, 332))
+
+    def run(step_fn):
+        def body(c, _):
+            carry, st = c
+            carry, a, _ = ACT(carry, st.obs)
+            w = st.pipeline_state
+            needs = jax.vmap(lambda p, r, o, c_, q: contacts(CFG, p, r, o, c_, q).needs_draws)(
+                w.pos, w.rot, w.obstacles, w.contact, w.pair_contact)
+            nxt = step_fn(st, a)
+            return (carry, nxt), (nxt.pipeline_state.pos, jnp.sum(needs))
+        (_, final), (pos, needs) = jax.lax.scan(body, (None, worlds), None, length=300)
+        return final, pos, needs
+
+    dense = jax.jit(lambda: run(jax.vmap(lambda s, a: _env.step(CFG, s, a))))()
+    sparse = jax.jit(lambda: run(lambda s, a: runner.batched_step(CFG, s, a)))()
+    assert int(np.asarray(sparse[2]).sum()) > 0  # some steps needed draws
+    assert runner.draw_capacity(32 * CFG.n_drones) < 32 * CFG.n_drones  # the sparse path ran
+    assert _bytes_equal(dense[:2], sparse[:2])
+    monkeypatch.setattr(runner, "draw_capacity", lambda n: 1)
+    fallback = jax.jit(lambda: run(lambda s, a: runner.batched_step(CFG, s, a)))()
+    assert int(np.asarray(fallback[2]).max()) > 1  # some steps needed more rows than 1
+    assert _bytes_equal(dense[:2], fallback[:2])
