@@ -51,6 +51,7 @@ from envs.ops import (
     argmin_last,
     box_muller,
     dot3,
+    hash_counters,
     hash_uniform,
     norm2,
     norm3,
@@ -68,6 +69,7 @@ _DD_DECAY, _SPIN_AXIS, _DD_SPIN = 18, slice(19, 22), 22
 _OB_DECAY, _OB_SPIN = 23, 24
 _WALL_DIR, _WALL_SPEED, _WALL_SPIN = slice(25, 28), 28, 29
 _DW_ACC, _DW_AXIS, _DW_SPIN, _DW_SPIN_AXIS = 30, slice(31, 34), 34, slice(35, 38)
+_DW_FIRST = 30  # the downwash's slots are the last ones, 30 to 37
 _TRIES = 3
 _OBSTACLE_NOISE = float((0.1**2 + 0.05**2) ** 0.5)  # N(0, 0.1) + N(0, 0.05), one normal
 
@@ -238,9 +240,11 @@ class Contacts(NamedTuple):
 
 
 def contacts(config: EnvConfig, pos, rot, obstacles, prev_contact, prev_pair) -> Contacts:
-    """Detection, new contacts, the downwash geometry, and which drones need random draws: the
-    only ones whose responses read them (a new drone pair, column or wall contact, pushing or
-    pushed by downwash). A drone outside that set is unaffected by its draws."""
+    """Detection, new contacts, the downwash geometry, and which drones need the responses'
+    random draws: the only ones whose responses read them (a new drone pair, column or wall
+    contact). A drone outside that set is unaffected by those draws. Downwash, which lasts as
+    long as drones stand over one another, reads its own few slots of every drone
+    (`with_downwash_draws`)."""
     contact, (rel, dist, pair, axis) = detect(config, pos, obstacles)
     events = contact & ~prev_contact
     n = pos.shape[0]
@@ -249,8 +253,7 @@ def contacts(config: EnvConfig, pos, rot, obstacles, prev_contact, prev_pair) ->
     else:
         under = jnp.zeros((n, n), bool)
     new_pair = pair & ~prev_pair
-    needs = (any_last(new_pair) | events[:, OBSTACLE] | events[:, WALL]
-             | any_last(under) | any_last(under.T))
+    needs = any_last(new_pair) | events[:, OBSTACLE] | events[:, WALL]
     return Contacts(contact, events, pair, new_pair, rel, dist, axis, under, needs)
 
 
@@ -258,6 +261,16 @@ def draws(key: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
     """The step's uniforms (n, N_UNIFORMS) and normals (n, 18) of one world from its step key."""
     u = hash_uniform(key, (n, N_UNIFORMS))
     return u, normals(u[:, _NORMALS])
+
+
+def with_downwash_draws(key: jax.Array, u: jax.Array) -> jax.Array:
+    """u (N, N_UNIFORMS) with the downwash's slots drawn for every drone (bitwise those of
+    `draws`): a drone in a stack feels downwash step after step, so these few are drawn densely
+    and the sparse rows of a batch serve only the contacts' responses."""
+    n = u.shape[0]
+    counter = (jnp.arange(n, dtype=jnp.uint32)[:, None] * jnp.uint32(N_UNIFORMS)
+               + jnp.arange(_DW_FIRST, N_UNIFORMS, dtype=jnp.uint32)[None, :])
+    return jnp.concatenate([u[:, :_DW_FIRST], hash_counters(key, counter)], -1)
 
 
 def draw_row(key: jax.Array, drone: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from envs import reward as _reward
-from envs.collisions import Contacts, contacts, draws, respond
+from envs.collisions import Contacts, contacts, draws, respond, with_downwash_draws
 from envs.config import ConfigError, EnvConfig
 from envs.dynamics import orthonormalise, physics_substep
 from envs.observation import observe
@@ -124,10 +124,12 @@ def response_key(world: WorldState) -> jax.Array:
 
 def finish(config: EnvConfig, state: State, a: Advanced, u: jax.Array, g: jax.Array) -> State:
     """The second stage of a step: the responses with the step's draws (u, g: rows of the drones
-    in `a.contacts.needs_draws` read, the others may hold anything), bookkeeping, reward and
-    observation."""
+    in `a.contacts.needs_draws` read, the others may hold anything; the downwash's slots are
+    drawn here for every drone), bookkeeping, reward and observation."""
     w: WorldState = state.pipeline_state
     c = a.contacts
+    if config.downwash:
+        u = with_downwash_draws(response_key(w), u)
     pos, vel, omega = respond(config, a.pos, a.vel, a.rot, a.omega, c, u, g)
     rot, action, contact, events = a.rot, a.action, c.contact, c.events
     counted = w.step >= config.grace_steps

@@ -126,7 +126,11 @@ def hash_uniform(key: jax.Array, shape: tuple[int, ...], offset=0) -> jax.Array:
     for d in shape:
         n *= d
     start = jnp.asarray(offset).astype(jnp.uint32)
-    counter = (jnp.arange(n, dtype=jnp.uint32) + start).reshape(shape)
+    return hash_counters(key, (jnp.arange(n, dtype=jnp.uint32) + start).reshape(shape))
+
+
+def hash_counters(key: jax.Array, counter: jax.Array) -> jax.Array:
+    """The uniforms of `hash_uniform` at the given uint32 counters (any shape)."""
     x = _fmix32(counter * jnp.uint32(0x9E3779B9) ^ key[0])
     x = _fmix32(x ^ key[1])
     return (x >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)

@@ -73,7 +73,8 @@ def check_batch(config: EnvConfig, worlds: State) -> None:
 def draw_capacity(n_drones: int) -> int:
     """Rows of random draws a batch of `n_drones` drones makes in one step without falling back
     to drawing all of them: 1/16 of the drones (at least 8). A drone needs its draws only in the
-    step it starts a contact or feels downwash, well under 1% of its steps in the evaluation."""
+    step it starts a contact (downwash draws its own slots densely), well under 1% of its steps
+    in the evaluation."""
     return max(8, -(-n_drones // 16))
 
 

@@ -84,7 +84,6 @@ def test_draws_made_only_where_read_give_every_world_its_dense_step_byte_for_byt
 
     from envs import env as _env
     from envs import runner
-    from envs.collisions import contacts
 
     worlds = make_worlds(CFG, np.arange(300, 332))
 
@@ -92,12 +91,10 @@ def test_draws_made_only_where_read_give_every_world_its_dense_step_byte_for_byt
         def body(c, _):
             carry, st = c
             carry, a, _ = ACT(carry, st.obs)
-            w = st.pipeline_state
-            needs = jax.vmap(lambda p, r, o, c_, q: contacts(CFG, p, r, o, c_, q).needs_draws)(
-                w.pos, w.rot, w.obstacles, w.contact, w.pair_contact)
+            needs = jax.vmap(lambda s, x: _env.advance(CFG, s, x).contacts.needs_draws)(st, a)
             nxt = step_fn(st, a)
             return (carry, nxt), (nxt.pipeline_state.pos, jnp.sum(needs))
-        (_, final), (pos, needs) = jax.lax.scan(body, (None, worlds), None, length=300)
+        (_, final), (pos, needs) = jax.lax.scan(body, (None, worlds), None, length=400)
         return final, pos, needs
 
     dense = jax.jit(lambda: run(jax.vmap(lambda s, a: _env.step(CFG, s, a))))()
