@@ -98,6 +98,10 @@ def format_report(r: dict) -> str:
         "edited at least once" + (f"; {e['fallback_steps']:,} drone-steps with a non-finite "
                                   "observation or action got the fallback action"
                                   if e.get("fallback_steps") else ""),
+        *([f"  collisions {s['collision_reduction_pct']:.1f}% fewer, 95% bootstrap CI "
+           f"[{s['collision_reduction_ci95'][0]:.1f}, {s['collision_reduction_ci95'][1]:.1f}] "
+           "(configurations resampled)"]
+          if s.get("collision_reduction_ci95", [None])[0] is not None else []),
         f"  paired t-test: mean reduction {s['mean_reduction']:.3f} per configuration, 95% CI "
         f"[{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}], p {s['p_text']}"
         + (f" (log10 p = {s['log10_p']:.1f})" if s.get("log10_p") is not None else "")

@@ -428,6 +428,9 @@ def _compare(base: dict, edited: dict, expected_base_collisions=None) -> dict:
     out = stats.paired_collision_test(b, e)
     total = int(b.sum())
     out["collision_reduction_pct"] = (100.0 * (total - int(e.sum())) / total) if total else None
+    # The same reduction with a paired bootstrap CI over configurations (None without a base
+    # collision).
+    out["collision_reduction_ci95"] = stats.reduction_ci(b, e)["ci95"]
     rb, re_ = int(base["reference_collisions"].sum()), int(edited["reference_collisions"].sum())
     out["reference_collision_reduction_pct"] = 100.0 * (rb - re_) / rb if rb else None
     # Drones the edit hurt: clean in the base run, colliding with LAE.
@@ -571,7 +574,8 @@ class EvaluationReport:
     #               fallback_steps (non-finite observation or action)
     stats: dict  # `stats.paired_collision_test` of per-config collisions base - edited, plus
     #              collision_reduction_pct (reference_collision_reduction_pct: the same by
-    #              the reference's count), clean_drones_colliding_edited and
+    #              the reference's count), collision_reduction_ci95 (its paired bootstrap
+    #              CI over configurations, `stats.reduction_ci`), clean_drones_colliding_edited and
     #              collisions_of_clean_drones_edited (drones without a base collision that
     #              collide with LAE), never_flagged_configs, never_edited_configs,
     #              never_edited_identical and, given expected collisions, base_matches_selection

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from envs import EnvConfig
-from lae_jax import artifacts, eval_configs, lcwm
+from lae_jax import artifacts, eval_configs, lcwm, stats
 from lae_jax import classifier as clf
 from lae_jax.artifacts import ArtifactError
 from lae_jax.editor import EditorConfig
@@ -388,6 +388,14 @@ def test_reference_count_beside_ours(often):
             b["obstacle_collisions"] + b["drone_collisions"] // 2
         assert np.all(ref <= pc[f"{mode}_collisions"])
     assert often.stats["reference_collision_reduction_pct"] is not None
+
+
+def test_the_collision_reduction_carries_its_bootstrap_ci(often):
+    s = often.stats
+    lo, hi = s["collision_reduction_ci95"]
+    assert lo <= s["collision_reduction_pct"] <= hi and lo < hi
+    b, e = often.per_config["base_collisions"], often.per_config["edited_collisions"]
+    assert [lo, hi] == stats.reduction_ci(b, e)["ci95"]
 
 
 def test_trigger_rates_on_drones_safe_and_colliding_in_the_base_run(mixed):
