@@ -1,4 +1,4 @@
-"""`lae fit-gain`: the outcome-trained editor from an LCWM editor (issue 35, item 2).
+"""`lae fit-gain`: the outcome-trained editor from an LCWM editor.
 
     lae fit-gain --out DIR [--editor LCWM_EDITOR] [--configs 500]
     lae evaluate --configs VAL.json --editor DIR

@@ -1,5 +1,5 @@
-"""Searches at the edited drone-steps: what any edit, or any intervention, could avoid (issue 35,
-item 1). A probe of `lae evaluate`, never shipped:
+"""Searches at the edited drone-steps: what any edit, or any intervention, could avoid. A
+probe of `lae evaluate`, never shipped:
 
     lae evaluate --configs VAL.json --probe.search edit   --probe.search_steps 30
     lae evaluate --configs VAL.json --probe.search action --probe.search_steps 30

@@ -1,5 +1,5 @@
-"""The outcome-trained editor (issue 35, item 2): the LCWM's edit at a gain a small head
-chooses per drone-step, trained on what each gain avoided.
+"""The outcome-trained editor: the LCWM's edit at a gain a small head chooses per
+drone-step, trained on what each gain avoided.
 
     z' = Z + g (LCWM(history) - Z),   g = GAINS[argmax head(features)]
 
