@@ -53,8 +53,8 @@ def test_shared_goal_follows_the_reference_rule_layout_by_layout():
         ref.append(_clearance(r, obstacles[b]))
     ours, ref = np.asarray(ours), np.asarray(ref)
     # The clearance histogram: the same, and the reference's ~8% of goals beside a column
-    # (0.7 m from its surface), which the old centre-of-the-largest-free-square rule never made
-    # (its minimum was 1.28 m).
+    # (0.7 m from its surface), which a centre-of-the-largest-free-square rule never makes
+    # (its minimum: 1.28 m).
     bins = [0.0, 0.75, 1.25, 1.75, 2.25, 10.0]
     np.testing.assert_array_equal(np.histogram(ours, bins)[0], np.histogram(ref, bins)[0])
     beside = np.mean(ours < 0.75)

@@ -1,4 +1,4 @@
-"""The cases of issue 33, each as a test: bad input is one line and exit 2 before any work, one
+"""The reliability cases, each as a test: bad input is one line and exit 2 before any work, one
 writer per output, requests honoured or refused, Ctrl-C and a full disk end in one line with
 nothing half-written left (docs/reliability.md). The concurrency, Ctrl-C and disk cases run `lae`
 as a subprocess, as a user would; the rest call `lae_cli.main` in this process."""

@@ -20,7 +20,7 @@ ENV = EnvConfig(episode_steps=200)
 SEEDS = np.arange(3) + 900_000_000
 
 
-# ---- the explicit split, as lae_jax.editor.lae_forward computed it before sites by name ------
+# ---- the explicit split (encode, edit, mix, act), written out by hand --------------------
 def split_lae_forward(policy_params, editor_params, state, obs, cfg):
     z1 = P.encode(policy_params, obs)
     if cfg.site == "z2_all":

@@ -23,8 +23,8 @@ from train import evaluate as ev
 ENV = EnvConfig(episode_steps=200)
 BATCH = 4
 # Chunks of 4, the second one padded. Seven seeds where the random policy collides in 3 worlds
-# after the grace period and `mixed` edits 5 (on the simulator since issue 34 the first seven
-# of the range no longer collide within 200 steps).
+# after the grace period and `mixed` edits 5 (the first seven of the range do not collide
+# within 200 steps).
 SEEDS = list(range(LAE_EVAL[0] + 8, LAE_EVAL[0] + 15))
 ACTOR = init_policy(jax.random.PRNGKey(3))["actor"]
 ECFG = EditorConfig()

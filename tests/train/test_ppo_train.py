@@ -207,7 +207,7 @@ def test_schedule_agent_steps_ends_the_schedules_and_holds_them():
                                    rtol=1e-6)
     # The penalty ramp and the replay start are fractions of the schedule, not of the run.
     np.testing.assert_allclose(float(ppo._progress(cfg, jax.numpy.int32(iters))), 1.0, rtol=1e-3)
-    # 0 (the default) is the whole run, as before the field existed.
+    # 0 (the default): the schedule spans the whole run.
     whole = dataclasses.replace(cfg, schedule_agent_steps=0)
     assert float(ppo.lr_schedule(whole)(iters * per_iter)) > 2 * cfg.lr * cfg.lr_final_fraction
     np.testing.assert_allclose(float(ppo.lr_schedule(whole)(whole.n_iters * per_iter)),
