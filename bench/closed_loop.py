@@ -56,4 +56,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    from envs import numerics
+
+    numerics.pin()  # the portable numerics, before the first JAX computation
     raise SystemExit(main())

@@ -100,4 +100,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    from envs import numerics
+
+    numerics.pin()  # the portable numerics, before the first JAX computation
     main()

@@ -1,15 +1,12 @@
 """The quadrotor swarm world: Crazyflie dynamics, SDF columns, collisions, scenarios.
 
-Pure JAX, Brax-shaped, and free of any knowledge of policies or training. Importing it pins
-XLA's CPU numerics so that results are the same on every x86-64 CPU (`envs.numerics`).
+Pure JAX, Brax-shaped, and free of any knowledge of policies or training. Importing it changes
+no process-wide setting: a program that wants the results every x86-64 CPU reproduces calls
+`envs.numerics.pin()` once, before its first JAX computation (the `lae` command, the tests and
+the benchmarks do).
 """
 
 from envs import numerics
-
-numerics.pin()  # before anything compiles: XLA reads its flags when the backend starts
-
-# ruff: noqa: E402
-
 from envs.config import SCENARIOS, ConfigError, EnvConfig, VehicleParams
 from envs.controller import ControllerGains, controller_act_fn, geometric_controller
 from envs.env import QuadSwarmEnv, episode_metrics, reset, step
@@ -35,6 +32,7 @@ __all__ = [
     "geometric_controller",
     "make_world",
     "make_worlds",
+    "numerics",
     "observe",
     "reset",
     "rollout",

@@ -164,6 +164,12 @@ class EnvConfig:
     def obs_size(self) -> int:
         return 19 + 6 * self.n_neighbours + 9
 
+    def counted(self, t):
+        """Whether the metrics count the events of the policy step that starts at step `t`
+        (0-based; an int or an int array): the reference ignores collisions in the first 1.5 s,
+        steps 0 to `grace_steps - 1`. The one place the grace rule is written."""
+        return t >= self.grace_steps
+
     def validate(self) -> None:
         def fail(name: str, why: str) -> None:
             raise ConfigError(f"EnvConfig.{name}: {why}")

@@ -24,9 +24,10 @@ depend on the machine (each measured; `docs/determinism.md` has the evidence):
 4. Two fusion emitters. `--xla_cpu_use_fusion_emitters=false` compiles every fusion with one
    emitter; it was also the fastest of the portable settings (`bench/sim_throughput.py`).
 
-`pin()` runs when `envs` is imported, before any JAX computation: it puts these flags in front
-of the user's own `XLA_FLAGS` (a flag the user sets again wins) and sets `ONEDNN_MAX_CPU_ISA`
-unless the user did. `LAE_NUMERICS=native` opts out (XLA's host-tuned code: results then depend
+`pin()` is called by each entry point (the `lae` command, the tests' conftest, the benchmarks;
+a library user calls it once, before any JAX computation; importing the packages sets
+nothing): it puts these flags in front of the user's own `XLA_FLAGS` (a flag the user sets again
+wins) and sets `ONEDNN_MAX_CPU_ISA` unless the user did. `LAE_NUMERICS=native` opts out (XLA's host-tuned code: results then depend
 on the CPU model and core count). The floor is x86-64 with AVX2 and FMA (every Intel CPU since
 2013, every AMD CPU since 2017); on other CPUs, and on aarch64, results are deterministic on one
 machine only. The C library functions XLA calls (sinf, cosf, atan2f) come from the system's C
@@ -98,9 +99,9 @@ def pin() -> dict:
         missing = [f for f in PORTABLE_XLA_FLAGS if f not in current.split()]
         if missing and _backend_started():
             warnings.warn(
-                "lae-jax: JAX's CPU backend started before `envs` was imported, so the portable "
-                "numerics could not be set; results will match this machine only. Import envs "
-                "(or lae_jax) before running any JAX computation.", RuntimeWarning, stacklevel=3)
+                "lae-jax: JAX's CPU backend started before envs.numerics.pin(), so the portable "
+                "numerics could not be set; results will match this machine only. Call it "
+                "before running any JAX computation.", RuntimeWarning, stacklevel=3)
             return info()
         os.environ["XLA_FLAGS"] = " ".join((*missing, current)).strip()
         for k, v in PORTABLE_ENV.items():

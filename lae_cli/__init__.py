@@ -22,8 +22,11 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
     """`lae ARGV`'s exit code (`lae_cli.app.main`)."""
     warnings.showwarning = _one_line  # a library warning is one line on stderr
     try:
+        from envs import numerics
+
+        numerics.pin()  # before anything compiles: XLA reads its flags when its backend starts
         from lae_cli import app
-    except ValueError as e:  # the packages refuse the environment (envs.numerics)
+    except ValueError as e:  # the environment is refused (LAE_NUMERICS, envs.numerics)
         print(f"lae: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C while the packages load

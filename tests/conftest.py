@@ -16,6 +16,10 @@ import os
 import shutil
 import tempfile
 
+from envs import numerics
+
+numerics.pin()  # the portable numerics for every test, before the first JAX computation
+
 _OWN_CACHE = None
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the first process: pytest, or its controller
     _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(

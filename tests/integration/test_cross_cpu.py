@@ -39,11 +39,27 @@ int get_nprocs_conf(void) { return fake(); }
 """
 
 
-def test_numerics_are_pinned_on_import():
+def test_numerics_are_pinned_for_the_tests():  # by conftest.py, as the `lae` command pins them
     info = numerics.info()
     assert info["mode"] == "portable" and info["portable"], info
     for flag in numerics.PORTABLE_XLA_FLAGS:
         assert flag in os.environ["XLA_FLAGS"].split()
+
+
+def test_importing_the_packages_changes_no_process_setting():
+    """A program that imports the library keeps its own XLA flags until it calls
+    `envs.numerics.pin()`; the `lae` command pins them itself."""
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "ONEDNN_MAX_CPU_ISA")}
+    env["XLA_FLAGS"] = "--xla_cpu_enable_fast_math=false"
+    probe = ("import os, envs, lae_jax, train, export, experiments, lae_jax.loading\n"
+             "print(os.environ['XLA_FLAGS']); print(os.environ.get('ONEDNN_MAX_CPU_ISA'))\n"
+             "print(envs.numerics.info()['portable'])\n"
+             "envs.numerics.pin(); print(envs.numerics.info()['portable'])")
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True,
+                         timeout=120, cwd=Path(__file__).resolve().parents[2])
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:4] == ["--xla_cpu_enable_fast_math=false", "None", "False",
+                                           "True"], out.stdout
 
 
 def test_evaluation_matches_the_golden():

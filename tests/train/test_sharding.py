@@ -19,6 +19,8 @@ ROOT = Path(__file__).resolve().parents[2]
 # on 2 devices each chunk is 2 + 2 worlds.
 SCRIPT = r"""
 import json, sys
+from envs import numerics
+numerics.pin()
 import jax, numpy as np
 from envs import EnvConfig
 from lae_jax import classifier as clf, lcwm
