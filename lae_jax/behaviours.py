@@ -126,8 +126,7 @@ def counted(behaviour, env_cfg, trace: dict) -> tuple[jax.Array, jax.Array]:
     """Per drone, the steps in the behaviour and its onsets after the grace period (the
     steps the metrics count, as collisions): ((..., N) int32, (..., N) int32)."""
     state, onset = behaviour.marks(env_cfg, trace)
-    t = jnp.arange(state.shape[0]).reshape((-1,) + (1,) * (state.ndim - 1))
-    after = t >= env_cfg.grace_steps
+    after = env_cfg.counted(jnp.arange(state.shape[0]).reshape((-1,) + (1,) * (state.ndim - 1)))
     return (jnp.sum(state & after, axis=0).astype(jnp.int32),
             jnp.sum(onset & after, axis=0).astype(jnp.int32))
 

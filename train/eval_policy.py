@@ -81,7 +81,8 @@ def trajectory_figure(actor, pcfg, env_cfg, seeds, path) -> None:
         ax = fig.add_subplot(1, len(seeds), b + 1)
         tr = world_trace(res, b, worlds)
         draw_top_down(ax, env_cfg, tr)
-        n = int(tr.events[env_cfg.grace_steps:, :, :2].sum())
+        counted = env_cfg.counted(np.arange(tr.events.shape[0]))
+        n = int(tr.events[counted][..., :2].sum())
         ok = int(np.asarray(res.metrics["success"][b]).sum())
         ax.set_title(f"configuration {seed}: {ok}/{env_cfg.n_drones} succeed, {n} collisions",
                      fontsize=9)

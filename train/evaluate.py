@@ -78,7 +78,7 @@ def _first_counted_collision(env_cfg: EnvConfig, events: jax.Array) -> jax.Array
     drone's first drone-drone or column collision the metrics count (after the grace period),
     -1 if none."""
     t = jnp.arange(events.shape[0])[:, None, None]
-    hit = (events[..., DRONE] | events[..., OBSTACLE]) & (t >= env_cfg.grace_steps)
+    hit = (events[..., DRONE] | events[..., OBSTACLE]) & env_cfg.counted(t)
     return jnp.where(hit.any(0), jnp.argmax(hit, axis=0), -1).astype(jnp.int32)
 
 
@@ -88,8 +88,7 @@ def _reference_collisions(env_cfg: EnvConfig, events: jax.Array) -> jax.Array:
     another drone, halved and rounded down (one per pair; `len(new ids) // 2` in QuadSwarm's
     `quadrotor_multi.py`), plus the drones newly touching a column. Ours
     (`episode_metrics`' `collisions`) counts a drone-drone contact once per drone."""
-    t = jnp.arange(events.shape[0])[:, None]
-    counted = t >= env_cfg.grace_steps
+    counted = env_cfg.counted(jnp.arange(events.shape[0])[:, None])
     new_drones = jnp.sum(events[..., DRONE].astype(jnp.int32), axis=-1)  # (T, B)
     obstacle = jnp.sum(events[..., OBSTACLE].astype(jnp.int32), axis=-1)
     return jnp.sum(jnp.where(counted, new_drones // 2 + obstacle, 0), axis=0).astype(jnp.int32)
@@ -105,7 +104,7 @@ def _collisions_under_edit(env_cfg: EnvConfig, events: jax.Array, edited: jax.Ar
     of the `UNDER_EDIT_STEPS` steps up to and including the colliding one): collisions the
     edit was there for and did not prevent, as against ones it never saw coming."""
     t = jnp.arange(events.shape[0])[:, None, None]
-    hit = (events[..., DRONE] | events[..., OBSTACLE]) & (t >= env_cfg.grace_steps)
+    hit = (events[..., DRONE] | events[..., OBSTACLE]) & env_cfg.counted(t)
     cs = jnp.cumsum(edited.astype(jnp.int32), axis=0)
     lagged = jnp.concatenate([jnp.zeros((UNDER_EDIT_STEPS,) + cs.shape[1:], cs.dtype),
                               cs[:-UNDER_EDIT_STEPS]], axis=0)[: cs.shape[0]]
@@ -662,7 +661,7 @@ def behaviour_block(behaviour, base: dict, edited: dict, steps: int, env_cfg: En
     its onsets ('onsets'), with the paired t-test (`stats.paired_collision_test`: mean
     reduction per configuration and its 95% CI) and the reduction with a paired bootstrap CI
     (`stats.reduction_ci`); configurations with none of it, base and edited."""
-    counted = max(steps - env_cfg.grace_steps, 1) * base["collisions"].shape[1]
+    counted = max(int(np.sum(env_cfg.counted(np.arange(steps)))), 1) * base["collisions"].shape[1]
     out = {**behaviours.describe(behaviour), "counted_drone_steps_per_config": counted}
     for key in ("steps", "onsets"):
         b = stats.config_collisions(base[f"behaviour_{key}"])

@@ -261,7 +261,8 @@ def _insert_collisions(cfg: TrainConfig, ts: TrainState, nxt: State, replay_on) 
     w = nxt.pipeline_state
     t = w.step  # (B,) after this step
     hit = jnp.any(w.events[:, :, DRONE] | w.events[:, :, OBSTACLE], axis=-1)
-    mask = replay_on & hit & (t > cfg.env.grace_steps) & (t - ts.last_insert >= rc.min_gap)
+    mask = (replay_on & hit & cfg.env.counted(t - 1)  # t - 1: the step whose events these are
+            & (t - ts.last_insert >= rc.min_gap))
     s = n_snapshot_slots(cfg)
     slot = (t[0] // rc.snapshot_every - (s - 1)) % s
 
