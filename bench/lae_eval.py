@@ -37,6 +37,7 @@ from lae_jax.artifacts import ArtifactError
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL
 from train import evaluate as evaluation
+from train import lae_runs
 
 
 def _artifacts(args):
@@ -96,7 +97,7 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", type=int, default=2600)
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--drones", type=int, default=8)
-    ap.add_argument("--batch", type=int, default=evaluation.DEFAULT_BATCH)
+    ap.add_argument("--batch", type=int, default=lae_runs.DEFAULT_BATCH)
     ap.add_argument("--policy", type=Path, default=None)
     ap.add_argument("--editor", type=Path, default=None)
     ap.add_argument("--seeds", type=Path, default=None, help="evaluation-configuration file")

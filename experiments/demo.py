@@ -13,7 +13,7 @@ from pathlib import Path
 
 from experiments import figures
 from lae_jax.loading import load
-from train import evaluate
+from train import colliding_configs, evaluate
 
 
 def run_demo(limit: int | None = None, out: Path = Path("out"), progress: bool = True,
@@ -38,6 +38,6 @@ def run_demo(limit: int | None = None, out: Path = Path("out"), progress: bool =
     if write:
         (out / "demo_report.json").write_text(json.dumps(result, indent=1) + "\n")
     result["editor"] = {**run.editor_cfg.to_dict(), "strategy": run.edit_spec.strategy}
-    result["selection_warning"] = evaluate.selection_warning(rep.stats,
-                                                             run.configs.get("numerics"))
+    result["selection_warning"] = colliding_configs.selection_warning(rep.stats,
+                                                                      run.configs.get("numerics"))
     return result

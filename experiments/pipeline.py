@@ -52,6 +52,7 @@ from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
 from lae_jax.strategies import StrategySettings
+from train import colliding_configs
 from train import evaluate as evaluation
 from train.collect import CollectConfig, collect_latents, load_dataset
 from train.fit import FitConfig, fit_classifier, fit_lcwm
@@ -294,12 +295,14 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     stage("select")
     if "select" in done:
         doc = read_configs(out / "eval_configs.json", policy_fingerprint=fingerprint)
-        selection = evaluation.Selection(tuple(doc["seeds"]), tuple(doc["base_collisions"]),
-                                         tuple(doc["seed_range_scanned"]))
+        selection = colliding_configs.Selection(tuple(doc["seeds"]),
+                                                tuple(doc["base_collisions"]),
+                                                tuple(doc["seed_range_scanned"]))
     else:
-        selection = evaluation.select(actor, env_cfg, cfg.eval_seed_start, cfg.eval_configs,
-                                      batch=cfg.batch, progress=progress, net=net,
-                                      behaviour=behaviour, base_site=editor_cfg)
+        selection = colliding_configs.select(actor, env_cfg, cfg.eval_seed_start,
+                                             cfg.eval_configs, batch=cfg.batch,
+                                             progress=progress, net=net, behaviour=behaviour,
+                                             base_site=editor_cfg)
         write_configs(out / "eval_configs.json", selection, fingerprint, env_cfg, behaviour)
         _mark_done(out, record, [*done, "select"])
     stages.update()

@@ -50,6 +50,7 @@ from lae_jax.editor_artifact import load_checked_editor
 from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
 from train import evaluate as evaluation
+from train import lae_runs
 from train.collect import load_dataset
 
 
@@ -370,9 +371,9 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
             raise ConfigError(f"--param {param}: the sites differ by value, and a policy of "
                               f"network {networks.describe(run.net)[0]!r} runs its base with the "
                               "editor's site; run lae pipeline once per site")
-    base_run = evaluation.run_worlds(run.actor, None, None, env_cfg, seeds, batch=batch,
-                                     progress=progress, desc="base", net=run.net,
-                                     behaviour=behaviour, base_site=base_site)
+    base_run = lae_runs.run_worlds(run.actor, None, None, env_cfg, seeds, batch=batch,
+                                   progress=progress, desc="base", net=run.net,
+                                   behaviour=behaviour, base_site=base_site)
     reports, fits = {}, {}
     for v in values:
         fit_s, fit_metrics = 0.0, None

@@ -30,6 +30,7 @@ from lae_jax.eval_configs import write_configs
 from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, LATENT_COLLECT, REPLAY_RANGES, range_of
+from train import colliding_configs, lae_runs
 from train import evaluate as evaluation
 from train.fit import FitConfig
 
@@ -86,7 +87,7 @@ class SelectOptions(Checked):
     # first seed scanned: in LAE_EVAL [9e8, 1e9) for evaluation configurations, or in
     # LAE_VALIDATION [8e8, 9e8) for those the editor's choices are made on
     seed_start: int = LAE_EVAL[0]
-    count: int = field(evaluation.DEFAULT_COUNT, ge=1)  # colliding configurations to keep
+    count: int = field(colliding_configs.DEFAULT_COUNT, ge=1)  # colliding configurations to keep
     env: EnvConfig = EnvConfig()  # the world (deterministic)
     # keep configurations in which the base policy shows this behaviour instead of colliding
     # (lae_jax.behaviours: collision, near_speeding)
@@ -95,7 +96,7 @@ class SelectOptions(Checked):
     # for a policy network other than the shipped one: the editor's site by name (its base run
     # reads it as the edited run does, lae_jax.sites), e.g. hidden_1:__call__
     site: str | None = None
-    batch: int = field(evaluation.DEFAULT_BATCH, ge=1)  # worlds per jitted chunk
+    batch: int = field(lae_runs.DEFAULT_BATCH, ge=1)  # worlds per jitted chunk
     # give up after this many seeds (default 200 x count)
     max_scan: int | None = field(None, ge=1)
     json: bool = False  # print one JSON object
@@ -130,9 +131,9 @@ def run_select(o: SelectOptions) -> int:
             raise ConfigError(f"--site: {e}") from None
         base_site = EditorConfig(site=str(site))
     t0 = time.perf_counter()
-    sel = evaluation.select(run.actor, env_cfg, o.seed_start, o.count, batch=o.batch,
-                            max_scan=o.max_scan, progress=o.progress, net=run.net,
-                            behaviour=behaviour, base_site=base_site)
+    sel = colliding_configs.select(run.actor, env_cfg, o.seed_start, o.count, batch=o.batch,
+                                   max_scan=o.max_scan, progress=o.progress, net=run.net,
+                                   behaviour=behaviour, base_site=base_site)
     seconds = time.perf_counter() - t0
     if _is_writer():
         write_configs(o.out, sel, run.fingerprint, env_cfg, behaviour)
@@ -168,7 +169,7 @@ class EvaluateOptions(Checked):
     threshold: float | None = field(None, ge=0.0, le=1.0)  # replace the classifier's threshold
     # replace the editor's gain: edits Z + G (target - Z); 0: none
     gain: float | None = field(None, ge=0.0)
-    batch: int = field(evaluation.DEFAULT_BATCH, ge=1)  # worlds per jitted chunk
+    batch: int = field(lae_runs.DEFAULT_BATCH, ge=1)  # worlds per jitted chunk
     out: Path = Path("out")  # evaluation.json (with per-configuration arrays) and figures
     figures: bool = True  # write Fig. 3 (and 4, 5) into --out
     json: bool = False  # print one JSON object
@@ -219,7 +220,7 @@ def run_evaluate(o: EvaluateOptions) -> int:
         result["files"] = _write_outputs(o, rep, run)
     result["seconds_total"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(result) if o.json else report.format_report(result))
-    warning = evaluation.selection_warning(rep.stats, run.configs.get("numerics"))
+    warning = colliding_configs.selection_warning(rep.stats, run.configs.get("numerics"))
     if warning:
         print(f"lae evaluate: {warning}", file=sys.stderr)
     return 0

@@ -17,6 +17,7 @@ from lae_jax.editor_artifact import save_editor
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import policy_fingerprint
 from lae_jax.seeds import LAE_VALIDATION
+from train import colliding_configs
 from train import evaluate as ev
 from train.collect import CollectConfig
 
@@ -37,7 +38,8 @@ def dirs(tmp_path_factory):
     save_editor(d / "editor", e, EditorConfig(), clf.ClassifierConfig(),
                 lcwm.config_of(e["lcwm"]), fp, {"horizon_h": 60, "history_n": 3,
                                                 "lookahead_m": 10})
-    sel = ev.Selection(tuple(SEEDS), tuple([1] * len(SEEDS)), (SEEDS[0], SEEDS[-1] + 1))
+    sel = colliding_configs.Selection(tuple(SEEDS), tuple([1] * len(SEEDS)),
+                                      (SEEDS[0], SEEDS[-1] + 1))
     eval_configs.write_configs(d / "val.json", sel, fp, ENV)
     return d, params["actor"], e
 

@@ -19,7 +19,7 @@ from lae_jax.gain_editor import GainConfig
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import policy_fingerprint
 from lae_jax.seeds import LAE_VALIDATION
-from train import evaluate as ev
+from train import colliding_configs
 from train.collect import CollectConfig
 from train.fit import FitConfig
 
@@ -37,7 +37,8 @@ def test_table1_writes_a_row_per_strategy(tmp_path):
                              {})
     fp = policy_fingerprint(params["actor"])
     seeds = list(range(LAE_VALIDATION[0], LAE_VALIDATION[0] + 4))
-    sel = ev.Selection(tuple(seeds), tuple([1] * len(seeds)), (seeds[0], seeds[-1] + 1))
+    sel = colliding_configs.Selection(tuple(seeds), tuple([1] * len(seeds)),
+                                      (seeds[0], seeds[-1] + 1))
     eval_configs.write_configs(tmp_path / "val.json", sel, fp, ENV)
     cfg = PipelineConfig(collect_configs=16, env=ENV, editing=EditorConfig(threshold=0.3),
                          collect=CollectConfig(horizon_h=60, lookahead_m=10, safe_fraction=0.05),

@@ -41,7 +41,7 @@ def evaluation() -> dict:
     from lae_jax import stats
     from lae_jax.loading import load
     from lae_jax.strategies import paper_editor
-    from train import evaluate as ev
+    from train import lae_runs
 
     run = load(with_configs=False)
     actor, editor_params, editor_cfg = run.actor, run.editor_params, run.editor_cfg
@@ -50,7 +50,7 @@ def evaluation() -> dict:
     out = {"seeds": seeds}
     for name, params, cfg in (("base", None, None), ("lae", editor_params, editor_cfg),
                               ("paper_editor", paper_editor(editor_params), editor_cfg)):
-        res, _ = ev.run_worlds(actor, params, cfg, env, seeds, progress=False)
+        res, _ = lae_runs.run_worlds(actor, params, cfg, env, seeds, progress=False)
         out[name] = {"collisions": stats.config_collisions(res["collisions"]).tolist(),
                      "final_state_sha256": _digest(res["final_pos"], res["final_vel"])}
     return out

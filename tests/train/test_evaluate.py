@@ -9,7 +9,7 @@ import jax
 import numpy as np
 import pytest
 
-from envs import EnvConfig
+from envs import EnvConfig, numerics
 from lae_jax import artifacts, eval_configs, lcwm, stats
 from lae_jax import classifier as clf
 from lae_jax.artifacts import ArtifactError
@@ -17,8 +17,10 @@ from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_checked_editor, save_editor
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import policy_fingerprint
-from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
+from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT, check_eval_seeds
+from train import colliding_configs as cc
 from train import evaluate as ev
+from train import lae_runs, trace_metrics
 
 ENV = EnvConfig(episode_steps=200)
 BATCH = 4
@@ -166,15 +168,15 @@ def test_stochastic_runs_change_only_the_noise():
 
 
 def test_selection_keeps_the_first_colliding_configurations():
-    sel = ev.select(ACTOR, ENV, SEEDS[0], count=3, batch=BATCH, progress=False)
+    sel = cc.select(ACTOR, ENV, SEEDS[0], count=3, batch=BATCH, progress=False)
     assert sel.count == 3 and list(sel.seeds) == sorted(sel.seeds)
     assert sel.scanned == (SEEDS[0], sel.seeds[-1] + 1)
     scanned = list(range(*sel.scanned))
-    out, _ = ev.run_worlds(ACTOR, None, None, ENV, scanned, batch=BATCH, progress=False)
+    out, _ = lae_runs.run_worlds(ACTOR, None, None, ENV, scanned, batch=BATCH, progress=False)
     per_config = out["collisions"].sum(1)
     assert [s for s, c in zip(scanned, per_config, strict=True) if c > 0] == list(sel.seeds)
     assert list(sel.base_collisions) == [int(c) for c in per_config if c > 0]
-    assert ev.select_configs(ACTOR, ENV, SEEDS[0], 3, batch=BATCH, progress=False) == \
+    assert cc.select_configs(ACTOR, ENV, SEEDS[0], 3, batch=BATCH, progress=False) == \
         list(sel.seeds)
 
 
@@ -203,23 +205,23 @@ def test_validation_configurations_are_replayable_but_ranges_do_not_mix():
     from lae_jax.seeds import LAE_VALIDATION
 
     val = list(range(LAE_VALIDATION[0], LAE_VALIDATION[0] + 3))
-    assert ev.check_eval_seeds(val).tolist() == val
-    sel = ev.select(ACTOR, ENV, LAE_VALIDATION[0], count=1, batch=BATCH, progress=False)
+    assert check_eval_seeds(val).tolist() == val
+    sel = cc.select(ACTOR, ENV, LAE_VALIDATION[0], count=1, batch=BATCH, progress=False)
     assert LAE_VALIDATION[0] <= sel.seeds[0] < LAE_VALIDATION[1]
     with pytest.raises(ValueError, match="LAE_VALIDATION"):
-        ev.check_eval_seeds([val[0], LAE_EVAL[0]])
+        check_eval_seeds([val[0], LAE_EVAL[0]])
 
 
 def test_selection_and_evaluation_refuse_seeds_outside_the_evaluation_range():
     with pytest.raises(ValueError, match="LAE_EVAL"):
-        ev.select(ACTOR, ENV, LATENT_COLLECT[0], count=2, progress=False)
+        cc.select(ACTOR, ENV, LATENT_COLLECT[0], count=2, progress=False)
     with pytest.raises(ValueError, match="LAE_EVAL"):
         ev.evaluate_lae(ACTOR, editor(0.0), ECFG, ENV, [LATENT_COLLECT[0], LAE_EVAL[0]],
                         progress=False)
     with pytest.raises(ValueError, match="more than once"):
-        ev.check_eval_seeds([LAE_EVAL[0]] * 2)
+        check_eval_seeds([LAE_EVAL[0]] * 2)
     with pytest.raises(RuntimeError, match="found only"):
-        ev.select(ACTOR, ENV, SEEDS[0], count=50, batch=BATCH, max_scan=4, progress=False)
+        cc.select(ACTOR, ENV, SEEDS[0], count=50, batch=BATCH, max_scan=4, progress=False)
 
 
 def test_editor_of_the_wrong_site_is_refused():
@@ -241,7 +243,7 @@ def run_dirs(tmp_path_factory):
         e = editor(1.3)
         save_editor(d / name, e, ECFG, clf.ClassifierConfig(), lcwm.config_of(e["lcwm"]), fpr,
                     {"horizon_h": h, "history_n": 3, "lookahead_m": 10})
-    sel = ev.Selection(tuple(SEEDS), tuple([1] * len(SEEDS)), (SEEDS[0], SEEDS[-1] + 1))
+    sel = cc.Selection(tuple(SEEDS), tuple([1] * len(SEEDS)), (SEEDS[0], SEEDS[-1] + 1))
     eval_configs.write_configs(d / "configs.json", sel, fp, ENV)
     eval_configs.write_configs(d / "configs_other.json", sel, "f" * 64, ENV)
     return d, fp
@@ -339,14 +341,14 @@ def test_select_command_writes_a_readable_file(run_dirs, tmp_path, capsys):
 
 
 def test_selection_mismatch_warning_names_the_count_and_cause(monkeypatch):
-    assert ev.selection_warning({"base_matches_selection": True}) is None
-    assert ev.selection_warning({}) is None  # nothing was recorded
+    assert cc.selection_warning({"base_matches_selection": True}) is None
+    assert cc.selection_warning({}) is None  # nothing was recorded
     block = {"base_matches_selection": False, "base_configs_differing_from_selection": 3, "n": 9}
-    old = ev.selection_warning(block, None)
+    old = cc.selection_warning(block, None)
     assert "3 of 9" in old and "without the portable numerics" in old
-    assert "another EnvConfig" in ev.selection_warning(block, {"portable": True})
-    monkeypatch.setattr(ev.numerics, "info", lambda: {"portable": False})
-    assert "does not run the portable numerics" in ev.selection_warning(block, {"portable": True})
+    assert "another EnvConfig" in cc.selection_warning(block, {"portable": True})
+    monkeypatch.setattr(numerics, "info", lambda: {"portable": False})
+    assert "does not run the portable numerics" in cc.selection_warning(block, {"portable": True})
 
 
 def test_collisions_under_edit_counts_collisions_after_a_recent_edit():
@@ -358,9 +360,9 @@ def test_collisions_under_edit_counts_collisions_after_a_recent_edit():
     edited[3:5, 0, 0] = True
     events[[2, 6, 20], 0, 0, 1] = True  # column contacts; the one at 2 is in the grace period
     events[6, 0, 1, 0] = True  # the other drone, never edited, hits a drone
-    out = np.asarray(ev._collisions_under_edit(env, events, edited))
+    out = np.asarray(trace_metrics.collisions_under_edit(env, events, edited))
     assert out.tolist() == [[1, 0]]
-    assert np.asarray(ev._first_counted_collision(env, events)).tolist() == [[6, 6]]
+    assert np.asarray(trace_metrics.first_counted_collision(env, events)).tolist() == [[6, 6]]
 
 
 def test_reference_count_is_once_per_pair_rounded_down_per_step():
@@ -374,7 +376,7 @@ def test_reference_count_is_once_per_pair_rounded_down_per_step():
     events[9, 0, 2, 0] = True
     events[12, 0, 1, 1] = True
     events[3, 0, [0, 2], 0] = True
-    assert np.asarray(ev._reference_collisions(env, events)).tolist() == [2]
+    assert np.asarray(trace_metrics.reference_collisions(env, events)).tolist() == [2]
 
 
 def test_reference_count_beside_ours(often):

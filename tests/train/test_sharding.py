@@ -27,7 +27,7 @@ from lae_jax import classifier as clf, lcwm
 from lae_jax.editor import EditorConfig
 from lae_jax.policy import init_policy
 from lae_jax.seeds import LAE_EVAL
-from train import evaluate as ev, sharding as sh
+from train import colliding_configs, evaluate as ev, sharding as sh
 
 env = EnvConfig(episode_steps=200)
 actor = init_policy(jax.random.PRNGKey(3))["actor"]
@@ -44,7 +44,7 @@ try:
     checks["odd_batch_refused"] = len(jax.devices()) == 1
 except ValueError:
     checks["odd_batch_refused"] = True
-sel = ev.select(actor, env, seeds[0], count=2, batch=4, progress=False)
+sel = colliding_configs.select(actor, env, seeds[0], count=2, batch=4, progress=False)
 r = ev.evaluate_lae(actor, editor, EditorConfig(), env, seeds, batch=4, progress=False)
 out = {k: np.asarray(v) for k, v in r.per_drone.items()}
 out.update({"pc_" + k: np.asarray(v) for k, v in r.per_config.items()})
