@@ -130,9 +130,19 @@ def mean_ci(values, confidence: float = 0.95) -> dict:
             "values": v.tolist()}
 
 
+def reduction(base, edited) -> float | None:
+    """Collisions removed in percent, 100 (base - edited) / base, from two totals or from
+    per-configuration counts (B,) (summed); None when the base has no collision. The one
+    place the reduction is computed."""
+    b, e = np.sum(base), np.sum(edited)
+    if b == 0:
+        return None
+    return float(100.0 * (b - e) / b)
+
+
 def reduction_ci(base, edited, confidence: float = 0.95, resamples: int = 2000,
                  seed: int = 0) -> dict:
-    """Collisions removed, 100 (sum base - sum edited) / sum base, over configurations with
+    """Collisions removed (`reduction`) over configurations with
     per-configuration counts base (B,) and edited (B,), with a paired percentile bootstrap CI
     (`scipy.stats.bootstrap`: configurations resampled with replacement, `resamples` times,
     seeded): {'reduction_pct', 'ci95' [lo, hi]}; None values when the base has no collision."""
@@ -141,9 +151,9 @@ def reduction_ci(base, edited, confidence: float = 0.95, resamples: int = 2000,
     if b.ndim != 1 or b.shape != e.shape or b.size == 0:
         raise ValueError(f"reduction_ci: expected two 1-D arrays of equal length, got "
                          f"{b.shape} and {e.shape}")
-    if b.sum() == 0:
+    pct = reduction(b, e)
+    if pct is None:
         return {"reduction_pct": None, "ci95": [None, None]}
-    pct = float(100.0 * (b.sum() - e.sum()) / b.sum())
     if b.size < 2:  # nothing to resample
         return {"reduction_pct": pct, "ci95": [pct, pct]}
 

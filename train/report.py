@@ -125,9 +125,8 @@ def by_scenario(base: dict[str, np.ndarray], edited: dict[str, np.ndarray]) -> d
                            "obstacle_collisions": int(o["obstacle_collisions"][rows].sum()),
                            "zero_collision_trajectories": m["zero_collision_trajectories"],
                            "success_rate": m["success_rate"]}
-        b = entry["base"]["total_collisions"]
-        entry["collision_reduction_pct"] = (
-            None if b == 0 else 100.0 * (b - entry["edited"]["total_collisions"]) / b)
+        entry["collision_reduction_pct"] = stats.reduction(entry["base"]["total_collisions"],
+                                                           entry["edited"]["total_collisions"])
         out[name] = entry
     return out
 
@@ -194,13 +193,12 @@ def compare(base: dict, edited: dict, expected_base_collisions=None) -> dict:
     b = stats.config_collisions(base["collisions"])
     e = stats.config_collisions(edited["collisions"])
     out = stats.paired_collision_test(b, e)
-    total = int(b.sum())
-    out["collision_reduction_pct"] = (100.0 * (total - int(e.sum())) / total) if total else None
+    out["collision_reduction_pct"] = stats.reduction(b, e)
     # The same reduction with a paired bootstrap CI over configurations (None without a base
     # collision).
     out["collision_reduction_ci95"] = stats.reduction_ci(b, e)["ci95"]
-    rb, re_ = int(base["reference_collisions"].sum()), int(edited["reference_collisions"].sum())
-    out["reference_collision_reduction_pct"] = 100.0 * (rb - re_) / rb if rb else None
+    out["reference_collision_reduction_pct"] = stats.reduction(base["reference_collisions"],
+                                                               edited["reference_collisions"])
     # Drones the edit hurt: clean in the base run, colliding with LAE.
     clean_hit = (base["collisions"] == 0) & (edited["collisions"] > 0)
     out["clean_drones_colliding_edited"] = int(clean_hit.sum())

@@ -92,3 +92,14 @@ def test_mean_ci_t_distribution():
     assert one["ci95"] is None and one["mean"] == 3.0
     with pytest.raises(ValueError):
         stats.mean_ci([])
+
+
+def test_reduction_is_the_percentage_removed_exactly():
+    base, edited = np.array([3, 0, 5, 2], np.int64), np.array([1, 1, 0, 2], np.int64)
+    want = 100.0 * (10 - 4) / 10  # the float the reports have always held, bit for bit
+    assert stats.reduction(base, edited) == want
+    assert stats.reduction(10, 4) == want and stats.reduction(4378, 1098) == 100.0 * 3280 / 4378
+    assert stats.reduction(base.astype(np.float64), edited.astype(np.float64)) == want
+    assert stats.reduction_ci(base, edited)["reduction_pct"] == want
+    assert stats.reduction(0, 3) is None and stats.reduction(np.zeros(4, int), edited) is None
+    assert stats.reduction(2, 5) == -150.0  # more collisions after: a negative reduction
