@@ -33,7 +33,7 @@ from lae_jax import classifier as clf
 from lae_jax import editor as lae_editor
 from lae_jax import lcwm
 from lae_jax import policy as lae_policy
-from lae_jax.artifacts import ArtifactError
+from lae_jax.errors import ArtifactError
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL
 from train import evaluate as evaluation

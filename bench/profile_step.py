@@ -41,7 +41,7 @@ from envs.state import FLOOR
 from lae_jax import act_fns, strategies, triggers
 from lae_jax import editor as lae_editor
 from lae_jax import policy as lae_policy
-from lae_jax.artifacts import ArtifactError
+from lae_jax.errors import ArtifactError
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL
 

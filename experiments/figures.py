@@ -18,7 +18,7 @@ from envs import EnvConfig, make_worlds, rollout
 from envs.plots import plot_pair, world_trace
 from experiments import paper
 from lae_jax import act_fns, networks
-from lae_jax.artifacts import save_figure
+from lae_jax.figures_io import save_figure
 
 _PANELS = (("total_collisions", "total collisions", "{:,.0f}"),
            ("zero_collision_trajectories", "zero-collision trajectories", "{:,.0f}"),

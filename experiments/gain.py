@@ -27,12 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from lae_jax import artifacts, strategies
+from lae_jax import strategies
 from lae_jax.assets import shipped
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor_artifact import save_editor
+from lae_jax.files import save_arrays, write_atomic
 from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
+from lae_jax.run_artifact import params_fingerprint
 from lae_jax.seeds import LATENT_COLLECT
 from train.fit import FitConfig
 from train.fit_gain import fit_gain
@@ -44,7 +46,7 @@ DEFAULT_FIT = FitConfig(lr=3e-3, batch_size=512, max_epochs=200, patience=20)
 def _record(fingerprint: str, editor_params: dict, seeds: np.ndarray, cfg: GainConfig,
             env: dict) -> str:
     """What the outcomes were flown from, as one hash: a file made otherwise is not reused."""
-    doc = {"policy": fingerprint, "editor": artifacts.params_fingerprint(editor_params),
+    doc = {"policy": fingerprint, "editor": params_fingerprint(editor_params),
            "seeds": [int(seeds[0]), int(seeds[-1]), len(seeds)],
            "gain": {k: v for k, v in dataclasses.asdict(cfg).items()
                     if k in ("lookahead", "every")}, "env": env}
@@ -63,7 +65,7 @@ def outcomes_for(path: Path, run, editor_params: dict, seeds: np.ndarray, cfg: G
     got = collect_outcomes(run.actor, editor_params, run.editor_cfg, run.env_cfg, seeds, cfg,
                            batch=batch, progress=progress)
     got.pop("timing")
-    artifacts.save_arrays(path, record=np.asarray(record), **got)
+    save_arrays(path, record=np.asarray(record), **got)
     return got
 
 
@@ -115,8 +117,8 @@ def run_fit_gain(out, policy=None, editor=None, configs: int = 500,
     # beside the LCWM editor's own fit histories (classifier, LCWM), as its manifest's metrics
     src_history = Path(editor if editor is not None else shipped("editor")) / "fit_history.json"
     before = json.loads(src_history.read_text()) if src_history.is_file() else {}
-    artifacts.write_atomic(out / "fit_history.json",
-                           json.dumps({**before, "gain": history}, indent=1))
+    write_atomic(out / "fit_history.json",
+                 json.dumps({**before, "gain": history}, indent=1))
     return report
 
 

@@ -40,13 +40,13 @@ from experiments import figures, report
 from experiments.gain import DEFAULT_FIT as GAIN_FIT
 from experiments.gain import run_fit_gain
 from lae_jax import behaviours, edit_spec, networks, sites
-from lae_jax.artifacts import write_atomic
 from lae_jax.assets import assets_dir
 from lae_jax.behaviours import BehaviourSettings
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_checked_editor, save_editor
 from lae_jax.eval_configs import read_configs, write_configs
+from lae_jax.files import write_atomic
 from lae_jax.gain_editor import GainConfig
 from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.loading import load

@@ -26,8 +26,8 @@ import numpy as np
 from lae_jax import classifier as clf
 from lae_jax import edit_spec, gain_editor, lcwm
 from lae_jax import policy as lae_policy
-from lae_jax.artifacts import ArtifactError
 from lae_jax.editor import SITES, EditorConfig
+from lae_jax.errors import ArtifactError
 from lae_jax.policy_artifact import policy_fingerprint
 
 
@@ -50,7 +50,7 @@ class ModelBundle:
 
     def fingerprint(self) -> str:
         """sha256 over the parameter fingerprints and the editing settings."""
-        from lae_jax.artifacts import params_fingerprint
+        from lae_jax.run_artifact import params_fingerprint
 
         h = hashlib.sha256()
         for tree in (self.actor, self.classifier, self.lcwm):
@@ -160,14 +160,15 @@ def random_walk_observations(key: jax.Array, n: int, step: float = 0.08) -> np.n
 
 # ---- artifact directories ------------------------------------------------------------------
 def _load(run_dir) -> tuple[Any, dict]:
-    from lae_jax import artifacts
+    from lae_jax.errors import ArtifactError
+    from lae_jax.run_artifact import load_params, params_fingerprint, read_manifest
 
-    manifest = artifacts.read_manifest(run_dir)
-    params = artifacts.load_params(run_dir)
-    fp = manifest.get("params_fingerprint") or artifacts.params_fingerprint(params)
-    if manifest.get("params_fingerprint") and artifacts.params_fingerprint(params) != fp:
-        raise artifacts.ArtifactError(f"{run_dir}: parameters do not match the manifest's "
-                                      "fingerprint (stale or foreign checkpoint)")
+    manifest = read_manifest(run_dir)
+    params = load_params(run_dir)
+    fp = manifest.get("params_fingerprint") or params_fingerprint(params)
+    if manifest.get("params_fingerprint") and params_fingerprint(params) != fp:
+        raise ArtifactError(f"{run_dir}: parameters do not match the manifest's "
+                            "fingerprint (stale or foreign checkpoint)")
     return params, {"fingerprint": fp, "kind": manifest.get("kind"),
                     "config": manifest.get("config", {}), "dir": str(Path(run_dir))}
 

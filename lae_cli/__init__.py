@@ -39,7 +39,7 @@ def entry() -> None:
     """The console script: `main`, then out without the interpreter's teardown after Ctrl-C or
     a write error (XLA's and Orbax's threads can crash or print tracebacks while it runs)."""
     code = main()
-    if code in (1, 130):  # interrupted, or a write failed: threads may still be winding down
+    if code in (1, 130, 143):  # a write failed, or interrupted: threads may still be winding down
         import os
 
         sys.stdout.flush()

@@ -9,7 +9,8 @@ options and, for `train-policy`, `pipeline`, `sweep` and `table1`, the library c
 Every bad input -- an unknown flag, a value of the wrong type or out of range, a missing or
 mismatched artifact, a seed outside its range, an unreadable file -- ends here: one line naming
 the flag or file, exit code 2, no traceback. A failure of the run itself keeps its traceback
-(exit 1).
+(exit 1). A Ctrl-C (exit 130) or SIGTERM (143) stops the run and says in one line what it kept
+and how to resume (`lae_cli.signals`).
 """
 
 from __future__ import annotations
@@ -23,8 +24,10 @@ import jax
 from envs import ConfigError
 from lae_cli import lae_commands, policy_commands, tools
 from lae_cli.cli import UsageError, build_parser, parse
-from lae_jax.artifacts import ArtifactError, Interruptible, OutputLock, WriteError
-from train import sharding
+from lae_cli.signals import StopOnSignal
+from lae_jax.errors import ArtifactError, WriteError
+from lae_jax.lock import OutputLock
+from train import sharding, stopping
 
 COMMANDS = (*lae_commands.COMMANDS, *policy_commands.COMMANDS, *tools.COMMANDS)
 DESCRIPTION = ("Latent Activation Editing for multi-quadrotor policies (JAX): train a base "
@@ -46,8 +49,10 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
     prefix = f"lae{' ' + name if name else ''}"
     command = options = None
     background = _Background()
+    stop = StopOnSignal()
     try:
-        with Interruptible():  # a Ctrl-C a library swallows still stops the run
+        # a Ctrl-C or SIGTERM that a library swallows still stops the run's next unit of work
+        with stop, stopping.stop_when(stop.received):
             command, options, config = parse(COMMANDS, argv, parser_ or parser(only=name))
             check_backend()
             output = command.writes(options) if command.writes is not None else None
@@ -68,8 +73,8 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
     except KeyboardInterrupt:
         kept = command.kept(options) if command is not None and command.kept else \
             "nothing of this run was kept"
-        print(f"{prefix}: interrupted; {kept}", file=sys.stderr)
-        return 130
+        print(f"{prefix}: {stop.word()}; {kept}", file=sys.stderr)
+        return stop.exit_code()
     except (UsageError, ArtifactError, ConfigError, FileNotFoundError, NotADirectoryError,
             PermissionError) as e:  # bad input: one clear line
         print(f"{prefix}: {e}", file=sys.stderr)

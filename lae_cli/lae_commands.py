@@ -23,10 +23,10 @@ from experiments.probes import Probe
 from lae_cli.cli import Command
 from lae_cli.policy_commands import world_differences
 from lae_jax import behaviours, networks, sites
-from lae_jax.artifacts import check_output_dir, check_output_file
 from lae_jax.behaviours import BehaviourSettings
 from lae_jax.editor import EditorConfig
 from lae_jax.eval_configs import write_configs
+from lae_jax.files import check_output_dir, check_output_file
 from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, LATENT_COLLECT, REPLAY_RANGES, range_of

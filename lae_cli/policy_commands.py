@@ -20,7 +20,8 @@ from pathlib import Path
 from envs import ConfigError, EnvConfig
 from envs.checks import Checked, field
 from lae_cli.cli import Command
-from lae_jax.artifacts import ArtifactError, check_output_dir, check_output_file
+from lae_jax.errors import ArtifactError
+from lae_jax.files import check_output_dir, check_output_file
 from lae_jax.loading import load
 from lae_jax.seeds import POLICY_EVAL, range_of
 from train.config import TrainConfig

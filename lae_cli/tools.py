@@ -16,7 +16,8 @@ from typing import Literal
 from envs import ConfigError, EnvConfig
 from envs.checks import Checked, field
 from lae_cli.cli import Command
-from lae_jax.artifacts import check_output_dir, save_figure
+from lae_jax.figures_io import save_figure
+from lae_jax.files import check_output_dir
 
 
 @dataclasses.dataclass(frozen=True)

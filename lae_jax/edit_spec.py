@@ -31,7 +31,9 @@ import os
 from pathlib import Path
 
 from lae_jax import behaviours, networks, sites, strategies, triggers
-from lae_jax.artifacts import ArtifactError, params_fingerprint, read_format
+from lae_jax.errors import ArtifactError
+from lae_jax.files import read_format
+from lae_jax.run_artifact import params_fingerprint
 
 FORMAT = "lae_edit_spec/1"
 FILE = "edit_spec.json"

@@ -25,12 +25,13 @@ from pathlib import Path
 
 import jax
 
-from lae_jax import artifacts, edit_spec, strategies
-from lae_jax.artifacts import ArtifactError
+from lae_jax import edit_spec, strategies
 from lae_jax.assets import shipped
 from lae_jax.classifier import ClassifierConfig, init_classifier
 from lae_jax.editor import EditorConfig
+from lae_jax.errors import ArtifactError
 from lae_jax.lcwm import LCWMConfig, init_lcwm
+from lae_jax.run_artifact import MANIFEST, load_params, read_manifest, save_params, write_manifest
 
 KIND = "lae_editor"
 
@@ -56,7 +57,7 @@ def save_editor(run_dir, params: dict, editor_cfg: EditorConfig, clf_cfg: Classi
     if d != editor_cfg.edit_dim:
         raise ValueError(f"save_editor: the {name} edits d={d} values but site "
                          f"{editor_cfg.site} edits {editor_cfg.edit_dim}")
-    artifacts.save_params(run_dir, params)
+    save_params(run_dir, params)
     edit_spec.write(run_dir, edit_spec.make(params, editor_cfg, clf_cfg.in_dim,
                                             policy_fingerprint, net, behaviour))
     config = {
@@ -67,7 +68,7 @@ def save_editor(run_dir, params: dict, editor_cfg: EditorConfig, clf_cfg: Classi
         "dataset": dict(dataset),
         "policy_fingerprint": policy_fingerprint,
     }
-    return artifacts.write_manifest(run_dir, KIND, config, metrics or {})
+    return write_manifest(run_dir, KIND, config, metrics or {})
 
 
 def load_editor(run_dir=None, policy_fingerprint: str | None = None,
@@ -76,10 +77,10 @@ def load_editor(run_dir=None, policy_fingerprint: str | None = None,
     policy raises `ArtifactError`. `editor_overrides` (e.g. threshold=0.7, enabled=False)
     replace fields of the saved EditorConfig."""
     run_dir = Path(run_dir) if run_dir is not None else shipped("editor")
-    if not (run_dir / artifacts.MANIFEST).is_file():
+    if not (run_dir / MANIFEST).is_file():
         raise ArtifactError(f"{run_dir}: no editor artifact here (missing manifest.json); "
                             "fit one with `lae pipeline` or pass --editor DIR")
-    manifest = artifacts.read_manifest(run_dir)
+    manifest = read_manifest(run_dir)
     if manifest.get("kind") != KIND:
         raise ArtifactError(f"{run_dir}: artifact kind is {manifest.get('kind')!r}, "
                             f"expected {KIND!r}")
@@ -104,7 +105,7 @@ def load_editor(run_dir=None, policy_fingerprint: str | None = None,
         lcwm_cfg = LCWMConfig(**cfg["lcwm"])
         sizes = {k: v for k, v in lcwm_cfg.to_dict().items() if k not in ("kind", "d")}
         like["lcwm"] = init_lcwm(key, lcwm_cfg.kind, lcwm_cfg.d, n, **sizes)
-    params = artifacts.load_params(run_dir, like=like)
+    params = load_params(run_dir, like=like)
     return params, editor_cfg, manifest
 
 

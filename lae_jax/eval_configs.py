@@ -29,8 +29,10 @@ import json
 from pathlib import Path
 
 from envs import EnvConfig, numerics
-from lae_jax.artifacts import ArtifactError, git_commit, read_format, write_atomic
 from lae_jax.assets import shipped
+from lae_jax.errors import ArtifactError
+from lae_jax.files import read_format, write_atomic
+from lae_jax.provenance import git_commit
 from lae_jax.seeds import check_eval_seeds, range_of
 
 FORMAT = "lae_eval_configs/1"

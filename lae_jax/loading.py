@@ -5,6 +5,7 @@
     run = load(policy=RUN, with_editor=False, with_configs=False)   # the policy alone
     run.actor, run.fingerprint, run.editor_params, run.editor_cfg, run.seeds, run.env_cfg
     run.net, run.edit_spec, run.behaviour    # the network (a Flax module), the editor's spec
+    params, editor_cfg, manifest, spec = load_editor_for(EDITOR, run.net, run.actor)
 
 Each artifact is checked as its own loader checks it (`docs/reliability.md`), and against the
 others: the editor and the configurations must belong to the policy (its fingerprint), the
@@ -22,13 +23,14 @@ from typing import Any
 
 from envs import ConfigError, EnvConfig
 from lae_jax import behaviours, strategies
-from lae_jax.artifacts import ArtifactError, params_fingerprint
 from lae_jax.edit_spec import EditSpec
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_editor_onto
+from lae_jax.errors import ArtifactError
 from lae_jax.eval_configs import read_configs
 from lae_jax.policy import Actor, PolicyConfig
 from lae_jax.policy_artifact import load_policy_network, policy_fingerprint
+from lae_jax.run_artifact import params_fingerprint
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,21 +73,8 @@ def load(policy=None, editor=None, configs=None, *, with_editor: bool = True,
     fingerprint = policy_fingerprint(actor)
     editor_params = editor_cfg = editor_manifest = spec = None
     if with_editor:
-        over = {k: v for k, v in editor_overrides.items() if v is not None}
-        try:
-            editor_params, editor_cfg, editor_manifest, spec = load_editor_onto(
-                editor, net, actor, fingerprint, **over)
-        except (ArtifactError, ConfigError):
-            raise
-        except (TypeError, ValueError) as e:  # an override the EditorConfig refuses
-            raise ConfigError(str(e)) from e
-        if paper_editor:
-            try:
-                editor_params = strategies.paper_editor(editor_params)
-            except ValueError as e:
-                raise ConfigError(f"--paper_editor: {e}") from None
-            spec = dataclasses.replace(spec, strategy="lcwm",
-                                       editor_fingerprint=params_fingerprint(editor_params))
+        editor_params, editor_cfg, editor_manifest, spec = load_editor_for(
+            editor, net, actor, fingerprint, paper_editor=paper_editor, **editor_overrides)
     elif editor is not None or editor_overrides or paper_editor:
         raise ValueError("load: an editor was given but with_editor is False")
     doc, seeds, expected = None, (), None
@@ -108,3 +97,31 @@ def load(policy=None, editor=None, configs=None, *, with_editor: bool = True,
                   editor_params=editor_params, editor_cfg=editor_cfg,
                   editor_manifest=editor_manifest, configs=doc, seeds=seeds,
                   base_collisions=expected, net=net, edit_spec=spec)
+
+
+def load_editor_for(editor, net, actor, fingerprint: str | None = None, *,
+                    paper_editor: bool = False, **editor_overrides
+                    ) -> tuple[dict, EditorConfig, dict, EditSpec]:
+    """The editor `editor` (default: shipped) checked against policy `actor` of network `net`
+    (its `fingerprint`, computed when not given), as `load` checks it: the manifest, the
+    dataset's settings (H >= m, n) and the edit spec (`lae_jax.editor_artifact.
+    load_editor_onto`). For a command that holds its policy already (a pipeline resuming
+    after its fit). Returns (params, EditorConfig, manifest, spec); `editor_overrides` and
+    `paper_editor` as `load`."""
+    fingerprint = policy_fingerprint(actor) if fingerprint is None else fingerprint
+    over = {k: v for k, v in editor_overrides.items() if v is not None}
+    try:
+        params, editor_cfg, manifest, spec = load_editor_onto(editor, net, actor, fingerprint,
+                                                              **over)
+    except (ArtifactError, ConfigError):
+        raise
+    except (TypeError, ValueError) as e:  # an override the EditorConfig refuses
+        raise ConfigError(str(e)) from e
+    if paper_editor:
+        try:
+            params = strategies.paper_editor(params)
+        except ValueError as e:
+            raise ConfigError(f"--paper_editor: {e}") from None
+        spec = dataclasses.replace(spec, strategy="lcwm",
+                                   editor_fingerprint=params_fingerprint(params))
+    return params, editor_cfg, manifest, spec

@@ -18,15 +18,10 @@ from pathlib import Path
 import jax
 
 from lae_jax import networks
-from lae_jax.artifacts import (
-    ArtifactError,
-    check_manifest,
-    load_params,
-    params_fingerprint,
-    read_manifest,
-)
 from lae_jax.assets import shipped
+from lae_jax.errors import ArtifactError
 from lae_jax.policy import Actor, PolicyConfig, init_policy
+from lae_jax.run_artifact import check_manifest, load_params, params_fingerprint, read_manifest
 
 
 def load_policy_network(run_dir=None):
@@ -71,7 +66,7 @@ def save_network_policy(run_dir, actor, net, config: dict, metrics: dict,
                         extra: dict | None = None) -> dict:
     """Write a policy run of a network other than the attention one: params {'actor'} and
     the manifest (config: `config` plus 'network'). Returns the manifest."""
-    from lae_jax.artifacts import save_params, write_manifest
+    from lae_jax.run_artifact import save_params, write_manifest
 
     name, net_cfg = networks.describe(net)
     save_params(run_dir, {"actor": actor})
@@ -82,5 +77,5 @@ def save_network_policy(run_dir, actor, net, config: dict, metrics: dict,
 
 def policy_fingerprint(actor_params) -> str:
     """The identity of a policy for the artifacts bound to it (evaluation configurations, the
-    editor): `lae_jax.artifacts.params_fingerprint` of the actor parameters alone."""
+    editor): `lae_jax.run_artifact.params_fingerprint` of the actor parameters alone."""
     return params_fingerprint(jax.device_get(actor_params))

@@ -28,8 +28,7 @@ from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
 from envs import ConfigError
-from lae_jax.artifacts import check_interrupt
-from train import sharding
+from train import sharding, stopping
 
 
 def worlds_program(local: Callable, mesh, n_replicated: int) -> Callable:
@@ -66,8 +65,8 @@ def _compiled(program, mesh, chunk: int, signatures: tuple):
 
 def run_seeds(program: Callable, replicated: tuple, seeds, *, batch: int, mesh=None,
               exact: bool = False, progress: bool = True, desc: str = "worlds",
-              consume: Callable[[dict, np.ndarray, int], Any] | None = None
-              ) -> tuple[Any, dict[str, float]]:
+              consume: Callable[[dict, np.ndarray, int], Any] | None = None,
+              should_stop: Callable[[], bool] | None = None) -> tuple[Any, dict[str, float]]:
     """Run `program(*replicated, seeds)` (from `worlds_program`, on `mesh`) over every seed,
     in chunks of about `batch` seeds (`chunk_size`), or of exactly `batch` with `exact` (for a
     caller whose outputs depend on the chunking, such as latent collection's per-chunk
@@ -77,7 +76,9 @@ def run_seeds(program: Callable, replicated: tuple, seeds, *, batch: int, mesh=N
     host, in seed order; or, with `consume(chunk outputs, chunk seeds, chunk index)`, what each
     call returned, in a list: each chunk goes to `consume` instead of being kept, and a call
     that returns `StopIteration` ends the run there. Timing: {'compile_s', 'run_s', 'chunks',
-    'chunk_size', 'devices'} (run_s excludes compilation)."""
+    'chunk_size', 'devices'} (run_s excludes compilation). `should_stop`: checked after the
+    compile and after every chunk; when it holds, `train.stopping.Stopped` is raised (left out:
+    the caller's `stopping.stop_when`, else never)."""
     seeds = np.asarray(seeds, np.int64)
     if seeds.ndim != 1 or seeds.size == 0:
         raise ConfigError(f"seeds: expected a non-empty 1-D sequence, got shape {seeds.shape}")
@@ -91,7 +92,7 @@ def run_seeds(program: Callable, replicated: tuple, seeds, *, batch: int, mesh=N
     t0 = time.perf_counter()
     compiled = _compiled(program, mesh, size, tuple(map(_signature, replicated)))
     compile_s = time.perf_counter() - t0  # ~0 when this program was compiled before
-    check_interrupt()
+    stopping.check(should_stop)
     parts = []
     t0 = time.perf_counter()
     with tqdm(total=n, desc=desc, unit="world", disable=not progress, leave=False,
@@ -100,7 +101,7 @@ def run_seeds(program: Callable, replicated: tuple, seeds, *, batch: int, mesh=N
             own = seeds[start:start + chunk]
             batch_seeds = sharding.put_batch(sharding.pad_to(own.astype(np.uint32), size), mesh)
             out = sharding.to_host(compiled(*replicated, batch_seeds))
-            check_interrupt()
+            stopping.check(should_stop)
             k = len(own)
             out = jax.tree_util.tree_map(lambda v: v[:k], out)  # noqa: B023 (used at once)
             bar.update(len(own))

@@ -26,16 +26,14 @@ from typing import Any
 import jax
 import numpy as np
 
-from lae_jax.artifacts import (
+from lae_jax.errors import ArtifactError, WriteError
+from lae_jax.files import check_room, write_atomic
+from lae_jax.run_artifact import (
     MANIFEST,
-    ArtifactError,
-    WriteError,
     check_manifest,
-    check_room,
     read_manifest,
     remove_orbax_temporaries,
     verify_files,
-    write_atomic,
     write_manifest,
 )
 

@@ -39,9 +39,11 @@ from tqdm.auto import tqdm
 from envs import ConfigError, EnvConfig, reset, rollout
 from envs.checks import check, field
 from envs.state import DRONE, OBSTACLE
-from lae_jax import act_fns, artifacts, behaviours, networks, sites
+from lae_jax import act_fns, behaviours, networks, sites
+from lae_jax.errors import ArtifactError
 from lae_jax.labels import unsafe_labels, window_index
 from lae_jax.policy import Actor
+from lae_jax.run_artifact import read_manifest, verify_files, write_manifest
 from train import batch_run, sharding
 
 KIND = "latent_dataset"
@@ -211,7 +213,7 @@ def collect_latents(actor_params, env_cfg: EnvConfig, out_dir, seeds,
               "policy_fingerprint": policy_fingerprint,
               "reads": {name: str(s) for name, s in reads},
               "network": _network_record(net), "behaviour": behaviours.describe(behaviour)}
-    artifacts.write_manifest(out_dir, KIND, config, summary)
+    write_manifest(out_dir, KIND, config, summary)
     return summary
 
 
@@ -248,17 +250,17 @@ def load_dataset(out_dir) -> dict:
     (S,), clf_seed (S,), seg_<name> (L, d), seg_seed (L,), win_pos (K, 2) flat positions
     (t, t*) into seg_*, plus 'manifest'."""
     out_dir = Path(out_dir)
-    manifest = artifacts.read_manifest(out_dir)
+    manifest = read_manifest(out_dir)
     if manifest["kind"] != KIND:
-        raise artifacts.ArtifactError(f"{out_dir}: kind {manifest['kind']!r}, expected {KIND!r}")
-    artifacts.verify_files(out_dir, manifest)
+        raise ArtifactError(f"{out_dir}: kind {manifest['kind']!r}, expected {KIND!r}")
+    verify_files(out_dir, manifest)
     shards = sorted(out_dir.glob("shard_*.npz"))
     if not shards:
-        raise artifacts.ArtifactError(f"{out_dir}: no shards")
+        raise ArtifactError(f"{out_dir}: no shards")
     stray = {p.name for p in shards} - set(manifest["files"])
     if stray:
-        raise artifacts.ArtifactError(f"{out_dir}: shard files the manifest does not record "
-                                      f"({sorted(stray)[0]}, ...); re-run the collection")
+        raise ArtifactError(f"{out_dir}: shard files the manifest does not record "
+                            f"({sorted(stray)[0]}, ...); re-run the collection")
     parts: dict[str, list] = {}
     offset = 0
     for path in shards:

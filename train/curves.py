@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from lae_jax.artifacts import save_figure
+from lae_jax.figures_io import save_figure
 
 
 def plot_learning_curve(jsonl, png, title: str | None = None,

@@ -32,10 +32,11 @@ import optax
 
 from envs import ConfigError, reset, rollout
 from envs.checks import Checked, field
-from lae_jax import act_fns, artifacts, networks
+from lae_jax import act_fns, networks
 from lae_jax.loading import load
 from lae_jax.mlp_policy import MLPActor, MLPConfig, init_mlp
 from lae_jax.policy_artifact import policy_fingerprint, save_network_policy
+from lae_jax.run_artifact import read_manifest
 from lae_jax.seeds import POLICY_TRAIN
 from train import batch_run, sharding
 from train.collect import split_by_seed
@@ -186,6 +187,6 @@ def distill(out_dir, cfg: DistillConfig = DistillConfig(), teacher=None,
     save_network_policy(Path(out_dir), student, net,
                         {"distill": cfg.to_dict(), "teacher_fingerprint": run.fingerprint,
                          **({"env": env} if env is not None else {})}, metrics)
-    artifacts.read_manifest(Path(out_dir))  # written whole, or this raises
+    read_manifest(Path(out_dir))  # written whole, or this raises
     metrics["fingerprint"] = policy_fingerprint(student)
     return metrics

@@ -21,7 +21,7 @@ import numpy as np
 
 from envs import EnvConfig, make_worlds, reset, rollout, summarise
 from lae_jax import act_fns
-from lae_jax.artifacts import save_figure
+from lae_jax.figures_io import save_figure
 from lae_jax.policy import PolicyConfig
 from train import batch_run, sharding
 

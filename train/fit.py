@@ -29,7 +29,7 @@ from tqdm.auto import tqdm
 from envs.checks import Checked, field
 from lae_jax import classifier as clf
 from lae_jax import lcwm, sites
-from lae_jax.artifacts import check_interrupt
+from train import stopping
 from train.collect import ATTENTION_READS, split_by_seed
 
 
@@ -66,9 +66,11 @@ def site_latents(data: dict, site: str, which: str) -> np.ndarray:
 
 
 def fit_loop(loss_fn: Callable, params, opt_state, optimizer, train_args: tuple,
-              n_train: int, val_loss: Callable, cfg: FitConfig, desc: str, progress: bool):
+              n_train: int, val_loss: Callable, cfg: FitConfig, desc: str, progress: bool,
+              should_stop: Callable[[], bool] | None = None):
     """Generic early-stopped minibatch loop. `loss_fn(params, key, batch_idx, *train_args)`
-    -> (loss, aux_params) where aux_params replaces non-trained state (batch stats)."""
+    -> (loss, aux_params) where aux_params replaces non-trained state (batch stats).
+    `should_stop`: checked after every epoch (`train.stopping.check`)."""
     bs = min(cfg.batch_size, n_train)
     n_batches = max(n_train // bs, 1)
 
@@ -100,7 +102,7 @@ def fit_loop(loss_fn: Callable, params, opt_state, optimizer, train_args: tuple,
         key, sub = jax.random.split(key)
         params, opt_state, train_loss = epoch(params, opt_state, sub, *train_args)
         v = float(val_loss(params))
-        check_interrupt()
+        stopping.check(should_stop)
         history.append({"epoch": ep + 1, "train_loss": float(train_loss), "val_loss": v})
         bar.set_postfix(train=f"{float(train_loss):.4f}", val=f"{v:.4f}")
         if v < best[0] - 1e-6:

@@ -12,22 +12,18 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from lae_jax.artifacts import (
-    ArtifactError,
-    check_interrupt,
-    params_fingerprint,
-    save_params,
-    write_atomic,
-    write_manifest,
-)
+from lae_jax.errors import ArtifactError
+from lae_jax.files import write_atomic
+from lae_jax.run_artifact import params_fingerprint, save_params, write_manifest
 from train import checkpoint as checkpoints
-from train import ppo
+from train import ppo, stopping
 from train.config import TrainConfig
 from train.eval_policy import evaluate_policy
 
@@ -65,8 +61,8 @@ def validate(cfg: TrainConfig, actor_params) -> dict:
 def load_init_params(cfg: TrainConfig) -> dict:
     """{'actor', 'critic'} of the finished policy run `cfg.init_from`, checked against the
     run's network config (a mismatch names the field)."""
-    from lae_jax.artifacts import check_manifest, load_params, read_manifest
     from lae_jax.policy import init_policy
+    from lae_jax.run_artifact import check_manifest, load_params, read_manifest
 
     src = Path(cfg.init_from)
     check_manifest(read_manifest(src), KIND, {"policy": cfg.policy.to_dict()})
@@ -110,9 +106,10 @@ def read_rows(path: Path, upto_chunk: int) -> list[dict]:
 
 
 def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True,
-          stop_after: int | None = None) -> dict:
+          stop_after: int | None = None, should_stop: Callable[[], bool] | None = None) -> dict:
     """Train (or resume) a run in `run_dir`. `stop_after`: return after that many chunks in
-    total without finalising, as a killed run would (used by tests). Returns the last row."""
+    total without finalising, as a killed run would (used by tests). `should_stop`: checked
+    after every chunk (`train.stopping.check`). Returns the last row."""
     run_dir = Path(run_dir)
     cfg_path, log_path = run_dir / "config.json", run_dir / "metrics.jsonl"
     cfg_dict = cfg.to_dict()
@@ -146,7 +143,7 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
         t0 = time.perf_counter()
         ts, stats = fn(ts)
         stats = jax.device_get(stats)
-        check_interrupt()
+        stopping.check(should_stop)
         dt = time.perf_counter() - t0
         row = {"chunk": chunk, "agent_steps": (chunk + 1) * cfg.steps_per_chunk,
                "chunk_s": dt, "steps_per_s": cfg.steps_per_chunk / dt}

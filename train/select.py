@@ -27,7 +27,9 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from lae_jax.artifacts import ArtifactError, read_manifest, save_figure, save_params, write_manifest
+from lae_jax.errors import ArtifactError
+from lae_jax.figures_io import save_figure
+from lae_jax.run_artifact import read_manifest, save_params, write_manifest
 from train import checkpoint as checkpoints
 from train import ppo
 from train import trim as _trim

@@ -13,8 +13,9 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from lae_jax.artifacts import PARAMS_DIR, ArtifactError, read_manifest, write_manifest
 from lae_jax.assets import shipped
+from lae_jax.errors import ArtifactError
+from lae_jax.run_artifact import PARAMS_DIR, read_manifest, write_manifest
 
 
 def ship_policy(run_dir, dest=None, eval_metrics: dict | None = None,

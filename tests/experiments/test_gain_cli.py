@@ -6,9 +6,9 @@ import json
 import numpy as np
 
 from lae_cli import main
-from lae_jax import artifacts
 from lae_jax.assets import shipped
 from lae_jax.loading import load
+from lae_jax.run_artifact import read_manifest
 
 
 def test_fit_gain_writes_an_editor_that_evaluates_and_exports(tmp_path, capsys):
@@ -20,7 +20,7 @@ def test_fit_gain_writes_an_editor_that_evaluates_and_exports(tmp_path, capsys):
     rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert rep["samples"] > 20 and rep["val_samples"] > 0 and rep["head_params"] < 2000
     assert rep["val_choice_before"]["chosen_gain_fraction"]["1"] == 1.0
-    manifest = artifacts.read_manifest(out)
+    manifest = read_manifest(out)
     assert manifest["config"]["strategy"]["name"] == "gain"
     # a rerun reads the outcomes back instead of flying them again: the same editor, bit for bit
     with np.load(out / "outcomes_1.npz") as f:
@@ -28,7 +28,7 @@ def test_fit_gain_writes_an_editor_that_evaluates_and_exports(tmp_path, capsys):
     first = manifest["params_fingerprint"]
     assert main(argv) == 0
     capsys.readouterr()
-    assert artifacts.read_manifest(out)["params_fingerprint"] == first
+    assert read_manifest(out)["params_fingerprint"] == first
     with np.load(out / "outcomes_1.npz") as f:
         assert str(f["record"]) == record
     # the editor loads onto the shipped policy through the one loader (what `lae evaluate

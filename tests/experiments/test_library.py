@@ -12,10 +12,11 @@ import pytest
 
 from envs import EnvConfig
 from lae_cli import main
-from lae_jax import artifacts, edit_spec
+from lae_jax import edit_spec
 from lae_jax.mlp_policy import MLPActor, MLPConfig, init_mlp
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import save_network_policy
+from lae_jax.run_artifact import save_params, write_manifest
 
 ENV = EnvConfig(episode_steps=300, obstacle_density=0.8)  # a dense forest: collisions
 TINY = ["--env.episode_steps", "300", "--env.obstacle_density", "0.8", "--collect_configs", "24",
@@ -86,8 +87,8 @@ def test_pipeline_on_an_mlp_by_site_name(mlp_dir, tmp_path, capsys):
 
 def test_pipeline_on_a_second_behaviour(tmp_path, capsys):
     policy = tmp_path / "policy"
-    artifacts.save_params(policy, init_policy(jax.random.PRNGKey(3)))
-    artifacts.write_manifest(policy, "policy", {"policy": PolicyConfig().to_dict()}, {})
+    save_params(policy, init_policy(jax.random.PRNGKey(3)))
+    write_manifest(policy, "policy", {"policy": PolicyConfig().to_dict()}, {})
     out = tmp_path / "S"
     assert main(["pipeline", "--policy", str(policy), "--behaviour", "near_speeding",
                  "--out", str(out), *TINY]) == 0

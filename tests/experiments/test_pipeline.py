@@ -8,9 +8,9 @@ import pytest
 
 from envs import EnvConfig
 from experiments.pipeline import PipelineConfig
-from lae_jax import artifacts
 from lae_jax.gain_editor import GainConfig
 from lae_jax.policy import PolicyConfig, init_policy
+from lae_jax.run_artifact import params_fingerprint, save_params, write_manifest
 from train.collect import CollectConfig
 from train.fit import FitConfig
 
@@ -23,8 +23,8 @@ TINY = PipelineConfig(env=EnvConfig(episode_steps=300), collect_configs=24, eval
 @pytest.fixture(scope="module")
 def random_policy_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("policy")
-    artifacts.save_params(d, init_policy(jax.random.PRNGKey(3)))
-    artifacts.write_manifest(d, "policy", {"policy": PolicyConfig().to_dict()}, {})
+    save_params(d, init_policy(jax.random.PRNGKey(3)))
+    write_manifest(d, "policy", {"policy": PolicyConfig().to_dict()}, {})
     return d
 
 
@@ -60,14 +60,14 @@ def test_small_pipeline_end_to_end(random_policy_dir, tmp_path):
     assert saved["editor_dir"] == "gain" and gcfg == ecfg
     assert gmanifest["config"]["strategy"]["name"] == "gain"
     assert saved["fit"]["gain"]["configs"] == 6
-    assert (artifacts.params_fingerprint(strategies.paper_editor(gain))
-            == artifacts.params_fingerprint(params))
+    assert (params_fingerprint(strategies.paper_editor(gain))
+            == params_fingerprint(params))
     md = (out / "report.md").read_text()
     assert f"{saved['base']['total_collisions']:,}" in md
     # --ship installs the evaluated editor's artifact (not the outcomes it was fitted on)
     assets = ship(out, tmp_path / "assets")
-    assert (artifacts.params_fingerprint(load_editor(assets / "editor")[0])
-            == artifacts.params_fingerprint(gain))
+    assert (params_fingerprint(load_editor(assets / "editor")[0])
+            == params_fingerprint(gain))
     assert not list((assets / "editor").glob("outcomes_*"))
     assert (assets / "eval_configs.json").read_bytes() == (out / "eval_configs.json").read_bytes()
 

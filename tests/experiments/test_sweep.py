@@ -10,12 +10,13 @@ import pytest
 from envs import ConfigError, EnvConfig
 from experiments import sweep
 from experiments.pipeline import PipelineConfig
-from lae_jax import artifacts, eval_configs, lcwm, stats
 from lae_jax import classifier as clf
+from lae_jax import eval_configs, lcwm, stats
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import save_editor
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import policy_fingerprint
+from lae_jax.run_artifact import save_params, write_manifest
 from lae_jax.seeds import LAE_VALIDATION
 from train import colliding_configs
 from train import evaluate as ev
@@ -29,8 +30,8 @@ SEEDS = list(range(LAE_VALIDATION[0], LAE_VALIDATION[0] + 5))
 def dirs(tmp_path_factory):
     d = tmp_path_factory.mktemp("sweep")
     params = init_policy(jax.random.PRNGKey(3))
-    artifacts.save_params(d / "policy", params)
-    artifacts.write_manifest(d / "policy", "policy", {"policy": PolicyConfig().to_dict()}, {})
+    save_params(d / "policy", params)
+    write_manifest(d / "policy", "policy", {"policy": PolicyConfig().to_dict()}, {})
     fp = policy_fingerprint(params["actor"])
     c = clf.init_classifier(jax.random.PRNGKey(1))
     c["params"]["logit"]["bias"] = c["params"]["logit"]["bias"] + 1.3  # fires often

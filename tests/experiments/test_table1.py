@@ -11,13 +11,14 @@ from envs import ConfigError, EnvConfig
 from experiments import sweep
 from experiments.pipeline import PipelineConfig
 from experiments.table1 import ROWS, format_table1, run_table1
-from lae_jax import artifacts, eval_configs
+from lae_jax import eval_configs
 from lae_jax import strategies as st
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_editor
 from lae_jax.gain_editor import GainConfig
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import policy_fingerprint
+from lae_jax.run_artifact import params_fingerprint, save_params, write_manifest
 from lae_jax.seeds import LAE_VALIDATION
 from train import colliding_configs
 from train.collect import CollectConfig
@@ -32,9 +33,9 @@ FIT = FitConfig(max_epochs=4, patience=4, batch_size=256)
 
 def test_table1_writes_a_row_per_strategy(tmp_path):
     params = init_policy(jax.random.PRNGKey(3))
-    artifacts.save_params(tmp_path / "policy", params)
-    artifacts.write_manifest(tmp_path / "policy", "policy", {"policy": PolicyConfig().to_dict()},
-                             {})
+    save_params(tmp_path / "policy", params)
+    write_manifest(tmp_path / "policy", "policy", {"policy": PolicyConfig().to_dict()},
+                   {})
     fp = policy_fingerprint(params["actor"])
     seeds = list(range(LAE_VALIDATION[0], LAE_VALIDATION[0] + 4))
     sel = colliding_configs.Selection(tuple(seeds), tuple([1] * len(seeds)),
@@ -70,10 +71,10 @@ def test_table1_writes_a_row_per_strategy(tmp_path):
     gain, _, gm = load_editor(gain_dir, fp)
     assert gm["config"]["strategy"]["name"] == "gain"
     assert gm["config"]["dataset"]["outcomes"]["configs"] == 2
-    others = [artifacts.params_fingerprint(load_editor(p, fp)[0])
+    others = [params_fingerprint(load_editor(p, fp)[0])
               for p in editors.values() if p != gain_dir]
     assert len(others) == len(ROWS) - 2  # a fit per paper row, none twice
-    assert others.count(artifacts.params_fingerprint(st.paper_editor(gain))) == 1
+    assert others.count(params_fingerprint(st.paper_editor(gain))) == 1
     # its fit block: the head's own loss, and the LCWM's MSE that of the shared LCWM
     gfit, lfit = r["rows"]["gain"]["fit"], r["rows"]["lcwm_gru"]["fit"]
     assert gfit["edit_val_loss"] == gm["metrics"]["gain"]["best_val_loss"]

@@ -70,7 +70,7 @@ def training() -> dict:
     """The first chunk of that run: its metrics row and a hash of the parameters after it."""
     import jax
 
-    from lae_jax.artifacts import params_fingerprint
+    from lae_jax.run_artifact import params_fingerprint
     from train import ppo
     from train.loop import chunk_row
 

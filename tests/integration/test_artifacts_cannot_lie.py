@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 from envs import EnvConfig
-from lae_jax import artifacts
-from lae_jax.artifacts import ArtifactError
 from lae_jax.assets import shipped
 from lae_jax.editor_artifact import load_editor
+from lae_jax.errors import ArtifactError
 from lae_jax.eval_configs import read_configs
 from lae_jax.policy_artifact import load_policy
+from lae_jax.run_artifact import MANIFEST, read_manifest
 from lae_jax.seeds import LATENT_COLLECT
 from train import checkpoint, ppo
 from train.collect import CollectConfig, collect_latents, load_dataset
@@ -41,8 +41,8 @@ def _flip(path: Path, at: float = 0.5) -> None:
 def _each_file_flipped(src: Path, tmp: Path, load) -> list[str]:
     """Flip one byte of every data file of `src` and of its manifest, each in a fresh copy;
     returns the files whose damage was not caught."""
-    manifest = artifacts.read_manifest(src)
-    names = sorted(manifest["files"]) + [artifacts.MANIFEST]
+    manifest = read_manifest(src)
+    names = sorted(manifest["files"]) + [MANIFEST]
     assert len(names) > 1
     missed = []
     for i, name in enumerate(names):
@@ -52,7 +52,7 @@ def _each_file_flipped(src: Path, tmp: Path, load) -> list[str]:
         try:
             load(copy)
         except ArtifactError as e:
-            assert str(copy / name) in str(e) or artifacts.MANIFEST in str(e), str(e)
+            assert str(copy / name) in str(e) or MANIFEST in str(e), str(e)
             continue
         missed.append(name)
     return missed
@@ -106,21 +106,21 @@ def test_latent_dataset(tmp_path):
 def test_a_manifest_without_checksums_is_refused(tmp_path):
     copy = tmp_path / "policy"
     shutil.copytree(shipped("policy"), copy)
-    m = json.loads((copy / artifacts.MANIFEST).read_text())
+    m = json.loads((copy / MANIFEST).read_text())
     del m["files"], m["manifest_sha256"]
-    (copy / artifacts.MANIFEST).write_text(json.dumps(m))
+    (copy / MANIFEST).write_text(json.dumps(m))
     with pytest.raises(ArtifactError, match="older lae-jax"):
         load_policy(copy)
 
 
 def test_every_loader_goes_through_the_checks():
     """Only the checked loaders read saved data: Orbax restores happen in
-    artifacts.load_params and checkpoint.restore, .npz reads in collect.load_dataset, and each
+    run_artifact.load_params and checkpoint.restore, .npz reads in collect.load_dataset, and each
     of those calls verify_files first (the tests above)."""
     import ast
 
     root = Path(__file__).resolve().parents[2]
-    allowed = {("lae_jax/artifacts.py", "restore"), ("train/checkpoint.py", "restore"),
+    allowed = {("lae_jax/run_artifact.py", "restore"), ("train/checkpoint.py", "restore"),
                ("train/collect.py", "load")}
     found = set()
     for package in ("envs", "lae_jax", "train", "export", "lae_cli"):

@@ -115,7 +115,8 @@ BAD_INPUTS = {
 
 
 def test_output_directory_checks_before_long_work(tmp_path):
-    from lae_jax.artifacts import ArtifactError, check_output_dir
+    from lae_jax.errors import ArtifactError
+    from lae_jax.files import check_output_dir
 
     assert check_output_dir(tmp_path / "new" / "dir").is_dir()
     with pytest.raises(ArtifactError, match="GB free"):

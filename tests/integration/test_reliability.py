@@ -17,14 +17,11 @@ import pytest
 from tiny_runs import TINY
 
 from lae_cli import main
-from lae_jax.artifacts import (
-    LOCK,
-    ArtifactError,
-    Interruptible,
-    WriteError,
-    check_interrupt,
-    save_figure,
-)
+from lae_cli.signals import StopOnSignal
+from lae_jax.errors import ArtifactError, WriteError
+from lae_jax.figures_io import save_figure
+from lae_jax.lock import LOCK
+from train import stopping
 from train.config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -54,7 +51,7 @@ def _interruptible() -> None:
     (`bash -c 'pytest ... &'`) runs with SIGINT ignored, every child inherits that, and the
     Ctrl-C these tests send would never arrive."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
 def _start(*argv) -> subprocess.Popen:
@@ -215,21 +212,66 @@ def test_5_ctrl_c_after_checkpoints_is_one_line_and_what_was_saved_resumes(tmp_p
 
 
 # ---- 6. a full disk ------------------------------------------------------------------------
-def test_5_a_ctrl_c_a_library_swallows_still_stops_the_next_unit_of_work():
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_5_a_signal_a_library_swallows_still_stops_the_next_unit_of_work(signum):
     """JAX's compile path wraps calls into XLA in bare `except:`; a KeyboardInterrupt raised
     there is lost (in CI, a Ctrl-C during a resumed run's compile let it train to the end)."""
-    before = signal.getsignal(signal.SIGINT)
-    with Interruptible():
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopOnSignal()
+    with stop, stopping.stop_when(stop.received):
         try:
-            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signum)
             time.sleep(5)  # the handler runs here, in the main thread
             pytest.fail("no KeyboardInterrupt")
         except KeyboardInterrupt:
             pass  # what the library does
-        with pytest.raises(KeyboardInterrupt):
-            check_interrupt()  # every batch of worlds, training chunk and fitting epoch
-    check_interrupt()  # off again once the command is over
-    assert signal.getsignal(signal.SIGINT) is before
+        with pytest.raises(stopping.Stopped):
+            stopping.check()  # every batch of worlds, training chunk and fitting epoch
+    stopping.check()  # off again once the command is over
+    assert (stop.exit_code(), stop.word()) == \
+        ((130, "interrupted") if signum == signal.SIGINT else (143, "terminated"))
+    assert {s: signal.getsignal(s) for s in before} == before
+
+
+def test_5_a_library_loop_stops_only_when_its_caller_says():
+    """The library installs no handler: a loop's stop condition is its caller's (default
+    never), passed in or set around the call."""
+    import numpy as np
+
+    from train import batch_run, sharding
+
+    before = signal.getsignal(signal.SIGTERM)
+    mesh = sharding.world_mesh()
+    program = batch_run.worlds_program(lambda seeds: {"s": seeds * 2}, mesh, n_replicated=0)
+    seeds = np.arange(8)
+    out, _ = batch_run.run_seeds(program, (), seeds, batch=4, progress=False)
+    assert out["s"].tolist() == (seeds * 2).tolist()
+    chunks = []
+    with pytest.raises(stopping.Stopped):
+        batch_run.run_seeds(program, (), seeds, batch=4, progress=False,
+                            consume=lambda o, s, i: chunks.append(i),
+                            should_stop=lambda: len(chunks) >= 1)
+    assert chunks == [0]  # stopped after the first whole chunk
+    with stopping.stop_when(lambda: True), pytest.raises(stopping.Stopped):
+        batch_run.run_seeds(program, (), seeds, batch=4, progress=False)
+    assert signal.getsignal(signal.SIGTERM) is before  # nothing installed on the way
+
+
+def test_5_sigterm_is_one_line_exit_143_and_what_was_saved_resumes(tmp_path):
+    from train.checkpoint import checkpoint_dirs
+
+    run = tmp_path / "run"
+    proc = _start("train-policy", "--out", str(run), "--config", str(_tiny_config(tmp_path)),
+                  "--no_progress")
+    deadline = time.time() + 240
+    while not (run / "checkpoints" / "chunk_000001" / "manifest.json").exists() and \
+            time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    err = _one_line(err, "lae train-policy: terminated; the last checkpoint is chunk_")
+    assert proc.returncode == 143 and f"lae train-policy --out {run} --resume" in err
+    assert checkpoint_dirs(run) and not list(run.rglob("*orbax-checkpoint-tmp*"))
 
 
 def test_6_a_full_disk_is_one_line_and_leaves_no_temporary(tmp_path):
@@ -268,7 +310,7 @@ def test_6_the_figure_writers_all_go_through_save_figure():
                  *ROOT.glob("train/*.py"), *ROOT.glob("experiments/*.py"),
                  *ROOT.glob("lae_cli/*.py"), *ROOT.glob("export/*.py")]:
         code = re.sub(r'"""(?:.|\n)*?"""', "", path.read_text())
-        if path.name == "artifacts.py":
+        if path.name == "figures_io.py":
             code = code.replace("fig.savefig(tmp,", "")
         found += [f"{path.relative_to(ROOT)}" for _ in re.finditer(r"\.savefig\(", code)]
     assert not found, found

@@ -33,16 +33,16 @@ def test_lae_demo_on_the_first_shipped_configurations(tmp_path, capsys):
 
 
 def test_the_shipped_editor_is_the_gain_editor_and_the_papers_is_one_flag_away():
-    from lae_jax import artifacts
     from lae_jax.loading import load
+    from lae_jax.run_artifact import params_fingerprint
 
     run = load(with_configs=False)
     paper = load(with_configs=False, paper_editor=True)
     assert run.edit_spec.strategy == "gain" and paper.edit_spec.strategy == "lcwm"
     assert set(paper.editor_params) == {"classifier", "lcwm"} and paper.editor_cfg == run.editor_cfg
-    assert paper.edit_spec.editor_fingerprint == artifacts.params_fingerprint(paper.editor_params)
-    assert (artifacts.params_fingerprint(paper.editor_params["lcwm"])
-            == artifacts.params_fingerprint(run.editor_params["gain"]["lcwm"]))
+    assert paper.edit_spec.editor_fingerprint == params_fingerprint(paper.editor_params)
+    assert (params_fingerprint(paper.editor_params["lcwm"])
+            == params_fingerprint(run.editor_params["gain"]["lcwm"]))
     # it was fitted by the pipeline's gain stage on the collection range, 500 configurations
     outcomes = run.editor_manifest["config"]["dataset"]["outcomes"]
     assert outcomes == {"configs": 500, "seed_start": 100_000_000, "rounds": 1}
@@ -76,17 +76,18 @@ def test_export_bundle_takes_the_editor_settings_from_an_editor_artifact(tmp_pat
     import jax
 
     from export.bundle import load_bundle
-    from lae_jax import artifacts, lcwm
     from lae_jax import classifier as clf
+    from lae_jax import lcwm
     from lae_jax.editor import EditorConfig
     from lae_jax.editor_artifact import save_editor
     from lae_jax.policy import PolicyConfig, init_policy
     from lae_jax.policy_artifact import policy_fingerprint
+    from lae_jax.run_artifact import save_params, write_manifest
 
     policy = init_policy(jax.random.PRNGKey(3))
-    artifacts.save_params(tmp_path / "policy", policy)
-    artifacts.write_manifest(tmp_path / "policy", "policy",
-                             {"policy": PolicyConfig().to_dict()}, {})
+    save_params(tmp_path / "policy", policy)
+    write_manifest(tmp_path / "policy", "policy",
+                   {"policy": PolicyConfig().to_dict()}, {})
     cfg = EditorConfig(site="z1_all", history_n=2, threshold=0.7, gain=1.5)
     e = {"classifier": clf.init_classifier(jax.random.PRNGKey(1)),
          "lcwm": lcwm.init_lcwm(jax.random.PRNGKey(2), "gru", 30, 2)}

@@ -10,14 +10,15 @@ import pytest
 
 from lae_jax import classifier as clf
 from lae_jax import edit_spec, lcwm
-from lae_jax.artifacts import ArtifactError, params_fingerprint
 from lae_jax.assets import assets_dir
 from lae_jax.behaviours import NearSpeeding
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_editor_onto, save_editor
+from lae_jax.errors import ArtifactError
 from lae_jax.loading import load
 from lae_jax.mlp_policy import MLPActor, MLPConfig, init_mlp
 from lae_jax.policy_artifact import policy_fingerprint, save_network_policy
+from lae_jax.run_artifact import params_fingerprint
 
 DATASET = {"horizon_h": 60, "history_n": 3, "lookahead_m": 10}
 

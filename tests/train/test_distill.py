@@ -10,10 +10,10 @@ import pytest
 
 from envs import ConfigError, EnvConfig
 from lae_cli import main
-from lae_jax import artifacts
 from lae_jax.mlp_policy import MLPActor
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import load_policy_network, policy_fingerprint
+from lae_jax.run_artifact import save_params, write_manifest
 from train.distill import DistillConfig, distill
 from train.fit import FitConfig
 
@@ -23,9 +23,9 @@ ENV = EnvConfig(n_drones=2, episode_steps=100)
 @pytest.fixture(scope="module")
 def teacher(tmp_path_factory):
     d = tmp_path_factory.mktemp("teacher")
-    artifacts.save_params(d, init_policy(jax.random.PRNGKey(3)))
-    artifacts.write_manifest(d, "policy", {"policy": PolicyConfig().to_dict(),
-                                           "env": ENV.to_dict()}, {})
+    save_params(d, init_policy(jax.random.PRNGKey(3)))
+    write_manifest(d, "policy", {"policy": PolicyConfig().to_dict(),
+                                 "env": ENV.to_dict()}, {})
     return d
 
 

@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 
 from envs import EnvConfig, numerics
-from lae_jax import artifacts, eval_configs, lcwm, stats
 from lae_jax import classifier as clf
-from lae_jax.artifacts import ArtifactError
+from lae_jax import eval_configs, lcwm, stats
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_checked_editor, save_editor
+from lae_jax.errors import ArtifactError
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import policy_fingerprint
+from lae_jax.run_artifact import save_params, write_manifest
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT, check_eval_seeds
 from train import colliding_configs as cc
 from train import evaluate as ev
@@ -235,8 +236,8 @@ def test_editor_of_the_wrong_site_is_refused():
 def run_dirs(tmp_path_factory):
     d = tmp_path_factory.mktemp("lae_eval")
     params = init_policy(jax.random.PRNGKey(3))
-    artifacts.save_params(d / "policy", params)
-    artifacts.write_manifest(d / "policy", "policy", {"policy": PolicyConfig().to_dict()}, {})
+    save_params(d / "policy", params)
+    write_manifest(d / "policy", "policy", {"policy": PolicyConfig().to_dict()}, {})
     fp = policy_fingerprint(params["actor"])
     for name, h, fpr in (("editor", 60, fp), ("editor_h_lt_m", 5, fp), ("editor_other", 60,
                                                                         "0" * 64)):

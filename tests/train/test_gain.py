@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from envs import EnvConfig, make_worlds, rollout
-from lae_jax import act_fns, artifacts, gain_editor, lcwm
+from lae_jax import act_fns, gain_editor, lcwm
 from lae_jax import classifier as clf
 from lae_jax import editor as lae_editor
 from lae_jax import policy as lae_policy
@@ -21,6 +21,7 @@ from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_editor, save_editor
 from lae_jax.gain_editor import GAINS, GainConfig
 from lae_jax.policy import PolicyConfig, init_policy
+from lae_jax.run_artifact import params_fingerprint
 from lae_jax.seeds import LATENT_COLLECT
 from train import outcomes as oc
 from train.fit import FitConfig
@@ -171,7 +172,7 @@ def test_artifact_round_trip_and_clear_errors(tmp_path):
                 {"horizon_h": 60, "history_n": 3, "lookahead_m": 10}, strategy_cfg=SMALL)
     loaded, _ecfg, manifest = load_editor(tmp_path)
     assert manifest["config"]["strategy"]["name"] == "gain"
-    assert artifacts.params_fingerprint(loaded) == artifacts.params_fingerprint(e)
+    assert params_fingerprint(loaded) == params_fingerprint(e)
     with pytest.raises(ValueError, match="both sides"):
         fit_gain({**data, "seed": np.full(400, LATENT_COLLECT[0] + 1)}, LCWM, progress=False)
     with pytest.raises(ValueError, match="d = 20"):
@@ -185,8 +186,8 @@ def test_artifact_round_trip_and_clear_errors(tmp_path):
     # the paper's editor inside: the gain editor's own LCWM and classifier, the head dropped
     paper = st.paper_editor(loaded)
     assert set(paper) == {"classifier", "lcwm"} and st.paper_editor(paper) is paper
-    assert (artifacts.params_fingerprint(paper["lcwm"])
-            == artifacts.params_fingerprint(LCWM))
+    assert (params_fingerprint(paper["lcwm"])
+            == params_fingerprint(LCWM))
     with pytest.raises(ValueError, match="holds no LCWM"):
         st.paper_editor({"classifier": None, "kdtree": {}})
     with pytest.raises(Exception, match="safe_clearance"):

@@ -13,7 +13,7 @@ import sys
 import jax
 from tiny_runs import TINY
 
-from lae_jax.artifacts import read_manifest
+from lae_jax.run_artifact import read_manifest
 from train.checkpoint import checkpoint_dirs
 from train.loop import train
 

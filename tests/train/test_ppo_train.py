@@ -10,8 +10,9 @@ import pytest
 from tiny_runs import TINY
 
 from envs import EnvConfig
-from lae_jax.artifacts import ArtifactError, params_fingerprint, read_manifest
+from lae_jax.errors import ArtifactError
 from lae_jax.policy import PolicyConfig
+from lae_jax.run_artifact import params_fingerprint, read_manifest
 from train import ppo
 from train.checkpoint import checkpoint_dirs
 from train.config import ReplayConfig, TrainConfig

@@ -11,14 +11,15 @@ import numpy as np
 import pytest
 
 from envs import EnvConfig
-from lae_jax import artifacts, triggers
 from lae_jax import classifier as clf
 from lae_jax import editor as lae_editor
 from lae_jax import policy as lae_policy
 from lae_jax import strategies as st
+from lae_jax import triggers
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import load_editor, save_editor
 from lae_jax.policy import PolicyConfig, init_policy
+from lae_jax.run_artifact import params_fingerprint, save_params, write_manifest
 from lae_jax.seeds import LATENT_COLLECT
 from train.collect import CollectConfig, collect_latents, load_dataset
 from train.fit import FitConfig
@@ -132,7 +133,7 @@ def test_artifact_round_trip(tmp_path, fitted, name):
                 {"horizon_h": 60, "history_n": 3, "lookahead_m": 10}, strategy_cfg=cfg)
     loaded, _ecfg, manifest = load_editor(tmp_path)
     assert manifest["config"]["strategy"]["name"] == name
-    assert artifacts.params_fingerprint(loaded) == artifacts.params_fingerprint(e)
+    assert params_fingerprint(loaded) == params_fingerprint(e)
 
 
 def test_bad_strategy_settings_are_clear_errors(setup, fitted, tmp_path):
@@ -160,9 +161,9 @@ def test_export_refuses_a_strategy_the_c_runtime_does_not_run(tmp_path, setup, f
     from export.bundle import load_bundle
 
     d, params, _data = setup
-    artifacts.save_params(tmp_path / "policy", params)
-    artifacts.write_manifest(tmp_path / "policy", "policy", {"policy": PolicyConfig().to_dict()},
-                             {})
+    save_params(tmp_path / "policy", params)
+    write_manifest(tmp_path / "policy", "policy", {"policy": PolicyConfig().to_dict()},
+                   {})
     p, cfg, _ = fitted["ae"]
     e = {"classifier": clf.init_classifier(jax.random.PRNGKey(1)), "ae": p}
     from lae_jax.policy_artifact import policy_fingerprint

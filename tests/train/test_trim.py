@@ -13,10 +13,10 @@ from train.trim import apply_trim, hover_offset, trim, trim_seeds
 
 
 def _shipped():
-    from lae_jax.artifacts import load_params
     from lae_jax.assets import shipped
     from lae_jax.policy import init_policy
     from lae_jax.policy_artifact import load_policy
+    from lae_jax.run_artifact import load_params
 
     actor, pcfg, _ = load_policy(None)
     full = load_params(shipped("policy"), like=init_policy(jax.random.PRNGKey(0), pcfg))

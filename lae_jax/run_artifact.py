@@ -20,213 +20,23 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
-import importlib.metadata
 import json
-import os
 import shutil
-import subprocess
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
 
+from lae_jax.errors import ArtifactError, WriteError
+from lae_jax.files import write_atomic
+from lae_jax.provenance import git_commit, package_versions
+
 MANIFEST = "manifest.json"
 PARAMS_DIR = "params"
 # The data files a manifest's checksums cover (directories: every file below them).
 DATA = (PARAMS_DIR, "state", "host.json", "shard_*.npz", "metrics.jsonl",
         "edit_spec.json")
-_PACKAGES = ("lae-jax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "numpy")
-
-
-class ArtifactError(ValueError):
-    """A run directory that is missing, malformed, or does not match what the caller expects."""
-
-
-class WriteError(OSError):
-    """An output that could not be written (a full disk, a file-size limit, a read-only path):
-    the message names the path; nothing half-written is left under its name."""
-
-    def __init__(self, path, cause: BaseException):
-        why = getattr(cause, "strerror", None) or str(cause).splitlines()[0][:160] or \
-            type(cause).__name__
-        super().__init__(getattr(cause, "errno", None), f"{path}: cannot write ({why})")
-        self.path = Path(path)
-
-    def __str__(self) -> str:
-        return self.strerror
-
-
-def write_atomic(path, text: str) -> Path:
-    """Write `text` to `path` through a temporary file renamed into place: a reader sees the old
-    file or the whole new one, and a failed write leaves no temporary behind (`WriteError`)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise WriteError(path, e) from e
-    return path
-
-
-def read_format(path, fmt: str, what: str) -> dict:
-    """The JSON document at `path`, which must be an object whose `format` is `fmt`; anything
-    else is one `ArtifactError` naming the file as `what` it should have been."""
-    try:
-        doc = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as e:
-        raise ArtifactError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(doc, dict) or doc.get("format") != fmt:
-        got = doc.get("format") if isinstance(doc, dict) else None
-        raise ArtifactError(f"{path}: not {what} (format {got!r}, expected {fmt!r})")
-    return doc
-
-
-def check_room(directory, nbytes: int) -> None:
-    """Before a write of about `nbytes` into `directory` by a library that does not fail
-    cleanly (Orbax's checkpoint writers leave threads printing tracebacks): write that much to
-    a probe file and remove it. A full disk or a file-size limit is one `WriteError` naming the
-    directory, before the real write begins."""
-    directory = Path(directory)
-    probe = directory / ".lae-room-probe"
-    block = b"\0" * (1 << 20)
-    try:
-        with open(probe, "wb") as f:
-            left = int(nbytes)
-            while left > 0:
-                left -= f.write(block[: min(left, len(block))])
-    except OSError as e:
-        raise WriteError(directory, e) from e
-    finally:
-        probe.unlink(missing_ok=True)
-
-
-def save_arrays(path, **arrays) -> Path:
-    """`np.savez(path, **arrays)` through a temporary file renamed into place (as
-    `write_atomic`): a reader sees the old file or the whole new one."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise WriteError(path, e) from e
-    return path
-
-
-def save_figure(fig, path, **savefig_kw) -> Path:
-    """`fig.savefig(path)` through a temporary file renamed into place, then the figure closed:
-    a full disk or a read-only place is one `WriteError` naming `path`, with nothing left."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", **savefig_kw)
-        os.replace(tmp, path)
-    except (OSError, ValueError) as e:  # PIL reports a short write as either
-        tmp.unlink(missing_ok=True)
-        if isinstance(e, ValueError) and "format" in str(e):
-            raise
-        raise WriteError(path, e) from e
-    finally:
-        fig.clf()
-        try:
-            import matplotlib.pyplot as plt
-
-            plt.close(fig)
-        except Exception:  # noqa: BLE001 - a figure made without pyplot
-            pass
-    return path
-
-
-# ---- one writer per output --------------------------------------------------------------------
-LOCK = ".lae-lock"
-
-
-class OutputLock:
-    """An exclusive lock on an output (a directory, or a file beside which the lock lives),
-    held while a command writes it: a second writer is refused with one line naming the one
-    that holds it. `fcntl.flock` on a lock file: the system releases it when its process ends,
-    killed or not, so a lock left by a crash is stale, detectably (the file names a process that
-    no longer holds it), and never blocks."""
-
-    def __init__(self, path, command: str = "lae"):
-        path = Path(path)
-        self.target = path
-        self.file = path / LOCK if path.is_dir() or not path.suffix else \
-            path.with_name(f".{path.name}{LOCK}")
-        self.command = command
-        self._fd = None
-
-    def __enter__(self) -> OutputLock:
-        import fcntl
-
-        if self.file.parent == self.target:
-            check_output_dir(self.target)
-        else:
-            check_output_file(self.target)
-        fd = os.open(self.file, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
-            os.close(fd)
-            raise ArtifactError(f"{self.target}: {holder} is writing here; wait for it to end or "
-                                "choose another output") from None
-        self.stale = os.pread(fd, 4096, 0).decode(errors="replace").strip()  # a crashed holder
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()} (`{self.command}`)".encode(), 0)
-        self._fd = fd
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._fd is not None:
-            try:
-                os.ftruncate(self._fd, 0)
-            finally:
-                os.close(self._fd)  # releases the lock
-                self._fd = None
-
-
-# ---- Ctrl-C -------------------------------------------------------------------------------
-_INTERRUPTED: list[bool] = [False]
-
-
-class Interruptible:
-    """While `lae` runs a command: a Ctrl-C is remembered as well as raised. JAX's compile path
-    catches bare exceptions around calls into XLA, so a KeyboardInterrupt that lands just after
-    a long compile can be swallowed there; the long loops (`check_interrupt`: every batch of
-    worlds, training chunk and fitting epoch) raise it again, so the run still stops at the next
-    unit of work, with what it saved whole. Main thread only; elsewhere it does nothing."""
-
-    def __enter__(self):
-        import signal
-        import threading
-
-        _INTERRUPTED[0] = False
-        self._previous = None
-        if threading.current_thread() is threading.main_thread():
-            def on_sigint(signum, frame):
-                _INTERRUPTED[0] = True
-                raise KeyboardInterrupt
-            self._previous = signal.signal(signal.SIGINT, on_sigint)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        import signal
-
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-        _INTERRUPTED[0] = False
-
-
-def check_interrupt() -> None:
-    """Raise KeyboardInterrupt if a Ctrl-C came while `Interruptible` was on (see there)."""
-    if _INTERRUPTED[0]:
-        raise KeyboardInterrupt
 
 
 # ---- fingerprints -------------------------------------------------------------------------
@@ -240,32 +50,6 @@ def params_fingerprint(tree: Any) -> str:
         h.update(repr(a.shape).encode())
         h.update(a.tobytes())
     return h.hexdigest()
-
-
-# ---- provenance ---------------------------------------------------------------------------
-def package_versions() -> dict[str, str]:
-    out = {}
-    for p in _PACKAGES:
-        try:
-            out[p] = importlib.metadata.version(p)
-        except importlib.metadata.PackageNotFoundError:
-            out[p] = "not installed"
-    return out
-
-
-def git_commit(path: str | os.PathLike | None = None) -> str:
-    """HEAD of the repository holding `path` (default: this file), '+dirty' if modified, or
-    'unknown' outside a git checkout."""
-    cwd = Path(path or __file__).resolve()
-    cwd = cwd if cwd.is_dir() else cwd.parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True,
-                              text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return head + ("+dirty" if dirty else "") if head else "unknown"
 
 
 def _jsonable(x: Any) -> Any:
@@ -335,40 +119,6 @@ def verify_files(run_dir, manifest: dict) -> None:
         if file_sha256(f) != digest:
             raise ArtifactError(f"{f}: damaged or changed since it was written (its sha256 "
                                 f"differs from the manifest's record); {_fix(manifest)}")
-
-
-# ---- output directories -------------------------------------------------------------------
-def check_output_dir(path, need_bytes: int = 0) -> Path:
-    """Before long work: create `path` if needed, check that a file can be written there and,
-    with `need_bytes`, that the disk has that much free. Raises `ArtifactError` naming it."""
-    path = Path(path)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".lae-write-check"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as e:
-        raise ArtifactError(f"{path}: cannot write here ({e.strerror or e}); choose another "
-                            "output directory") from e
-    free = shutil.disk_usage(path).free
-    if need_bytes and free < need_bytes:
-        raise ArtifactError(f"{path}: {free / 1e9:.2f} GB free, the run needs about "
-                            f"{need_bytes / 1e9:.2f} GB; free some space or choose another "
-                            "output directory")
-    return path
-
-
-def check_output_file(path) -> Path:
-    """Before long work: `path` must be a file that can be written (not an existing directory,
-    its directory writable). Raises `ArtifactError` naming it."""
-    path = Path(path)
-    if path.is_dir():
-        raise ArtifactError(f"{path}: is a directory; give the file to write (e.g. "
-                            f"{path / 'configs.json'})")
-    check_output_dir(path.parent)
-    if path.exists() and not os.access(path, os.W_OK):
-        raise ArtifactError(f"{path}: cannot write here (read-only); choose another file")
-    return path
 
 
 # ---- manifests ----------------------------------------------------------------------------
