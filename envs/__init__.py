@@ -11,6 +11,7 @@ from envs.config import SCENARIOS, ConfigError, EnvConfig, VehicleParams
 from envs.controller import ControllerGains, controller_act_fn, geometric_controller
 from envs.env import QuadSwarmEnv, episode_metrics, reset, step
 from envs.observation import OBS_LAYOUT, observe
+from envs.params import EnvParams, Randomisation, Randomised, randomise
 from envs.runner import RolloutResult, make_worlds, rollout, summarise
 from envs.state import COLLISION_KINDS, State, WorldState
 from envs.world import make_world
@@ -22,7 +23,10 @@ __all__ = [
     "ConfigError",
     "ControllerGains",
     "EnvConfig",
+    "EnvParams",
     "QuadSwarmEnv",
+    "Randomisation",
+    "Randomised",
     "RolloutResult",
     "State",
     "VehicleParams",
@@ -34,6 +38,7 @@ __all__ = [
     "make_worlds",
     "numerics",
     "observe",
+    "randomise",
     "reset",
     "rollout",
     "step",

@@ -40,10 +40,9 @@ applied in its order: downwash, drone pairs, obstacles, room), except where "cho
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from envs.config import EnvConfig
 from envs.ops import (
@@ -225,7 +224,8 @@ def _room(config: EnvConfig, pos, vel, omega, contact, new, u):
     return pos, vel, omega
 
 
-class Contacts(NamedTuple):
+@struct.dataclass
+class Contacts:
     """What the detection of one step hands to the responses (shapes per world)."""
 
     contact: jax.Array  # (N, 4) bool, touching now, by kind

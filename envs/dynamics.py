@@ -12,6 +12,7 @@ import numpy as np
 
 from envs.config import EnvConfig, VehicleParams
 from envs.ops import cross, dot3, matmul3, norm2, norm3  # noqa: F401  (re-exported)
+from envs.params import EnvParams
 
 
 def skew(v: jax.Array) -> jax.Array:
@@ -54,14 +55,15 @@ def mixer_matrix(v: VehicleParams) -> np.ndarray:
 
 
 def rotor_thrusts(config: EnvConfig, motor: jax.Array, cmd: jax.Array,
-                  thrust_noise: jax.Array) -> jax.Array:
+                  thrust_noise: jax.Array, params: EnvParams | None = None) -> jax.Array:
     """(N, 4) rotor thrusts in newtons from the lagged motor state. The reference adds the OU
     noise times the command to the lagged normalised thrust and clips to [0, 1]; deterministic
-    (noise 0) that is max_thrust * motor^2 exactly."""
+    (noise 0) that is max_thrust * motor^2 exactly. `params` None: the config's."""
+    p = EnvParams.from_config(config) if params is None else params
     lagged = motor * motor
     if config.stochastic:
         lagged = jnp.clip(lagged + cmd * thrust_noise, 0.0, 1.0)
-    return config.vehicle.max_thrust * lagged
+    return p.max_thrust * lagged
 
 
 def level(rot: jax.Array) -> jax.Array:
@@ -77,7 +79,7 @@ def level(rot: jax.Array) -> jax.Array:
                       jnp.stack([z, z, o], -1)], -2)
 
 
-def _floor(config: EnvConfig, pos, vel, rot, omega, motor, force, on_floor):
+def _floor(config: EnvConfig, p: EnvParams, pos, vel, rot, omega, motor, force, on_floor):
     """The reference's floor interaction, once per sub-step after the position update.
 
     At or below z = arm the drone is put on the floor. A drone that was airborne lands: v = w = 0,
@@ -96,7 +98,7 @@ def _floor(config: EnvConfig, pos, vel, rot, omega, motor, force, on_floor):
     omega = jnp.where(landed[:, None], 0.0, omega)
     motor = jnp.where(landed[:, None], 0.0, motor)
 
-    friction = config.floor_friction * (v.mass * v.gravity - force[:, 2])
+    friction = p.floor_friction * (p.weight - force[:, 2])
     moving = norm3(vel) >= 1e-6
     v_dir = vel[:, :2] / jnp.maximum(norm2(vel[:, :2]), 1e-12)[:, None]
     f_kinetic = force[:, :2] - v_dir * friction[:, None]
@@ -106,37 +108,42 @@ def _floor(config: EnvConfig, pos, vel, rot, omega, motor, force, on_floor):
     f_xy = jnp.where(moving[:, None], f_kinetic, f_static)
     f_floor = jnp.concatenate([f_xy, force[:, 2:]], -1)
     force = jnp.where(resting[:, None], f_floor, force)
-    acc = force / v.mass - jnp.asarray([0.0, 0.0, v.gravity])
+    # Times the reciprocal: what XLA makes of a division by a constant mass.
+    zero = jnp.zeros_like(p.gravity)
+    acc = force * p.inv_mass - jnp.stack([zero, zero, p.gravity])
     acc = acc.at[:, 2].set(jnp.where(down, jnp.maximum(acc[:, 2], 0.0), acc[:, 2]))
     return pos, vel, rot, omega, motor, acc, down, landed
 
 
 def physics_substep(config: EnvConfig, pos, vel, rot, omega, motor, cmd, thrust_noise,
-                    on_floor):
+                    on_floor, params: EnvParams | None = None):
     """Advance one sub-step of `config.sim_dt`. `cmd` (N, 4) normalised thrusts in [0, 1];
-    `on_floor` (N,) bool: resting on the floor after the previous sub-step. Returns (pos, vel,
-    rot, omega, motor, on_floor, landed) with `landed` (N,) the drones that touched down now."""
-    v = config.vehicle
+    `on_floor` (N,) bool: resting on the floor after the previous sub-step; `params` the world's
+    numbers (None: the config's). Returns (pos, vel, rot, omega, motor, on_floor, landed) with
+    `landed` (N,) the drones that touched down now."""
+    p = EnvParams.from_config(config) if params is None else params
     dt = config.sim_dt
     # Motor lag: first-order filter on sqrt(cmd), coefficient 4 dt / tau (settles in ~tau).
-    alpha = 4.0 * dt / v.motor_tau
-    motor = motor + alpha * (jnp.sqrt(cmd) - motor)
-    f = rotor_thrusts(config, motor, cmd, thrust_noise)
-    mix = mixer_matrix(v).astype(np.float32)
-    # Unrolled over the 4 rotors, constants folded in (see envs.ops).
-    wrench = [sum(float(mix[r, i]) * f[..., i] for i in range(4)) for r in range(4)]
+    motor = motor + p.motor_alpha * (jnp.sqrt(cmd) - motor)
+    f = rotor_thrusts(config, motor, cmd, thrust_noise, p)
+    # Unrolled over the 4 rotors (see envs.ops): the arm's rows are static, the yaw row's
+    # coefficient is the world's (spin is +-1, so spin * coeff is exact either way).
+    mix = mixer_matrix(config.vehicle).astype(np.float32)
+    spin = config.vehicle.spin
+    wrench = [sum(float(mix[r, i]) * f[..., i] for i in range(4)) for r in range(3)]
+    wrench.append(sum((spin[i] * p.yaw_torque_coeff) * f[..., i] for i in range(4)))
     thrust, torque = wrench[0], jnp.stack(wrench[1:], -1)
 
-    inertia = jnp.asarray(v.inertia, jnp.float32)
-    omega_dot = (torque - cross(omega, inertia * omega)) / inertia
+    # Times the reciprocal: what XLA makes of a division by a constant inertia.
+    omega_dot = (torque - cross(omega, p.inertia * omega)) * p.inv_inertia
 
     # Attitude by the exponential map of the body rate, then the rate by explicit Euler.
     rot = matmul3(rot, exp_so3(omega * dt))
     force = rot[..., :, 2] * thrust[..., None]  # world frame, N; the updated attitude's z axis
-    omega = jnp.clip(omega + dt * omega_dot, -v.max_body_rate, v.max_body_rate)
+    omega = jnp.clip(omega + dt * omega_dot, -p.max_body_rate, p.max_body_rate)
     # Position, the floor, then velocity (position uses the velocity of the start of the step).
     pos = pos + dt * vel
     pos, vel, rot, omega, motor, acc, on_floor, landed = _floor(
-        config, pos, vel, rot, omega, motor, force, on_floor)
+        config, p, pos, vel, rot, omega, motor, force, on_floor)
     vel = vel + dt * acc
     return pos, vel, rot, omega, motor, on_floor, landed

@@ -12,10 +12,9 @@ never poison a batch silently.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from envs import reward as _reward
 from envs.collisions import Contacts, contacts, draws, respond, with_downwash_draws
@@ -23,6 +22,7 @@ from envs.config import ConfigError, EnvConfig
 from envs.dynamics import orthonormalise, physics_substep
 from envs.observation import observe
 from envs.ops import all_last, hash_normal, norm3, step_key, sum_last
+from envs.params import EnvParams
 from envs.sdf import sdf
 from envs.state import COLLISION_KINDS, DRONE, FLOOR, OBSTACLE, State, WorldState
 from envs.world import make_world
@@ -35,9 +35,9 @@ def _obs_key(config: EnvConfig, key: jax.Array, step: jax.Array) -> jax.Array | 
     return step_key(key, step, _SENSORS) if config.stochastic else None
 
 
-def reset(config: EnvConfig, seed, noise_seed=0) -> State:
-    """State of world `seed` at t = 0."""
-    world = make_world(seed, config, noise_seed)
+def reset(config: EnvConfig, seed, noise_seed=0, params: EnvParams | None = None) -> State:
+    """State of world `seed` at t = 0, flying `params` (one world's; None: the config's)."""
+    world = make_world(seed, config, noise_seed, params)
     obs = observe(config, world, _obs_key(config, world.key, world.step))
     n = config.n_drones
     zero = jnp.float32(0.0)
@@ -68,7 +68,7 @@ def sanitise_actions(config: EnvConfig, action: jax.Array) -> tuple[jax.Array, j
 
 def _step_metrics(config: EnvConfig, events, step, bad_now) -> dict[str, jax.Array]:
     """Per-world scalar metrics of the last step (Brax sums these over an episode)."""
-    counted = (step > config.grace_steps).astype(jnp.int32)  # step already incremented
+    counted = config.counted(step - 1).astype(jnp.int32)  # `step` is already incremented
     out = {
         f"{kind}_collisions": counted * sum_last(events[:, i].astype(jnp.int32))
         for i, kind in enumerate(COLLISION_KINDS)
@@ -77,7 +77,8 @@ def _step_metrics(config: EnvConfig, events, step, bad_now) -> dict[str, jax.Arr
     return out
 
 
-class Advanced(NamedTuple):
+@struct.dataclass
+class Advanced:
     """One world after the physics sub-steps and the detection, before the responses (the
     stages of `step`; a batch of worlds draws its noise between them, `envs.runner`)."""
 
@@ -95,21 +96,22 @@ class Advanced(NamedTuple):
 def advance(config: EnvConfig, state: State, action: jax.Array) -> Advanced:
     """The first stage of a step: actions, thrust noise, physics sub-steps, detection."""
     w: WorldState = state.pipeline_state
+    p = w.params
     action, bad = sanitise_actions(config, action)
     cmd = 0.5 * (action + 1.0)
     thrust_noise = w.thrust_noise
     if config.stochastic:  # multiplicative OU noise on thrust, one draw per policy step
         thrust_noise = (
             thrust_noise
-            - config.thrust_noise_theta * thrust_noise
-            + config.thrust_noise_sigma * hash_normal(step_key(w.key, w.step, _THRUST),
-                                                      thrust_noise.shape)
+            - p.thrust_noise_theta * thrust_noise
+            + p.thrust_noise_sigma * hash_normal(step_key(w.key, w.step, _THRUST),
+                                                 thrust_noise.shape)
         )
     pos, vel, rot, omega, motor = w.pos, w.vel, w.rot, w.omega, w.motor
     on_floor = w.contact[:, FLOOR]
     for _ in range(config.sim_substeps):  # static and small: unrolled
         pos, vel, rot, omega, motor, on_floor, _landed = physics_substep(
-            config, pos, vel, rot, omega, motor, cmd, thrust_noise, on_floor
+            config, pos, vel, rot, omega, motor, cmd, thrust_noise, on_floor, p
         )
     rot = orthonormalise(rot)
     c = contacts(config, pos, rot, w.obstacles, w.contact, w.pair_contact)
@@ -132,7 +134,7 @@ def finish(config: EnvConfig, state: State, a: Advanced, u: jax.Array, g: jax.Ar
         u = with_downwash_draws(response_key(w), u)
     pos, vel, omega = respond(config, a.pos, a.vel, a.rot, a.omega, c, u, g)
     rot, action, contact, events = a.rot, a.action, c.contact, c.events
-    counted = w.step >= config.grace_steps
+    counted = config.counted(w.step)
     # The reference's "reached": the mean distance to the goal over the last 5 steps within the
     # scenario's radius, at any time of the episode.
     recent = jnp.concatenate([w.recent_dist[:, 1:], norm3(pos - w.goal)[:, None]], -1)
@@ -158,7 +160,8 @@ def finish(config: EnvConfig, state: State, a: Advanced, u: jax.Array, g: jax.Ar
         gap = sdf(pos[:, :2], w.obstacles, config) - config.vehicle.arm
     x = _reward.RewardInputs(pos=pos, prev_pos=w.pos, goal=w.goal, goal_radius=w.goal_radius,
                              rot=rot, omega=omega, action=action, contact=contact, events=events,
-                             dist=c.dist, obstacle_gap=gap, penalty_scale=w.penalty_scale)
+                             dist=c.dist, obstacle_gap=gap, penalty_scale=w.penalty_scale,
+                             params=w.params)
     r = _reward.reward(config, x)
     terms = _reward.reward_terms(config, x)
     obs = observe(config, world, _obs_key(config, w.key, world.step))
@@ -214,8 +217,8 @@ class QuadSwarmEnv:
     def __init__(self, config: EnvConfig | None = None):
         self.config = config or EnvConfig()
 
-    def reset(self, seed, noise_seed=0) -> State:
-        return reset(self.config, seed, noise_seed)
+    def reset(self, seed, noise_seed=0, params: EnvParams | None = None) -> State:
+        return reset(self.config, seed, noise_seed, params)
 
     def step(self, state: State, action: jax.Array) -> State:
         return step(self.config, state, action)

@@ -24,14 +24,15 @@ depend on the machine (each measured; `docs/determinism.md` has the evidence):
 4. Two fusion emitters. `--xla_cpu_use_fusion_emitters=false` compiles every fusion with one
    emitter; it was also the fastest of the portable settings (`bench/sim_throughput.py`).
 
-`pin()` is called by each entry point (the `lae` command, the tests' conftest, the benchmarks;
-a library user calls it once, before any JAX computation; importing the packages sets
-nothing): it puts these flags in front of the user's own `XLA_FLAGS` (a flag the user sets again
-wins) and sets `ONEDNN_MAX_CPU_ISA` unless the user did. `LAE_NUMERICS=native` opts out (XLA's host-tuned code: results then depend
-on the CPU model and core count). The floor is x86-64 with AVX2 and FMA (every Intel CPU since
-2013, every AMD CPU since 2017); on other CPUs, and on aarch64, results are deterministic on one
-machine only. The C library functions XLA calls (sinf, cosf, atan2f) come from the system's C
-library: the promise holds for one glibc release line (the project's is Debian 12's 2.36).
+`pin()` is called by each entry point (the `lae` command, the tests' conftest, the
+benchmarks; a library user calls it once, before any JAX computation; importing the packages
+sets nothing): it puts these flags in front of the user's own `XLA_FLAGS` (a flag the user sets
+again wins) and sets `ONEDNN_MAX_CPU_ISA` unless the user did. `LAE_NUMERICS=native` opts out
+(XLA's host-tuned code: results then depend on the CPU model and core count).
+The floor is x86-64 with AVX2 and FMA (every Intel CPU since 2013, every AMD CPU since 2017);
+on other CPUs, and on aarch64, results are deterministic on one machine only. The C library
+functions XLA calls (sinf, cosf, atan2f) come from the system's C library: the promise holds
+for one glibc release line (the project's is Debian 12's 2.36).
 """
 
 from __future__ import annotations

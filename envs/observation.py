@@ -105,14 +105,16 @@ def neighbour_observation(config: EnvConfig, pos: jax.Array, vel: jax.Array) -> 
 
 
 def observe(config: EnvConfig, world, key: jax.Array | None = None) -> jax.Array:
-    """(N, obs_size) observation of every drone. `key` adds the reference's sensor noise."""
+    """(N, obs_size) observation of every drone. `key` adds the reference's sensor noise, at
+    the levels of `world.params`."""
     pos, vel, omega = world.pos, world.vel, world.omega
     n = pos.shape[0]
     if key is not None:
+        p = world.params
         g = hash_normal(key, pos.shape[:-1] + (9,))
-        pos_s = pos + config.pos_noise * g[..., 0:3]
-        vel_s = vel + config.vel_noise * g[..., 3:6]
-        omega_s = omega + config.gyro_noise * g[..., 6:9]
+        pos_s = pos + p.pos_noise * g[..., 0:3]
+        vel_s = vel + p.vel_noise * g[..., 3:6]
+        omega_s = omega + p.gyro_noise * g[..., 6:9]
     else:
         pos_s, vel_s, omega_s = pos, vel, omega
     parts = [

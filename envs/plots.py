@@ -85,7 +85,7 @@ def draw_top_down(ax, config: EnvConfig, tr: WorldTrace, norm: Normalize | None 
     for k, kind in enumerate(COLLISION_KINDS):
         t, i = np.nonzero(tr.events[:, :, k])
         m, col = _KIND_MARKERS[kind]
-        late = t >= config.grace_steps  # what the metrics count
+        late = config.counted(t)  # what the metrics count
         if late.any():
             ax.scatter(tr.pos[t[late], i[late], 0], tr.pos[t[late], i[late], 1], marker=m, s=60,
                        c=col, zorder=4, label=f"{kind} collision")
@@ -165,7 +165,7 @@ def plot_pair(config: EnvConfig, left: WorldTrace, right: WorldTrace,
     lc = None
     for ax, tr, t in zip(axes, (left, right), titles, strict=True):
         lc = draw_top_down(ax, config, tr, norm)
-        n = int(tr.events[config.grace_steps:, :, :2].sum())  # as the metrics count them
+        n = int(tr.events[config.counted(np.arange(len(tr.events))), :, :2].sum())  # counted
         ax.set_title(f"{t}: {n} collision{'s' if n != 1 else ''}")
     if lc is not None:
         fig.colorbar(lc, ax=axes, label="speed [m/s]", shrink=0.8)

@@ -15,24 +15,27 @@ s in [0, 1] is the collision-penalty ramp (`WorldState.penalty_scale`), which th
 over the first `penalty_ramp_fraction` of training (the reference: the first 3e8 agent-steps).
 `reward` is the sum, clipped to +-`reward_clip` (10, the reference's): the ramped penalties are
 added first and scaled by s once, as the reference does, so the terms of `reward_terms` add up
-to it to rounding. A term whose weight is 0 is not computed. `envs.env.step` puts each term's
-sum over the drones in `State.metrics` as `reward/NAME`.
+to it to rounding. A term whose weight is 0 in the config is not computed (which terms are on
+is static); the weights it is computed with are the world's (`envs.params.EnvParams`, carried
+in `RewardInputs.params`). `envs.env.step` puts each term's sum over the drones in
+`State.metrics` as `reward/NAME`.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from envs.collisions import proximity_penalty
 from envs.config import EnvConfig
 from envs.ops import norm3, sum_last
+from envs.params import EnvParams
 from envs.state import DRONE, FLOOR, OBSTACLE, WALL
 
 
-class RewardInputs(NamedTuple):
+@struct.dataclass
+class RewardInputs:
     """What the terms read, for the N drones of one world after the step."""
 
     pos: jax.Array  # (N, 3) m
@@ -47,6 +50,10 @@ class RewardInputs(NamedTuple):
     dist: jax.Array  # (N, N) m between drones
     obstacle_gap: jax.Array | None  # (N,) m body to nearest column surface (None: not needed)
     penalty_scale: jax.Array  # () the ramp s
+    params: EnvParams | None = None  # the world's weights (None: the config's)
+
+    def weights(self, config: EnvConfig) -> EnvParams:
+        return EnvParams.from_config(config) if self.params is None else self.params
 
 
 # ---- the terms: (config, inputs) -> (N,) -------------------------------------------------
@@ -63,35 +70,35 @@ def reference(config: EnvConfig, x: RewardInputs) -> jax.Array:
 # Ramped penalties: these return the penalty before the ramp (>= 0); the reward is -s times it.
 def collision(config: EnvConfig, x: RewardInputs) -> jax.Array:
     hits = x.events[:, DRONE].astype(jnp.float32) + x.events[:, OBSTACLE].astype(jnp.float32)
-    return config.collision_penalty * hits
+    return x.weights(config).collision_penalty * hits
 
 
 def proximity(config: EnvConfig, x: RewardInputs) -> jax.Array:
-    return config.proximity_penalty * proximity_penalty(config, x.dist)
+    return x.weights(config).proximity_penalty * proximity_penalty(config, x.dist)
 
 
 def room(config: EnvConfig, x: RewardInputs) -> jax.Array:
     hits = x.events[:, FLOOR].astype(jnp.float32) + x.events[:, WALL].astype(jnp.float32)
-    return config.room_penalty * hits
+    return x.weights(config).room_penalty * hits
 
 
 def column_proximity(config: EnvConfig, x: RewardInputs) -> jax.Array:
     near = jnp.clip(1.0 - x.obstacle_gap / config.obstacle_proximity_zone, 0.0, 1.0)
-    return config.obstacle_proximity_penalty * near
+    return x.weights(config).obstacle_proximity_penalty * near
 
 
 def progress(config: EnvConfig, x: RewardInputs) -> jax.Array:
-    return config.progress_reward * (norm3(x.prev_pos - x.goal) - norm3(x.pos - x.goal))
+    return x.weights(config).progress_reward * (norm3(x.prev_pos - x.goal) - norm3(x.pos - x.goal))
 
 
 def goal_bonus(config: EnvConfig, x: RewardInputs) -> jax.Array:
     inside = norm3(x.pos - x.goal) <= x.goal_radius
-    return config.goal_bonus * inside.astype(jnp.float32)
+    return x.weights(config).goal_bonus * inside.astype(jnp.float32)
 
 
 def goal_precision(config: EnvConfig, x: RewardInputs) -> jax.Array:
     closeness = 1.0 - norm3(x.pos - x.goal) / config.goal_precision_radius
-    return config.goal_precision * jnp.clip(closeness, 0.0, 1.0)
+    return x.weights(config).goal_precision * jnp.clip(closeness, 0.0, 1.0)
 
 
 # (name, term, weight field or None = always on), in the order they are added.
@@ -139,4 +146,5 @@ def reward(config: EnvConfig, x: RewardInputs) -> jax.Array:
     for _, fn, weight in SHAPING:
         if _on(config, weight):
             r = r + fn(config, x)
-    return jnp.clip(r, -config.reward_clip, config.reward_clip)
+    clip = x.weights(config).reward_clip
+    return jnp.clip(r, -clip, clip)

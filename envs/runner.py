@@ -1,6 +1,7 @@
 """Batched worlds and the generic scanned rollout.
 
     worlds = make_worlds(config, seeds)                  # State with a leading batch axis B
+    worlds = make_worlds(config, seeds, params=params)   # each world flies its own EnvParams
     result = rollout(config, act_fn, carry, worlds, steps, record=True)
 
 `act_fn(carry, obs) -> (carry, actions, extras)` sees the whole batch: obs (B, N, obs_size),
@@ -16,21 +17,24 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from envs import env as _env
 from envs.collisions import draw_row, draws
 from envs.config import EnvConfig
+from envs.params import EnvParams, broadcast, check_params
 from envs.state import State
 
 ActFn = Callable[[Any, jax.Array], tuple[Any, jax.Array, Any]]
 
 
-class RolloutResult(NamedTuple):
+@struct.dataclass
+class RolloutResult:
     state: State  # batched final state
     carry: Any  # the act_fn carry after the last step
     metrics: dict[str, jax.Array]  # per-drone episode metrics, (B, N)
@@ -38,8 +42,11 @@ class RolloutResult(NamedTuple):
     # reward (T, B, N), obs (T, B, N, obs_size) if record_obs, and extras stacked on axis 0
 
 
-def make_worlds(config: EnvConfig, seeds, noise_seed=0) -> State:
-    """A batch of worlds, one per seed: State with leading axis len(seeds)."""
+def make_worlds(config: EnvConfig, seeds, noise_seed=0, params: EnvParams | None = None
+                ) -> State:
+    """A batch of worlds, one per seed: State with leading axis B = len(seeds). `params`: None
+    flies the config's numbers in every world; one world's `EnvParams` flies them in every
+    world; a batch (leading axis B) flies row b in world b (`envs.params.randomise`)."""
     seeds = np.asarray(seeds)
     if seeds.ndim != 1 or seeds.size == 0:
         raise ValueError(f"seeds: expected a non-empty 1-D sequence, got shape {seeds.shape}")
@@ -47,12 +54,26 @@ def make_worlds(config: EnvConfig, seeds, noise_seed=0) -> State:
         raise ValueError("seeds: configuration seeds must lie in [0, 2**32)")
     seeds = jnp.asarray(seeds.astype(np.uint32))
     noise = jnp.broadcast_to(jnp.asarray(noise_seed, jnp.uint32), seeds.shape)
-    return _make_worlds(config, seeds, noise)
+    if params is not None:
+        check_params(params, seeds.size)
+        if not params.batch_shape:
+            params = broadcast(params, seeds.size)
+    return _make_worlds(config, seeds, noise, params)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
-def _make_worlds(config: EnvConfig, seeds: jax.Array, noise: jax.Array) -> State:
-    return jax.vmap(lambda s, k: _env.reset(config, s, k))(seeds, noise)
+def _make_worlds(config: EnvConfig, seeds: jax.Array, noise: jax.Array,
+                 params: EnvParams | None) -> State:
+    return reset_batch(config, seeds, noise, params)
+
+
+def reset_batch(config: EnvConfig, seeds: jax.Array, noise: jax.Array,
+                params: EnvParams | None = None) -> State:
+    """The traced core of `make_worlds`, for code that draws its seeds inside `jit` (PPO's
+    fresh worlds): seeds and noise seeds (B,) uint32, params None or a batch (B,)."""
+    if params is None:
+        return jax.vmap(lambda s, k: _env.reset(config, s, k))(seeds, noise)
+    return jax.vmap(lambda s, k, p: _env.reset(config, s, k, p))(seeds, noise, params)
 
 
 def check_batch(config: EnvConfig, worlds: State) -> None:

@@ -12,6 +12,8 @@ from typing import Any
 import jax
 from flax import struct
 
+from envs.params import EnvParams
+
 # Collision kinds, in the order of the last axis of `contact`, `events` and `collisions`.
 COLLISION_KINDS = ("drone", "obstacle", "floor", "wall")
 DRONE, OBSTACLE, FLOOR, WALL = range(4)
@@ -45,6 +47,7 @@ class WorldState:
     reached_ever: jax.Array  # (N,) bool: the 5-step mean of that distance was ever in the radius
     penalty_scale: jax.Array  # () float32: collision-penalty ramp factor in [0, 1]
     seed: jax.Array  # () uint32: the configuration seed this world was built from
+    params: EnvParams  # the world's numbers: vehicle, noise levels, reward weights
 
 
 @struct.dataclass

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.config import SCENARIOS, EnvConfig
+from envs.params import EnvParams, check_params
 from envs.state import O_STATIC_SAME_GOAL, O_SWAP_GOALS, WorldState
 
 # Far away sentinel column for rooms without obstacles: keeps every array non-empty.
@@ -74,10 +75,18 @@ def reference_same_goal_cell(occupied: jax.Array, config: EnvConfig) -> jax.Arra
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
-def make_world(seed, config: EnvConfig, noise_seed=0) -> WorldState:
+def make_world(seed, config: EnvConfig, noise_seed=0, params: EnvParams | None = None
+               ) -> WorldState:
     """Build world `seed` of `config`. `noise_seed` only changes the dynamics' random stream
     (collision responses, and motor/sensor noise in stochastic mode), never the layout.
-    Jitted (config static); it traces fine inside other jitted code too."""
+    `params`: the world's numbers (one world's `EnvParams`; None: the config's), never the
+    layout either. Jitted (config static); it traces fine inside other jitted code too."""
+    if params is None:
+        params = EnvParams.from_config(config)
+    check_params(params, None)
+    if params.batch_shape:
+        raise ValueError(f"params: one world's, got a batch {params.batch_shape}; "
+                         "envs.make_worlds takes a batch")
     seed = jnp.asarray(seed, dtype=jnp.uint32)
     key = jax.random.PRNGKey(seed)
     k_obs, k_start, k_goal, k_z, k_yaw, k_jit, k_scen, k_dyn = jax.random.split(key, 8)
@@ -156,4 +165,5 @@ def make_world(seed, config: EnvConfig, noise_seed=0) -> WorldState:
         reached_ever=jnp.zeros((n,), bool),
         penalty_scale=jnp.float32(1.0),
         seed=seed,
+        params=params,
     )

@@ -1,12 +1,14 @@
 """Robustness and the interfaces: extreme/NaN actions, bad configs, Brax wrappers, rollout API."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from envs import ConfigError, EnvConfig, QuadSwarmEnv, make_worlds, rollout, summarise
-from envs.state import COLLISION_KINDS
+from envs.state import COLLISION_KINDS, FLOOR
 
 CFG = EnvConfig()
 
@@ -105,6 +107,31 @@ def test_step_metrics_and_episode_metrics_agree():
     np.testing.assert_array_equal(np.asarray(m["success"]), expected)
     expected = np.asarray(m["reached_ever"]) & (np.asarray(m["collisions"]) == 0)
     np.testing.assert_array_equal(np.asarray(m["success_ever"]), expected)
+
+
+def test_the_grace_period_ignores_the_first_grace_steps_steps_exactly():
+    # The reference ignores collisions in the first 1.5 s: at 100 Hz, the events of steps
+    # 0 .. 149 (0-based), and counts those of step 150 on (EnvConfig.counted).
+    assert not EnvConfig().counted(149) and EnvConfig().counted(150)
+    # A drone dropped from 1 m: its floor contact is counted with a grace period of exactly
+    # its step index, not with one step more, in the per-step and in the episode metrics.
+    cfg = EnvConfig(n_drones=1, obstacle_density=0.0, scenarios=("o_random",), grace_steps=0,
+                    episode_steps=100)
+    worlds = make_worlds(cfg, [3])
+    worlds = worlds.replace(pipeline_state=worlds.pipeline_state.replace(
+        motor=jnp.zeros((1, 1, 4)), pos=worlds.pipeline_state.pos.at[0, 0, 2].set(1.0)))
+
+    def fall(carry, obs):
+        return carry, -jnp.ones(obs.shape[:-1] + (4,)), {}
+
+    first = rollout(cfg, fall, None, worlds, 100, record=True)
+    t_hit = int(np.argmax(np.asarray(first.trace["events"])[:, 0, 0, FLOOR]))
+    assert 10 < t_hit < 90
+    for grace, expected in ((t_hit, 1), (t_hit + 1, 0)):
+        c = dataclasses.replace(cfg, grace_steps=grace)
+        res = rollout(c, fall, None, worlds, 100)
+        assert int(res.metrics["floor_collisions"][0, 0]) == expected, grace
+        assert int(res.state.pipeline_state.collisions[0, 0, FLOOR]) == expected, grace
 
 
 def test_reached_ever_is_the_reference_five_step_mean_at_any_time():

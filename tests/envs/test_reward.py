@@ -49,10 +49,10 @@ def test_on_the_floor_the_orientation_costs_one_whatever_the_attitude():
     x = _inputs(pos)
     tilted = jnp.asarray([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # R22 = 0
     floor = x.contact.at[:, FLOOR].set(jnp.asarray([True, False]))
-    r_up = np.asarray(reward(CFG, x._replace(contact=floor)))
+    r_up = np.asarray(reward(CFG, x.replace(contact=floor)))
     np.testing.assert_allclose(r_up, [-0.005 * (1.0 + 1.0 + 1.0), -0.005 * (1.0 - 1.0)], atol=1e-8)
     rot = jnp.stack([tilted, tilted])
-    r_tilt = np.asarray(reward(CFG, x._replace(contact=floor, rot=rot)))
+    r_tilt = np.asarray(reward(CFG, x.replace(contact=floor, rot=rot)))
     np.testing.assert_allclose(r_tilt, [-0.005 * 3.0, -0.005 * 1.0], atol=1e-8)
 
 
