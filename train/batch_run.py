@@ -1,16 +1,18 @@
-"""The one evaluator loop: run a function of a chunk of worlds over many seeds, in padded
-chunks split over every device (`train.sharding`), with a progress bar.
+"""The one evaluator loop: make a batch of worlds per chunk of seeds and fly a function of it,
+in padded chunks split over every device (`train.sharding`), with a progress bar.
 
-    program = worlds_program(local, mesh, n_replicated=1)   # cache it per configuration
-    outputs, timing = run_seeds(program, (actor,), seeds, batch=512)
+    outputs, timing = run_seeds(fly, (actor,), env_cfg, seeds, batch=512, noise_seed=0)
 
-`local(*replicated, seeds (C,) uint32)` builds and flies its C worlds and returns a pytree of
-per-world arrays (leading axis C; a recorded trace is swapped to (C, T, ...) first). Every
-chunk has the same size (the last one is padded with copies of its last seed, whose results
-are dropped), so the program compiles once, ahead of time, and the compile time is reported
-apart. A world's result does not depend on its chunk (batch invariance), so the chunk size is
-free. Used by `lae eval-policy`, latent collection, the hover trim, selection and the LAE
-evaluation.
+Each chunk's worlds are made by `envs.make_worlds(env_cfg, chunk seeds, noise_seed)`, the one
+maker of a batch of worlds; `fly(*replicated, worlds)` flies its C worlds and returns a pytree
+of per-world arrays (leading axis C; a recorded trace is swapped to (C, T, ...) first). `fly`
+is static: hashable and compared by value (a frozen dataclass with `__call__`, say), so an
+equal one reuses its compiled program, cached here. Every chunk has the same size (the last
+one is padded with copies of its last seed, whose results are dropped), so the program
+compiles once, ahead of time, and the compile time is reported apart. A world's result does
+not depend on its chunk (batch invariance), so the chunk size is free. Used by `lae
+eval-policy`, latent collection, the hover trim, distillation, the gain editor's outcomes,
+selection and the LAE evaluation.
 """
 
 from __future__ import annotations
@@ -27,13 +29,14 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
-from envs import ConfigError
+from envs import ConfigError, EnvConfig, Randomised, make_worlds
 from train import sharding, stopping
 
 
-def worlds_program(local: Callable, mesh, n_replicated: int) -> Callable:
-    """`local` split over the devices of `mesh` along the worlds (`sharding.per_world`)."""
-    return sharding.per_world(local, mesh, n_replicated=n_replicated)
+@functools.lru_cache(maxsize=32)
+def _program(fly: Callable, mesh, n_replicated: int) -> Callable:
+    """`fly` split over the devices of `mesh` along the worlds (`sharding.per_world`)."""
+    return sharding.per_world(fly, mesh, n_replicated=n_replicated)
 
 
 def chunk_size(n: int, batch: int, mesh) -> int:
@@ -51,37 +54,45 @@ def _signature(tree) -> tuple:
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(program, mesh, chunk: int, signatures: tuple):
-    rep = NamedSharding(mesh, P())
+def _compiled(program, mesh, replicated: tuple, worlds: tuple):
+    """`program` compiled for replicated arguments and a batch of worlds of these signatures
+    (`_signature`)."""
 
-    def abstract(sig):
+    def abstract(sig, where):
         treedef, leaves = sig
         return jax.tree_util.tree_unflatten(
-            treedef, [jax.ShapeDtypeStruct(s, d, sharding=rep) for s, d in leaves])
+            treedef, [jax.ShapeDtypeStruct(s, d, sharding=where) for s, d in leaves])
 
-    seeds = jax.ShapeDtypeStruct((chunk,), np.uint32, sharding=sharding.batch_sharding(mesh))
-    return program.lower(*map(abstract, signatures), seeds).compile()
+    rep = NamedSharding(mesh, P())
+    args = [abstract(sig, rep) for sig in replicated]
+    return program.lower(*args, abstract(worlds, sharding.batch_sharding(mesh))).compile()
 
 
-def run_seeds(program: Callable, replicated: tuple, seeds, *, batch: int, mesh=None,
-              exact: bool = False, progress: bool = True, desc: str = "worlds",
-              consume: Callable[[dict, np.ndarray, int], Any] | None = None,
-              should_stop: Callable[[], bool] | None = None) -> tuple[Any, dict[str, float]]:
-    """Run `program(*replicated, seeds)` (from `worlds_program`, on `mesh`) over every seed,
-    in chunks of about `batch` seeds (`chunk_size`), or of exactly `batch` with `exact` (for a
-    caller whose outputs depend on the chunking, such as latent collection's per-chunk
-    subsampling; the program then runs padded to a multiple of the device count).
+def run_seeds(fly: Callable, replicated: tuple, env_cfg: EnvConfig, seeds, *, batch: int,
+              noise_seed=0, mesh=None, exact: bool = False, progress: bool = True,
+              desc: str = "worlds", consume: Callable[[dict, np.ndarray, int], Any] | None = None,
+              should_stop: Callable[[], bool] | None = None, randomised: Randomised | None = None
+              ) -> tuple[Any, dict[str, float]]:
+    """Make the worlds of every seed with `envs.make_worlds(env_cfg, seeds, noise_seed)` and
+    run `fly(*replicated, worlds)` on them (on `mesh`), in chunks of about `batch` seeds
+    (`chunk_size`), or of exactly `batch` with `exact` (for a caller whose outputs depend on
+    the chunking, such as latent collection's per-chunk subsampling; the program then runs
+    padded to a multiple of the device count).
 
     Returns (outputs, timing). Outputs: the per-world arrays of every chunk concatenated on the
     host, in seed order; or, with `consume(chunk outputs, chunk seeds, chunk index)`, what each
     call returned, in a list: each chunk goes to `consume` instead of being kept, and a call
     that returns `StopIteration` ends the run there. Timing: {'compile_s', 'run_s', 'chunks',
-    'chunk_size', 'devices'} (run_s excludes compilation). `should_stop`: checked after the
-    compile and after every chunk; when it holds, `train.stopping.Stopped` is raised (left out:
-    the caller's `stopping.stop_when`, else never)."""
+    'chunk_size', 'devices'} (run_s excludes compilation and the first chunk's worlds).
+    `should_stop`: checked after the compile and after every chunk; when it holds,
+    `train.stopping.Stopped` is raised (left out: the caller's `stopping.stop_when`, else
+    never). `randomised` (`envs.Randomised`): every world flies its own randomised params,
+    drawn from its configuration seed (a padded copy flies its seed's)."""
     seeds = np.asarray(seeds, np.int64)
     if seeds.ndim != 1 or seeds.size == 0:
         raise ConfigError(f"seeds: expected a non-empty 1-D sequence, got shape {seeds.shape}")
+    if np.any(seeds < 0) or np.any(seeds >= 2**32):
+        raise ConfigError("seeds: configuration seeds must lie in [0, 2**32)")
     if batch < 1:
         raise ConfigError(f"batch: must be >= 1, got {batch}")
     mesh = sharding.world_mesh() if mesh is None else mesh
@@ -89,8 +100,16 @@ def run_seeds(program: Callable, replicated: tuple, seeds, *, batch: int, mesh=N
     chunk = batch if exact else chunk_size(n, batch, mesh)
     size = sharding.padded_size(chunk, mesh)
     replicated = tuple(sharding.put_replicated(jax.device_get(x), mesh) for x in replicated)
+
+    def worlds_of(own: np.ndarray):
+        padded = sharding.pad_to(own.astype(np.uint32), size)
+        params = None if randomised is None else randomised.params(env_cfg, padded)
+        return sharding.put_batch(make_worlds(env_cfg, padded, noise_seed, params), mesh)
+
     t0 = time.perf_counter()
-    compiled = _compiled(program, mesh, size, tuple(map(_signature, replicated)))
+    first = worlds_of(seeds[:chunk])
+    compiled = _compiled(_program(fly, mesh, len(replicated)), mesh,
+                         tuple(map(_signature, replicated)), _signature(first))
     compile_s = time.perf_counter() - t0  # ~0 when this program was compiled before
     stopping.check(should_stop)
     parts = []
@@ -99,8 +118,10 @@ def run_seeds(program: Callable, replicated: tuple, seeds, *, batch: int, mesh=N
               file=sys.stderr) as bar:
         for index, start in enumerate(range(0, n, chunk)):
             own = seeds[start:start + chunk]
-            batch_seeds = sharding.put_batch(sharding.pad_to(own.astype(np.uint32), size), mesh)
-            out = sharding.to_host(compiled(*replicated, batch_seeds))
+            worlds = first if index == 0 else worlds_of(own)
+            first = None  # let the first chunk's worlds go once flown
+            out = sharding.to_host(compiled(*replicated, worlds))
+            del worlds
             stopping.check(should_stop)
             k = len(own)
             out = jax.tree_util.tree_map(lambda v: v[:k], out)  # noqa: B023 (used at once)

@@ -28,15 +28,14 @@ step.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from pathlib import Path
+from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from envs import ConfigError, EnvConfig, reset, rollout
+from envs import ConfigError, EnvConfig, rollout
 from envs.checks import check, field
 from envs.state import DRONE, OBSTACLE
 from lae_jax import act_fns, behaviours, networks, sites
@@ -44,7 +43,7 @@ from lae_jax.errors import ArtifactError
 from lae_jax.labels import unsafe_labels, window_index
 from lae_jax.policy import Actor
 from lae_jax.run_artifact import read_manifest, verify_files, write_manifest
-from train import batch_run, sharding
+from train import batch_run
 
 KIND = "latent_dataset"
 
@@ -201,10 +200,9 @@ def collect_latents(actor_params, env_cfg: EnvConfig, out_dir, seeds,
                         mb=round(total_bytes / 1e6))
         return None
 
-    program = _latents_program(env_cfg, sharding.world_mesh(), net, reads, behaviour)
     with bar:
-        batch_run.run_seeds(program, (actor_params,), seeds, batch=w, exact=True,
-                            progress=False, consume=write)
+        batch_run.run_seeds(_Latents(env_cfg, net, reads, behaviour), (actor_params,), env_cfg,
+                            seeds, batch=w, exact=True, progress=False, consume=write)
     stopped_early = state["stopped_early"]
     summary = {**totals, "bytes": total_bytes, "configs": state["configs"],
                "stopped_early": stopped_early, "seed_first": int(seeds[0]),
@@ -225,23 +223,26 @@ def _network_record(net) -> dict | None:
     return {"name": name, "config": config}
 
 
-@functools.lru_cache(maxsize=8)
-def _latents_program(env_cfg: EnvConfig, mesh, net, reads, behaviour):
-    """(actor, seeds (B,)) -> the latents `reads` (B, T, N, d) of a whole deterministic
+@dataclasses.dataclass(frozen=True)
+class _Latents:
+    """(actor, worlds (B,)) -> the latents `reads` (B, T, N, d) of a whole deterministic
     episode, and the behaviour's marks and the collision events, (B, T, N) bool."""
 
-    def local(actor, seeds):
-        worlds = jax.vmap(lambda s: reset(env_cfg, s, jnp.uint32(0)))(seeds)
-        res = rollout(env_cfg, act_fns.reading(net, reads), actor, worlds,
+    env_cfg: EnvConfig
+    net: Any
+    reads: tuple
+    behaviour: Any
+
+    def __call__(self, actor, worlds):
+        env_cfg = self.env_cfg
+        res = rollout(env_cfg, act_fns.reading(self.net, self.reads), actor, worlds,
                       env_cfg.episode_steps, record=True)
         ex = res.trace["extras"]
-        state, onset = behaviour.marks(env_cfg, res.trace)
+        state, onset = self.behaviour.marks(env_cfg, res.trace)
         ev = res.trace["events"]
-        out = {name: ex[name] for name, _ in reads}
+        out = {name: ex[name] for name, _ in self.reads}
         out.update(state=state, onset=onset, collided=ev[..., DRONE] | ev[..., OBSTACLE])
         return {k: jnp.swapaxes(v, 0, 1) for k, v in out.items()}
-
-    return batch_run.worlds_program(local, mesh, n_replicated=1)
 
 
 def load_dataset(out_dir) -> dict:

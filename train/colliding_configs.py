@@ -20,10 +20,8 @@ from tqdm.auto import tqdm
 from envs import EnvConfig, numerics
 from lae_jax import behaviours, stats
 from lae_jax import editor as lae_editor
-from lae_jax.policy import Actor, PolicyConfig
 from lae_jax.seeds import LAE_EVAL, replay_range
-from train import batch_run, sharding
-from train.lae_runs import DEFAULT_BATCH, chunk_program
+from train.lae_runs import DEFAULT_BATCH, run_worlds
 
 DEFAULT_COUNT = 2600
 
@@ -57,12 +55,7 @@ def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
     env_cfg = dataclasses.replace(env_cfg, stochastic=False)
     max_scan = 200 * count if max_scan is None else int(max_scan)
     stop = min(hi, seed_start + max_scan)
-    mesh = sharding.world_mesh() if mesh is None else mesh
-    if net is not None and isinstance(net, Actor) and net.cfg == PolicyConfig():
-        net = None
     behaviour = None if behaviours.is_collision(behaviour) else behaviour
-    program = chunk_program(env_cfg, None, env_cfg.episode_steps, mesh, None, net, behaviour,
-                             None if net is None else base_site)
     what = "collides" if behaviour is None else f"shows {behaviour.name}"
     found, colls = [], []
     with tqdm(total=count, desc="select", unit="config", disable=not progress,
@@ -80,9 +73,10 @@ def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
             bar.set_postfix(scanned=int(chunk_seeds[-1]) + 1 - seed_start)
             return StopIteration if len(found) >= count else None
 
-        batch_run.run_seeds(program, (actor_params, {}, np.asarray(0, np.uint32)),
-                            np.arange(seed_start, stop, dtype=np.int64), batch=batch,
-                            mesh=mesh, progress=False, consume=keep)
+        run_worlds(actor_params, None, None, env_cfg,
+                   np.arange(seed_start, stop, dtype=np.int64), batch=batch, mesh=mesh,
+                   progress=False, net=net, behaviour=behaviour, base_site=base_site,
+                   consume=keep)
     if len(found) < count:
         raise RuntimeError(
             f"select: scanned {stop - seed_start} seeds from {seed_start} and found only "

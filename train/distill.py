@@ -21,16 +21,16 @@ docs/library.md).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from envs import ConfigError, reset, rollout
+from envs import ConfigError, EnvConfig, rollout
 from envs.checks import Checked, field
 from lae_jax import act_fns, networks
 from lae_jax.loading import load
@@ -38,7 +38,7 @@ from lae_jax.mlp_policy import MLPActor, MLPConfig, init_mlp
 from lae_jax.policy_artifact import policy_fingerprint, save_network_policy
 from lae_jax.run_artifact import read_manifest
 from lae_jax.seeds import POLICY_TRAIN
-from train import batch_run, sharding
+from train import batch_run
 from train.collect import split_by_seed
 from train.fit import FitConfig, fit_loop
 
@@ -87,32 +87,35 @@ def _act_fn(teacher_net, student_net, fly_student: bool):
     return act
 
 
-@functools.lru_cache(maxsize=8)
-def _samples_program(env_cfg, mesh, teacher_net, student_net, fly_student: bool, every: int):
-    """(teacher, student, seeds (B,)) -> per world: the kept observations (B, T', N, obs) and
+@dataclasses.dataclass(frozen=True)
+class _Samples:
+    """(teacher, student, worlds (B,)) -> per world: the kept observations (B, T', N, obs) and
     the teacher's action means there (B, T', N, 4), and the flown episode's success and
     collisions (B, N)."""
-    act = _act_fn(teacher_net, student_net, fly_student)
 
-    def local(teacher, student, seeds):
-        worlds = jax.vmap(lambda s: reset(env_cfg, s, jnp.uint32(0)))(seeds)
+    env_cfg: EnvConfig
+    teacher_net: Any
+    student_net: Any
+    fly_student: bool
+    every: int
+
+    def __call__(self, teacher, student, worlds):
+        env_cfg, every = self.env_cfg, self.every
+        act = _act_fn(self.teacher_net, self.student_net, self.fly_student)
         res = rollout(env_cfg, act, (teacher, student), worlds, env_cfg.episode_steps,
                       record=True, record_obs=True)
         out = {"obs": res.trace["obs"][::every], "action": res.trace["extras"]["teacher"][::every]}
         out = {k: jnp.swapaxes(v, 0, 1) for k, v in out.items()}
         return {**out, "success": res.metrics["success"], "collisions": res.metrics["collisions"]}
 
-    return batch_run.worlds_program(local, mesh, n_replicated=2)
-
 
 def fly(run, student_net, student, seeds, fly_student: bool, cfg: DistillConfig,
         progress: bool) -> dict:
     """One round's samples: {'obs' (S, obs), 'action' (S, 4), 'seed' (S,)} and the flown
     policy's success rate and collisions per drone."""
-    mesh = sharding.world_mesh()
-    program = _samples_program(run.env_cfg, mesh, run.net, student_net, fly_student, cfg.every)
-    out, _ = batch_run.run_seeds(program, (run.actor, student), seeds, batch=cfg.batch,
-                                 mesh=mesh, progress=progress, desc="flying")
+    fly_chunk = _Samples(run.env_cfg, run.net, student_net, fly_student, cfg.every)
+    out, _ = batch_run.run_seeds(fly_chunk, (run.actor, student), run.env_cfg, seeds,
+                                 batch=cfg.batch, progress=progress, desc="flying")
     per_world = out["obs"].shape[1] * out["obs"].shape[2]
     return {"obs": out["obs"].reshape(-1, out["obs"].shape[-1]),
             "action": out["action"].reshape(-1, out["action"].shape[-1]),

@@ -13,17 +13,17 @@ episode metrics are summarised with `envs.summarise`.
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 from pathlib import Path
+from typing import Any
 
-import jax
 import numpy as np
 
-from envs import EnvConfig, make_worlds, reset, rollout, summarise
+from envs import EnvConfig, make_worlds, rollout, summarise
 from lae_jax import act_fns
 from lae_jax.figures_io import save_figure
 from lae_jax.policy import PolicyConfig
-from train import batch_run, sharding
+from train import batch_run
 
 # The keys `lae eval-policy --json` prints.
 JSON_KEYS = ("success_rate", "success_ever_rate", "reached_goal_rate", "reached_ever_rate",
@@ -31,15 +31,17 @@ JSON_KEYS = ("success_rate", "success_ever_rate", "reached_goal_rate", "reached_
              "mean_final_distance")
 
 
-@functools.lru_cache(maxsize=8)
-def _metrics_program(env_cfg: EnvConfig, policy_cfg, steps: int, mesh):
-    """(actor, noise seed (), seeds (B,) uint32) -> per-drone episode metrics (B, N)."""
+@dataclasses.dataclass(frozen=True)
+class _Metrics:
+    """(actor, worlds (B,)) -> per-drone episode metrics (B, N) (`train.batch_run`'s fly)."""
 
-    def local(actor, noise, seeds):
-        worlds = jax.vmap(lambda s: reset(env_cfg, s, noise))(seeds)
-        return rollout(env_cfg, act_fns.base(policy_cfg), actor, worlds, steps).metrics
+    env_cfg: EnvConfig
+    policy_cfg: Any
+    steps: int
 
-    return batch_run.worlds_program(local, mesh, n_replicated=2)
+    def __call__(self, actor, worlds):
+        return rollout(self.env_cfg, act_fns.base(self.policy_cfg), actor, worlds,
+                       self.steps).metrics
 
 
 def evaluate_per_drone(actor_params, env_cfg: EnvConfig, seeds,
@@ -49,11 +51,9 @@ def evaluate_per_drone(actor_params, env_cfg: EnvConfig, seeds,
     """Per-drone episode metrics (n_seeds, N) of the deterministic policy on worlds `seeds`."""
     policy_cfg = PolicyConfig() if policy_cfg is None else policy_cfg
     steps = env_cfg.episode_steps if steps is None else steps
-    mesh = sharding.world_mesh() if mesh is None else mesh
-    program = _metrics_program(env_cfg, policy_cfg, steps, mesh)
-    out, _ = batch_run.run_seeds(program, (actor_params, np.asarray(noise_seed, np.uint32)),
-                                 seeds, batch=batch, mesh=mesh, progress=progress,
-                                 desc="eval-policy")
+    out, _ = batch_run.run_seeds(_Metrics(env_cfg, policy_cfg, steps), (actor_params,),
+                                 env_cfg, seeds, noise_seed=noise_seed, batch=batch, mesh=mesh,
+                                 progress=progress, desc="eval-policy")
     return out
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from envs import EnvConfig, numerics
+from envs import EnvConfig, Randomised, numerics
 from lae_jax import behaviours, stats, strategies
 from lae_jax import editor as lae_editor
 from lae_jax.seeds import check_eval_seeds
@@ -59,14 +59,16 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
                  noise_seed_start: int = 0, expected_base_collisions=None,
                  progress: bool = True, probe: Probe | None = None,
                  base_run: tuple[dict, dict] | None = None, net=None,
-                 behaviour=None) -> EvaluationReport:
+                 behaviour=None, randomised: Randomised | None = None) -> EvaluationReport:
     """Replay configurations `seeds` (B,) of LAE_EVAL (or LAE_VALIDATION) with and without
     LAE, deterministic. `probe`: LAE with that probe of its editing step (`Probe`) in the
     edited run. `base_run`: the (outputs, timing) of `run_worlds` for the base policy on
     these seeds and steps, when the caller already has them (a sweep compares many editors
     with one base run); otherwise it is run here. `net`: the policy network (a Flax module;
     default the shipped one). `behaviour` (`lae_jax.behaviours`, other than collisions): the
-    report's `behaviour` block counts it, base and edited, with paired CIs.
+    report's `behaviour` block counts it, base and edited, with paired CIs. `randomised`
+    (`envs.Randomised`): every world flies its own randomised vehicle, the same one with and
+    without LAE (and in every noise run), so the comparison stays paired.
 
     Returns an `EvaluationReport` (its fields say what each block holds).
     """
@@ -79,7 +81,7 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
     steps = det.episode_steps if steps is None else int(steps)
     mesh = sharding.world_mesh() if mesh is None else mesh
     kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress, "net": net,
-          "behaviour": behaviour}
+          "behaviour": behaviour, "randomised": randomised}
     if base_run is None:
         base_run = run_worlds(actor_params, None, None, det, seeds, desc="base",
                               base_site=editor_cfg, **kw)
@@ -123,13 +125,15 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
         per_drone=per_drone, stochastic=stochastic,
         probe=None if probe is None else probe.to_dict(),
         behaviour=None if behaviours.is_collision(behaviour) else
-        behaviour_block(behaviour, base, edited, steps, det))
+        behaviour_block(behaviour, base, edited, steps, det),
+        randomised=None if randomised is None else randomised.to_dict())
 
 
 def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_editor.EditorConfig,
                         env_cfg: EnvConfig, seeds, *, runs: int, noise_seed_start: int = 0,
                         steps: int | None = None, batch: int = DEFAULT_BATCH, mesh=None,
-                        progress: bool = True, net=None, behaviour=None) -> dict:
+                        progress: bool = True, net=None, behaviour=None,
+                        randomised: Randomised | None = None) -> dict:
     """The paper's Fig. 4: the same configurations with motor and sensor noise on, for noise
     seeds noise_seed_start .. + runs - 1 (only the noise changes, not the worlds). Returns
     {'runs': K, 'noise_seeds', 'base': {metric: `stats.mean_ci`}, 'edited': {...},
@@ -140,7 +144,8 @@ def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_edito
     check_editor(editor_params, editor_cfg)
     noisy = dataclasses.replace(env_cfg, stochastic=True)
     steps = noisy.episode_steps if steps is None else int(steps)
-    kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress, "net": net}
+    kw = {"steps": steps, "batch": batch, "mesh": mesh, "progress": progress, "net": net,
+          "randomised": randomised}
     del behaviour  # counted in the deterministic setting only
     per_run = []
     for k in range(runs):

@@ -12,7 +12,7 @@ not on the chunk it ran in or on the device count (tests/train/test_sharding.py)
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -20,8 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import EnvConfig
-from envs import env as _env
+from envs import EnvConfig, Randomised
 from envs.runner import rollout
 from lae_jax import act_fns, behaviours
 from lae_jax import editor as lae_editor
@@ -70,11 +69,10 @@ def _behaviour_counts(behaviour, env_cfg: EnvConfig, trace: dict) -> dict:
     return {"behaviour_steps": steps, "behaviour_onsets": onsets}
 
 
-@functools.lru_cache(maxsize=16)
-def chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | None, steps: int,
-                   mesh, probe: Probe | None = None, net=None, behaviour=None,
-                   base_site: lae_editor.EditorConfig | None = None):
-    """(actor, editor params, noise seed (), seeds (B,) uint32) -> dict of per-world outputs:
+@dataclasses.dataclass(frozen=True)
+class _Run:
+    """One mode's flight of a chunk of worlds (`train.batch_run.run_seeds`' `fly`):
+    (actor, editor params, noise seed (), worlds (B,)) -> dict of per-world outputs:
     the per-drone metrics (B, N), flagged_steps / edited_steps / fallback_steps (B, N) int32
     (the last: steps with a non-finite observation or action), the final pos / vel (B, N, 3)
     and the scenario id (B,); the base run adds first_collision_step (B, N) (the first
@@ -87,15 +85,26 @@ def chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | None
     policy network (default the shipped one); `base_site`: for another network's base run,
     the editor config whose site it reads (`_base_act_fn`). `behaviour` (not collisions):
     also its counted steps and onsets per drone (`lae_jax.behaviours.counted`)."""
-    if probe is not None and not (net is None or isinstance(net, Actor)):
-        raise ValueError("probes of the editing step run on the shipped network only")
 
-    def local(actor, eparams, noise, seeds):
-        worlds = jax.vmap(lambda s: _env.reset(env_cfg, s, noise))(seeds)
-        zeros = jnp.zeros((seeds.shape[0], env_cfg.n_drones), jnp.int32)
+    env_cfg: EnvConfig
+    editor_cfg: lae_editor.EditorConfig | None
+    steps: int
+    probe: Probe | None = None
+    net: Any = None
+    behaviour: Any = None
+    base_site: lae_editor.EditorConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.probe is not None and not (self.net is None or isinstance(self.net, Actor)):
+            raise ValueError("probes of the editing step run on the shipped network only")
+
+    def __call__(self, actor, eparams, noise, worlds):
+        env_cfg, editor_cfg, steps, probe, net = (self.env_cfg, self.editor_cfg, self.steps,
+                                                  self.probe, self.net)
+        zeros = jnp.zeros((worlds.obs.shape[0], env_cfg.n_drones), jnp.int32)
         extra = {}
         if editor_cfg is None:
-            res = rollout(env_cfg, _base_act_fn(net, base_site), actor, worlds, steps,
+            res = rollout(env_cfg, _base_act_fn(net, self.base_site), actor, worlds, steps,
                           record=True)
             flagged = edited = fallback = zeros
             extra["first_collision_step"] = trace_metrics.first_counted_collision(env_cfg,
@@ -128,24 +137,23 @@ def chunk_program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig | None
         out = {k: res.metrics[k] for k in _PER_DRONE[:-2]}
         out.update(flagged_steps=flagged, edited_steps=edited, fallback_steps=fallback,
                    final_pos=w.pos, final_vel=w.vel, scenario=w.scenario, **extra,
-                   **_behaviour_counts(behaviour, env_cfg, res.trace))
+                   **_behaviour_counts(self.behaviour, env_cfg, res.trace))
         return out
-
-    return batch_run.worlds_program(local, mesh, n_replicated=3)
 
 
 def run_worlds(actor_params, editor_params, editor_cfg: lae_editor.EditorConfig | None,
                env_cfg: EnvConfig, seeds, *, noise_seed: int = 0, steps: int | None = None,
                batch: int = DEFAULT_BATCH, mesh=None, progress: bool = True,
                desc: str = "worlds", probe: Probe | None = None, net=None, behaviour=None,
-               base_site: lae_editor.EditorConfig | None = None
-               ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+               base_site: lae_editor.EditorConfig | None = None, consume=None,
+               randomised: Randomised | None = None) -> tuple[Any, dict[str, float]]:
     """Run every world of `seeds` (B,) for `steps` (default: the episode) with the base policy
-    (`editor_cfg` None) or with LAE. Returns (outputs, timing): outputs as `chunk_program`
-    with leading axis B on the host, timing as `train.batch_run.run_seeds`. `net`: the policy
-    network (a Flax module; default the shipped one); `base_site`: for another network's base
-    run, the editor config whose site it reads; `behaviour`: a behaviour other than collisions
-    to count (`lae_jax.behaviours`)."""
+    (`editor_cfg` None) or with LAE. Returns (outputs, timing): outputs as `_Run` with leading
+    axis B on the host (or, with `consume`, what it returned per chunk), timing as
+    `train.batch_run.run_seeds`. `net`: the policy network (a Flax module; default the
+    shipped one); `base_site`: for another network's base run, the editor config whose site it
+    reads; `behaviour`: a behaviour other than collisions to count (`lae_jax.behaviours`);
+    `randomised`: each world flies its own randomised vehicle (`envs.Randomised`)."""
     steps = env_cfg.episode_steps if steps is None else int(steps)
     if steps < 1:
         raise ValueError(f"steps: must be >= 1, got {steps}")
@@ -156,9 +164,10 @@ def run_worlds(actor_params, editor_params, editor_cfg: lae_editor.EditorConfig 
         net = None  # the shipped network: one compiled program, whichever way it is named
     if net is None or editor_cfg is not None:
         base_site = None
-    program = chunk_program(env_cfg, editor_cfg, steps, mesh, probe, net,
-                             None if behaviours.is_collision(behaviour) else behaviour,
-                             base_site)
+    fly = _Run(env_cfg, editor_cfg, steps, probe, net,
+               None if behaviours.is_collision(behaviour) else behaviour, base_site)
     eparams = {} if editor_cfg is None else editor_params
-    return batch_run.run_seeds(program, (actor_params, eparams, np.asarray(noise_seed, np.uint32)),
-                               seeds, batch=batch, mesh=mesh, progress=progress, desc=desc)
+    noise = np.asarray(noise_seed, np.uint32)
+    return batch_run.run_seeds(fly, (actor_params, eparams, noise), env_cfg, seeds,
+                               noise_seed=noise, batch=batch, mesh=mesh, progress=progress,
+                               desc=desc, consume=consume, randomised=randomised)

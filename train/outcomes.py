@@ -17,11 +17,12 @@ edited at a sampled step: its history buffer, its latent, its outcome per gain.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import env as _env
 from envs.collisions import pair_distances
 from envs.config import EnvConfig
 from envs.runner import batched_step, rollout
@@ -29,7 +30,7 @@ from envs.sdf import nearest_axis_sq
 from lae_jax import act_fns, gain_editor, strategies
 from lae_jax import editor as lae_editor
 from lae_jax.gain_editor import GainConfig
-from train import batch_run, sharding
+from train import batch_run
 
 
 def clearance(config: EnvConfig, pos: jax.Array, obstacles: jax.Array) -> jax.Array:
@@ -86,25 +87,31 @@ def flown_ahead(env_cfg: EnvConfig, step, carry, world, candidate, steps: int) -
     return jnp.min(clearances(env_cfg, pos, world.pipeline_state.obstacles), axis=0)
 
 
-def _program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, cfg: GainConfig, mesh):
-    """(actor, editor params, noise seed, seeds (C,)) -> per world: at each sampled step
+@dataclasses.dataclass(frozen=True)
+class _Outcomes:
+    """(actor, editor params, worlds (C,)) -> per world: at each sampled step
     (S = episode // every) the drones edited (C, S, N), their buffers (C, S, N, n, d) and
     latents (C, S, N, d), the outcome per gain (C, S, N, K); and the range of the edited
     slice over every drone-step of the rollout (C, d) min and max."""
-    act = act_fns.edited(editor_cfg, ("z",))
-    gains = jnp.asarray(gain_editor.GAINS, jnp.float32)
-    segments = env_cfg.episode_steps // cfg.every
-    sl = editor_cfg.edit_slice
 
-    def step(carry, obs, gain):  # one LAE step with every edit the LCWM's at `gain` (B, N)
-        editor = with_gain(strategies.paper_editor(carry.editor), gain[..., None])
-        state, actions, x = lae_editor.lae_forward(carry.actor, editor, carry.state, obs,
-                                                   editor_cfg)
-        return carry._replace(state=state), actions, x
+    env_cfg: EnvConfig
+    editor_cfg: lae_editor.EditorConfig
+    cfg: GainConfig
 
-    def local(actor, eparams, noise, seeds):
-        worlds = jax.vmap(lambda s: _env.reset(env_cfg, s, noise))(seeds)
-        shape = (seeds.shape[0], env_cfg.n_drones)
+    def __call__(self, actor, eparams, worlds):
+        env_cfg, editor_cfg, cfg = self.env_cfg, self.editor_cfg, self.cfg
+        act = act_fns.edited(editor_cfg, ("z",))
+        gains = jnp.asarray(gain_editor.GAINS, jnp.float32)
+        segments = env_cfg.episode_steps // cfg.every
+        sl = editor_cfg.edit_slice
+
+        def step(carry, obs, gain):  # one LAE step with every edit the LCWM's at `gain` (B, N)
+            editor = with_gain(strategies.paper_editor(carry.editor), gain[..., None])
+            state, actions, x = lae_editor.lae_forward(carry.actor, editor, carry.state, obs,
+                                                       editor_cfg)
+            return carry.replace(state=state), actions, x
+
+        shape = (worlds.obs.shape[0], env_cfg.n_drones)
         carry = act_fns.edited_carry(actor, eparams, editor_cfg, shape)
 
         def segment(c, _):
@@ -126,8 +133,6 @@ def _program(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, cfg: GainC
         s["lo"], s["hi"] = jnp.min(s["lo"], axis=1), jnp.max(s["hi"], axis=1)
         return s
 
-    return batch_run.worlds_program(local, mesh, n_replicated=3)
-
 
 def collect_outcomes(actor, editor_params: dict, editor_cfg: lae_editor.EditorConfig,
                      env_cfg: EnvConfig, seeds, cfg: GainConfig | None = None, *,
@@ -145,8 +150,6 @@ def collect_outcomes(actor, editor_params: dict, editor_cfg: lae_editor.EditorCo
                          "outcome-trained one ('gain'), got "
                          f"{strategies.name_of(editor_params)!r}")
     cfg = GainConfig() if cfg is None else cfg
-    mesh = sharding.world_mesh()
-    program = _program(env_cfg, editor_cfg, cfg, mesh)
     lo = np.full(editor_cfg.edit_dim, np.inf, np.float32)
     hi = np.full(editor_cfg.edit_dim, -np.inf, np.float32)
     rows: list[dict] = []
@@ -160,10 +163,9 @@ def collect_outcomes(actor, editor_params: dict, editor_cfg: lae_editor.EditorCo
                      "outcome": out["outcome"][w, s, n]})
         return None
 
-    _, timing = batch_run.run_seeds(program, (actor, editor_params,
-                                              np.asarray(noise_seed, np.uint32)),
-                                    seeds, batch=batch, mesh=mesh, progress=progress,
-                                    desc="outcomes", consume=consume)
+    _, timing = batch_run.run_seeds(_Outcomes(env_cfg, editor_cfg, cfg), (actor, editor_params),
+                                    env_cfg, seeds, noise_seed=noise_seed, batch=batch,
+                                    progress=progress, desc="outcomes", consume=consume)
     out = {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
     out.update(lo=lo, hi=hi, timing=timing)
     return out

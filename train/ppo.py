@@ -25,7 +25,7 @@ import optax
 from flax import struct
 
 from envs import env as _env
-from envs.runner import batched_step
+from envs.runner import batched_step, reset_batch
 from envs.state import DRONE, OBSTACLE, State
 from lae_jax import policy as _policy
 from train import replay as replay_buffer
@@ -48,7 +48,8 @@ class TrainState:
     iteration: jax.Array  # () int32 PPO iterations done
 
 
-class Transition(struct.PyTreeNode):
+@struct.dataclass
+class Transition:
     """One rollout step of every drone, stacked over the rollout: (T, B, N, ...) arrays."""
 
     obs: jax.Array  # (T, B, N, O) observation the action was taken on
@@ -59,7 +60,8 @@ class Transition(struct.PyTreeNode):
     v_term: jax.Array  # (T, B, N) the critic's value of the final observation where done, else 0
 
 
-class Batch(struct.PyTreeNode):
+@struct.dataclass
+class Batch:
     """A rollout with the critic's values and the advantages: what an update trains on."""
 
     transition: Transition
@@ -150,8 +152,7 @@ def fresh_worlds(cfg: TrainConfig, key: jax.Array) -> State:
     seeds = jax.random.randint(key, (cfg.n_worlds,), lo, hi, dtype=jnp.int32)
     noise = jax.random.randint(jax.random.fold_in(key, 1), (cfg.n_worlds,), 0,
                                jnp.iinfo(jnp.int32).max, dtype=jnp.int32)
-    return jax.vmap(lambda s, k: _env.reset(cfg.env, s, k))(seeds.astype(jnp.uint32),
-                                                            noise.astype(jnp.uint32))
+    return reset_batch(cfg.env, seeds.astype(jnp.uint32), noise.astype(jnp.uint32))
 
 
 def _set_step(state: State, step: jax.Array) -> State:

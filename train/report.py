@@ -68,6 +68,7 @@ class EvaluationReport:
     stochastic: dict | None = None  # `evaluate_stochastic`, with stochastic_runs >= 1
     probe: dict | None = None  # `Probe.to_dict()` of a probed edited run
     behaviour: dict | None = None  # `behaviour_block`, for a behaviour other than collisions
+    randomised: dict | None = None  # `envs.Randomised.to_dict()`: the worlds' vehicles drawn
 
     def to_json(self, arrays: bool = False) -> dict:
         out = {k: getattr(self, k) for k in ("configs", "steps", "n_drones", "devices", "base",
@@ -79,6 +80,8 @@ class EvaluationReport:
             out["probe"] = self.probe
         if self.behaviour is not None:
             out["behaviour"] = self.behaviour
+        if self.randomised is not None:
+            out["randomised"] = self.randomised
         if arrays:
             out["per_config"] = {k: np.asarray(v).tolist() for k, v in self.per_config.items()}
         return out

@@ -24,18 +24,18 @@ disjoint from the worlds `lae pick-checkpoint` scores on (the bottom of that ran
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import EnvConfig, reset, rollout
+from envs import EnvConfig, rollout
 from envs.config import SCENARIOS
 from envs.observation import obs_layout
 from lae_jax import act_fns
 from lae_jax.policy import PolicyConfig
-from train import batch_run, sharding
+from train import batch_run
 
 TRIM_CONFIGS = 200  # worlds measured per trim
 RADIUS = 1.5  # m: drones that end farther than this from their goal do not count
@@ -50,19 +50,21 @@ def trim_seeds(validation_seed_start: int, validation_seeds: int,
     return validation_seed_start + validation_seeds - n + np.arange(n)
 
 
-@functools.lru_cache(maxsize=8)
-def _tail_program(env_cfg: EnvConfig, policy_cfg: PolicyConfig, tail: int, mesh):
-    """(actor, seeds (B,)) -> the last `tail` positions (B, tail, N, 3), goals, scenarios."""
+@dataclasses.dataclass(frozen=True)
+class _Tail:
+    """(actor, worlds (B,)) -> the last `tail` positions (B, tail, N, 3), goals, scenarios."""
 
-    def local(actor, seeds):
-        worlds = jax.vmap(lambda s: reset(env_cfg, s, jnp.uint32(0)))(seeds)
-        res = rollout(env_cfg, act_fns.base(policy_cfg), actor, worlds, env_cfg.episode_steps,
-                      record=True)
+    env_cfg: EnvConfig
+    policy_cfg: PolicyConfig
+    tail: int
+
+    def __call__(self, actor, worlds):
+        env_cfg = self.env_cfg
+        res = rollout(env_cfg, act_fns.base(self.policy_cfg), actor, worlds,
+                      env_cfg.episode_steps, record=True)
         w = res.state.pipeline_state
-        return {"pos": jnp.swapaxes(res.trace["pos"][-tail:], 0, 1), "goal": w.goal,
+        return {"pos": jnp.swapaxes(res.trace["pos"][-self.tail:], 0, 1), "goal": w.goal,
                 "scenario": w.scenario}
-
-    return batch_run.worlds_program(local, mesh, n_replicated=1)
 
 
 def hover_offset(actor_params, env_cfg: EnvConfig, seeds, policy_cfg: PolicyConfig,
@@ -80,8 +82,6 @@ def hover_offset(actor_params, env_cfg: EnvConfig, seeds, policy_cfg: PolicyConf
         raise ValueError(f"need radius > 0 and 0 < tail_s <= the episode, got {radius}, {tail_s}")
     tail = max(1, int(round(tail_s / env_cfg.policy_dt)))
     own = SCENARIOS.index("o_random") if "o_random" in env_cfg.scenarios else None
-    mesh = sharding.world_mesh()
-    program = _tail_program(env_cfg, policy_cfg, tail, mesh)
 
     def keep(out, _seeds, _index):
         # The trace comes as (B, tail, N, 3); the mean over time is taken in (tail, B, N, 3)
@@ -93,8 +93,8 @@ def hover_offset(actor_params, env_cfg: EnvConfig, seeds, policy_cfg: PolicyConf
             near &= (out["scenario"] == own)[:, None]
         return off[near]
 
-    rest, _ = batch_run.run_seeds(program, (actor_params,), seeds, batch=batch, mesh=mesh,
-                                  progress=False, consume=keep)
+    rest, _ = batch_run.run_seeds(_Tail(env_cfg, policy_cfg, tail), (actor_params,), env_cfg,
+                                  seeds, batch=batch, progress=False, consume=keep)
     rest = np.concatenate(rest) if rest else np.zeros((0, 3))
     offset = np.median(rest, axis=0) if len(rest) else np.zeros(3)
     return {"offset": offset.astype(np.float32), "drones": int(len(rest)),

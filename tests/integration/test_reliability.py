@@ -238,22 +238,25 @@ def test_5_a_library_loop_stops_only_when_its_caller_says():
     never), passed in or set around the call."""
     import numpy as np
 
-    from train import batch_run, sharding
+    from envs import EnvConfig
+    from train import batch_run
+
+    def fly(worlds):
+        return {"s": worlds.pipeline_state.seed * 2}
 
     before = signal.getsignal(signal.SIGTERM)
-    mesh = sharding.world_mesh()
-    program = batch_run.worlds_program(lambda seeds: {"s": seeds * 2}, mesh, n_replicated=0)
+    env = EnvConfig(n_drones=2)
     seeds = np.arange(8)
-    out, _ = batch_run.run_seeds(program, (), seeds, batch=4, progress=False)
+    out, _ = batch_run.run_seeds(fly, (), env, seeds, batch=4, progress=False)
     assert out["s"].tolist() == (seeds * 2).tolist()
     chunks = []
     with pytest.raises(stopping.Stopped):
-        batch_run.run_seeds(program, (), seeds, batch=4, progress=False,
+        batch_run.run_seeds(fly, (), env, seeds, batch=4, progress=False,
                             consume=lambda o, s, i: chunks.append(i),
                             should_stop=lambda: len(chunks) >= 1)
     assert chunks == [0]  # stopped after the first whole chunk
     with stopping.stop_when(lambda: True), pytest.raises(stopping.Stopped):
-        batch_run.run_seeds(program, (), seeds, batch=4, progress=False)
+        batch_run.run_seeds(fly, (), env, seeds, batch=4, progress=False)
     assert signal.getsignal(signal.SIGTERM) is before  # nothing installed on the way
 
 
@@ -325,7 +328,7 @@ def test_7_outputs_are_checked_before_any_work(capsys, tmp_path, monkeypatch):
         raise AssertionError("work began before the output was checked")
 
     monkeypatch.setattr(loading, "load", no_work)
-    monkeypatch.setattr("lae_cli.lae_commands.load", no_work)
+    monkeypatch.setattr("lae_cli.evaluation_commands.load", no_work)
     monkeypatch.setattr(policy_commands, "load", no_work)
     (tmp_path / "existing").mkdir()
     rc, err = _main(capsys, "select-configs", "--out", str(tmp_path / "existing"))

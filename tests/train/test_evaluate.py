@@ -306,6 +306,35 @@ def test_evaluate_command_json(run_dirs, tmp_path, capsys):
     assert (tmp_path / "out" / "fig3_base_vs_lae.png").is_file()
 
 
+def test_evaluate_command_flies_a_randomised_vehicle(run_dirs, tmp_path, capsys):
+    d, _ = run_dirs
+    argv = ["evaluate", "--policy", str(d / "policy"), "--editor", str(d / "editor"),
+            "--configs", str(d / "configs.json"), "--batch", str(BATCH), "--json",
+            "--no_progress", "--no_figures"]
+    assert _lae(argv + ["--out", str(tmp_path / "a"), "--randomise.mass", "0.3",
+                        "--randomise.motor_tau", "0.3"]) == 0
+    j = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert j["randomised"] == {"spread": {"mass": 0.3, "motor_tau": 0.3}, "seed": 0}
+    assert "base_matches_selection" not in j["stats"]  # selected on the nominal vehicle
+    assert _lae(argv + ["--out", str(tmp_path / "b")]) == 0
+    nominal = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert "randomised" not in nominal
+    assert j["base"] != nominal["base"]
+
+
+def test_a_randomised_world_flies_its_own_vehicle_whatever_its_chunk():
+    from envs import Randomisation, Randomised
+
+    r = Randomised(Randomisation(mass=0.3, thrust_to_weight=0.1), seed=4)
+    kw = dict(batch=BATCH, progress=False, randomised=r, steps=120)
+    fwd, _ = lae_runs.run_worlds(ACTOR, None, None, ENV, SEEDS, **kw)
+    rev, _ = lae_runs.run_worlds(ACTOR, None, None, ENV, SEEDS[::-1], **kw)
+    nominal, _ = lae_runs.run_worlds(ACTOR, None, None, ENV, SEEDS, **{**kw, "randomised": None})
+    for k in ("final_pos", "collisions"):
+        np.testing.assert_array_equal(fwd[k], rev[k][::-1])
+    assert not np.array_equal(fwd["final_pos"], nominal["final_pos"])
+
+
 @pytest.mark.parametrize("extra,match", [
     (["--configs", "missing.json"], "no evaluation configurations"),
     (["--configs", "configs_other.json"], "selected for policy"),

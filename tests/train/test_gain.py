@@ -117,7 +117,7 @@ def test_an_outcome_is_the_clearance_of_the_future_flown_by_hand(flown):
         carry, worlds = res.carry, res.state
     row = np.nonzero((got["seed"] == seed) & (got["step"] == step))[0]
     for k, g in enumerate(GAINS):
-        c = carry._replace(editor=oc.with_gain(e, jnp.full((1, ENV.n_drones, 1), g)))
+        c = carry.replace(editor=oc.with_gain(e, jnp.full((1, ENV.n_drones, 1), g)))
         ahead = rollout(ENV, act_fns.edited(ECFG), c, worlds, SMALL.lookahead, record=True)
         clear = oc.clearances(ENV, ahead.trace["pos"], worlds.pipeline_state.obstacles)
         best = np.asarray(jnp.min(clear, axis=0))[0]  # (N,)
