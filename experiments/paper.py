@@ -26,7 +26,7 @@ def table1() -> dict[str, dict]:
 
 def label(name: str) -> str:
     """The printed name of a Table I row ('base' included)."""
-    if name == "gain":  # past the paper: experiments.sweep.GAIN_ROW
+    if name == "gain":  # past the paper: experiments.sweep_params.GAIN_ROW
         return "LCWM GRU + gain head (ours)"
     return "base policy" if name == "base" else PAPER["table1"][name]["label"]
 

@@ -44,12 +44,12 @@ from lae_jax.assets import assets_dir
 from lae_jax.behaviours import BehaviourSettings
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor import EditorConfig
-from lae_jax.editor_artifact import load_checked_editor, save_editor
+from lae_jax.editor_artifact import save_editor
 from lae_jax.eval_configs import read_configs, write_configs
 from lae_jax.files import write_atomic
 from lae_jax.gain_editor import GainConfig
 from lae_jax.lcwm import config_of as lcwm_config_of
-from lae_jax.loading import load
+from lae_jax.loading import load, load_editor_for
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
 from lae_jax.strategies import StrategySettings
 from train import colliding_configs
@@ -268,8 +268,8 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
 
     stage("fit")
     if "fit" in done:
-        editor_params, editor_cfg, editor_manifest = load_checked_editor(out / "editor",
-                                                                         fingerprint)
+        editor_params, editor_cfg, editor_manifest, _ = load_editor_for(out / "editor", net,
+                                                                        actor, fingerprint)
         fit_metrics = editor_manifest["metrics"]
     else:
         data = load_dataset(out / "dataset")
@@ -287,8 +287,8 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
                          seed_start=cfg.collect_seed_start, cfg=cfg.gain, fit=cfg.gain_fit,
                          batch=cfg.batch, progress=progress)
             _mark_done(out, record, done := ["collect", "fit", "gain"])
-        editor_params, editor_cfg, editor_manifest = load_checked_editor(out / "gain",
-                                                                         fingerprint)
+        editor_params, editor_cfg, editor_manifest, _ = load_editor_for(out / "gain", net,
+                                                                        actor, fingerprint)
         fit_metrics = editor_manifest["metrics"]
     stages.update()
 

@@ -26,10 +26,11 @@ the probe's inputs for t into the editor's params under the plug-ins' names.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from envs.checks import ConfigError, check, field
 from envs.config import EnvConfig
@@ -153,7 +154,8 @@ def base_references(events: jax.Array, z_part: jax.Array, probe: Probe):
     return oracle, future
 
 
-class ProbeInputs(NamedTuple):
+@struct.dataclass
+class ProbeInputs:
     t: jax.Array  # () int32 the policy step
     oracle: Any  # (T, B, N) bool or None
     future: Any  # (T, B, N, d) or None
@@ -188,7 +190,7 @@ def _probed(editor_cfg: lae_editor.EditorConfig, probe: Probe, extras):
         params = params_at(probe, inner.editor, x, part_shape)
         state, actions, e = lae_editor.lae_forward(inner.actor, params, inner.state, obs,
                                                    editor_cfg)
-        return ((act_fns.counted(inner, state, obs, e), x._replace(t=x.t + 1)), actions,
+        return ((act_fns.counted(inner, state, obs, e), x.replace(t=x.t + 1)), actions,
                 act_fns.select_extras(e, extras))
 
     return act

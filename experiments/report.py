@@ -77,12 +77,19 @@ def behaviour_lines(bh: dict, markdown: bool = False) -> list[str]:
     return out
 
 
+def _randomised_line(d: dict) -> str:
+    spread = ", ".join(f"{k} x U({1 - v:g}, {1 + v:g})" for k, v in d["spread"].items())
+    return (f"  randomised vehicle per configuration (seed {d['seed']}): {spread}; the same "
+            "with and without LAE")
+
+
 def format_report(r: dict) -> str:
     """A plain-text table of an evaluation report (`EvaluationReport.to_json`)."""
     b, e, s, t = r["base"], r["edited"], r["stats"], r["timing"]
     lines = [
         f"lae evaluate: {r['configs']} configurations x {r['n_drones']} drones, {r['steps']} "
         f"steps, deterministic, {r['devices']} device(s)",
+        *([_randomised_line(r["randomised"])] if r.get("randomised") else []),
         f"  {'':30s} {'base':>10s} {'LAE':>10s}",
         f"  {'total collisions':30s} {b['total_collisions']:>10,d} {e['total_collisions']:>10,d}",
         *([f"  {'  reference count (per pair)':30s} {b['reference_total_collisions']:>10,d} "

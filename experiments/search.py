@@ -95,10 +95,10 @@ def search_act_fn(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, kind:
         """One LAE step with the drones in `mask` told escape `escape` and every edit at `gain`
         (both per drone, (B, N))."""
         (inner, rest) = carry
-        inner = inner._replace(editor=with_gain(inner.editor, gain[..., None]))
+        inner = inner.replace(editor=with_gain(inner.editor, gain[..., None]))
         seen = jnp.where(mask[..., None], escape_obs(obs, escape), obs)
         (inner, rest), actions, x = inner_act((inner, rest), seen)
-        return (inner._replace(editor=carry[0].editor), rest), actions, x
+        return (inner.replace(editor=carry[0].editor), rest), actions, x
 
     def act(carry, world):
         obs = world.obs

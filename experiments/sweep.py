@@ -17,6 +17,9 @@ Two kinds of setting:
   pipeline's settings as `PipelineConfig` (its flags, e.g. `--editor.site z1_all`). CACHE is
   `--cache` (default DIR).
 
+What can be swept and each value's settings are `experiments.sweep_params`; the editors
+fitted per value, kept and reused, `experiments.editor_cache`.
+
 The configurations should be validation ones (`lae select-configs --seed_start 800000000`, the
 LAE_VALIDATION range): choices are made there, never on the evaluation configurations.
 
@@ -30,229 +33,22 @@ DIR/sweep.json holds them, DIR/sweep.png draws them.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import sys
 import time
-import typing
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from envs import ConfigError
 from experiments import figures, paper
-from experiments.gain import DEFAULT_FIT as GAIN_FIT
-from experiments.gain import run_fit_gain
-from experiments.pipeline import GAIN_CONFIGS, PipelineConfig, collect, fit_editor, gain_configs
+from experiments.editor_cache import fitted_editor
+from experiments.pipeline import PipelineConfig, gain_configs
+from experiments.sweep_params import current_of, param_spec, settings_of
 from lae_jax import networks, stats
-from lae_jax.editor_artifact import load_checked_editor
-from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
 from train import evaluate as evaluation
 from train import lae_runs
-from train.collect import load_dataset
-
-
-@dataclasses.dataclass(frozen=True)
-class Param:
-    kind: str  # "eval": the same editor evaluated per value; "fit": refitted per value
-    parse: Callable
-    # the EditorConfig field (eval), or the dotted PipelineConfig fields (fit), it sets
-    field: str | tuple[str, ...] | None
-    # The paper's (collisions, zero-collision trajectories, success) for a value, None = not
-    # given (Sec. V-D and Table I; 2,600 configurations, base 5,623 collisions).
-    paper: dict = dataclasses.field(default_factory=dict)
-    # fit params without a single field: (PipelineConfig, value) -> the PipelineConfig of that
-    # value, and PipelineConfig -> its current value
-    settings: Callable | None = None
-    current: Callable | None = None
-
-
-# Table I's edit strategies (Sec. V-C) by their stable names: the LCWM in its two variants and
-# the five alternatives of `lae_jax.strategies`; past the paper, GAIN_ROW: the GRU LCWM's edit
-# at the gain the outcome-trained head chooses (the pipeline's stage 3, the shipped editor).
-STRATEGY_ROWS = tuple(paper.table1())
-GAIN_ROW = "gain"
-TABLE1_PAPER = {k: paper.triple(v) for k, v in paper.table1().items()}
-
-
-def _strategy(name: str) -> str:
-    if name not in STRATEGY_ROWS + (GAIN_ROW,):
-        raise ValueError(f"strategy: must be one of {STRATEGY_ROWS + (GAIN_ROW,)}, got {name!r}")
-    return name
-
-
-def strategy_config(cfg: PipelineConfig, name: str) -> PipelineConfig:
-    """A Table I row's PipelineConfig: lcwm_gru -> strategy lcwm, lcwm_kind gru, no gain stage;
-    gain -> the same with the gain stage over `cfg.gain_configs` configurations (default
-    the pipeline's GAIN_CONFIGS)."""
-    if name == GAIN_ROW:
-        n = GAIN_CONFIGS if cfg.gain_configs is None else cfg.gain_configs
-        return dataclasses.replace(cfg, strategy="lcwm", lcwm_kind="gru", gain_configs=n)
-    if name.startswith("lcwm_"):
-        return dataclasses.replace(cfg, strategy="lcwm", lcwm_kind=name[len("lcwm_"):],
-                                   gain_configs=None)
-    return dataclasses.replace(cfg, strategy=name, gain_configs=None)
-
-
-def strategy_row(cfg: PipelineConfig) -> str:
-    """The Table I row name of a PipelineConfig's strategy."""
-    if cfg.gain_configs:
-        return GAIN_ROW
-    return f"lcwm_{cfg.lcwm_kind}" if cfg.strategy == "lcwm" else cfg.strategy
-
-
-PARAMS: dict[str, Param] = {
-    "threshold": Param("eval", float, "threshold"),
-    "gain": Param("eval", float, "gain"),
-    "horizon": Param("fit", int, ("collect.horizon_h",), paper.ablation("horizon", int)),
-    "lookahead": Param("fit", int, ("collect.lookahead_m",), paper.ablation("lookahead", int)),
-    "history": Param("fit", int, ("collect.history_n", "editing.history_n"),
-                     paper.ablation("history", int)),
-    "site": Param("fit", str, ("editing.site",), paper.ablation("site")),
-    "lcwm": Param("fit", str, ("lcwm_kind",), paper.ablation("lcwm")),
-    "collect_configs": Param("fit", int, ("collect_configs",)),
-    "strategy": Param("fit", _strategy, None, TABLE1_PAPER,
-                      strategy_config, strategy_row),
-}
-
-
-def _strategy_field(param: str):
-    """The type of a dotted `strategies.<name>.<field>` of PipelineConfig, else None."""
-    parts = param.split(".")
-    if len(parts) != 3 or parts[0] != "strategies":
-        return None
-    owner = typing.get_type_hints(PipelineConfig)["strategies"]
-    sub = typing.get_type_hints(owner).get(parts[1])
-    if sub is None or not dataclasses.is_dataclass(sub):
-        return None
-    return typing.get_type_hints(sub).get(parts[2])
-
-
-def param_spec(param: str) -> Param:
-    """The sweep of `param`: one of PARAMS, or a strategy's hyper-parameter
-    `strategies.<name>.<field>` (fitted per value; pair it with `--set strategy=<name>`)."""
-    if param in PARAMS:
-        return PARAMS[param]
-    kind = _strategy_field(param)
-    if kind not in (int, float, str):
-        raise ConfigError(f"--param: must be one of {sorted(PARAMS)} or a strategy's "
-                          f"hyper-parameter strategies.<name>.<field> (e.g. "
-                          f"strategies.sae.scale), got {param!r}")
-    return Param("fit", kind, (param,))
-
-
-def _get(cfg, path: str):
-    for part in path.split("."):
-        cfg = getattr(cfg, part)
-    return cfg
-
-
-def _replace(cfg, updates: dict):
-    """A copy of the frozen dataclass `cfg` with the dotted fields of `updates` set, all at
-    once (a config that checks one field against another sees only the final values)."""
-    nested: dict[str, dict] = {}
-    flat = {}
-    for path, value in updates.items():
-        head, _, rest = path.partition(".")
-        if rest:
-            nested.setdefault(head, {})[rest] = value
-        else:
-            flat[head] = value
-    flat.update({head: _replace(getattr(cfg, head), sub) for head, sub in nested.items()})
-    return dataclasses.replace(cfg, **flat)
-
-
-def settings_of(spec: Param, cfg: PipelineConfig, value) -> PipelineConfig:
-    """The PipelineConfig of a fitted setting's value."""
-    if spec.settings is not None:
-        return spec.settings(cfg, value)
-    return _replace(cfg, dict.fromkeys(spec.field, value))
-
-
-def current_of(spec: Param, cfg: PipelineConfig):
-    """A fitted setting's value in `cfg`."""
-    return spec.current(cfg) if spec.current is not None else _get(cfg, spec.field[0])
-
-
-def parse_values(param: str, text: str) -> list:
-    """'5,10,15' -> [5, 10, 15] for `param`; a clear error on an unknown param or bad value."""
-    spec = param_spec(param)
-    parts = [v.strip() for v in str(text).split(",") if v.strip()]
-    if not parts:
-        raise ConfigError("--values: give at least one value, comma-separated")
-    try:
-        values = [spec.parse(v) for v in parts]
-    except ValueError as e:
-        raise ConfigError(f"--values: {e}") from e
-    if len(set(values)) != len(values):
-        raise ConfigError(f"--values: {values} repeats a value")
-    return values
-
-
-def _digest(body: dict) -> str:
-    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _dataset_dir(out: Path, cfg: PipelineConfig, fingerprint: str) -> Path:
-    """The cache name of a collection: its settings, world and policy."""
-    c = cfg.collect
-    body = {"collect": dataclasses.asdict(c), "env": cfg.env.to_dict(),
-            "configs": cfg.collect_configs, "seed_start": cfg.collect_seed_start,
-            "policy": fingerprint}
-    return out / "datasets" / (f"c{cfg.collect_configs}_H{c.horizon_h}_n{c.history_n}_"
-                               f"m{c.lookahead_m}_s{c.safe_fraction:g}_{_digest(body)[:8]}")
-
-
-def _editor_name(cfg: PipelineConfig, fingerprint: str) -> str:
-    """The cache name of an editor: its pipeline settings' and policy's digest (of an LCWM
-    editor with a gain stage: "gain-" and the digest of the LCWM editor's name and the
-    stage's settings)."""
-    d = cfg.to_dict()
-    gain = {k: d.pop(k) for k in ("gain_configs", "gain", "gain_fit")}
-    # only the settings the editor depends on: an LCWM editor does not change with another
-    # strategy's hyper-parameters, nor one strategy's editor with another's
-    if cfg.strategy == "lcwm":
-        d.pop("strategies"), d.pop("strategy_fit")
-    else:
-        d.pop("lcwm_kind"), d.pop("lcwm_fit")
-        d["strategies"] = {cfg.strategy: d["strategies"][cfg.strategy],
-                           "max_samples": d["strategies"]["max_samples"]}
-    for k in ("eval_configs", "eval_seed_start", "batch"):
-        d.pop(k)
-    name = _digest({"cfg": d, "policy": fingerprint})
-    if gain["gain_configs"]:
-        return "gain-" + _digest({"lcwm": name, "seed_start": cfg.collect_seed_start, **gain})
-    return name
-
-
-def _fitted_editor(actor, fingerprint: str, cfg: PipelineConfig, out: Path, progress: bool,
-                   policy_dir=None) -> tuple[dict, object, dict, float]:
-    """The editor of pipeline settings `cfg`, fitted once (CACHE/editors/<digest>) on latents
-    collected once per collection setting (CACHE/datasets/...): (params, EditorConfig, fit
-    metrics, seconds spent here). With `cfg.gain_configs`, the gain editor fitted on the LCWM
-    editor of the same settings (itself fitted once, shared with the lcwm_gru row)."""
-    t0 = time.perf_counter()
-    edir = out / "editors" / _editor_name(cfg, fingerprint)
-    if (edir / "manifest.json").is_file():
-        params, ecfg, manifest = load_checked_editor(edir, fingerprint)
-        return params, ecfg, manifest["metrics"], 0.0
-    if cfg.gain_configs:
-        lcwm_cfg = dataclasses.replace(cfg, gain_configs=None, gain=GainConfig(),
-                                       gain_fit=GAIN_FIT)
-        _fitted_editor(actor, fingerprint, lcwm_cfg, out, progress)  # the LCWM editor, cached
-        run_fit_gain(edir, policy_dir, out / "editors" / _editor_name(lcwm_cfg, fingerprint),
-                     configs=cfg.gain_configs, seed_start=cfg.collect_seed_start, cfg=cfg.gain,
-                     fit=cfg.gain_fit, batch=cfg.batch, progress=progress)
-        params, ecfg, manifest = load_checked_editor(edir, fingerprint)
-        return params, ecfg, manifest["metrics"], time.perf_counter() - t0
-    ddir = _dataset_dir(out, cfg, fingerprint)
-    if not (ddir / "manifest.json").is_file():
-        collect(actor, cfg, ddir, fingerprint, progress)
-    data = load_dataset(ddir)
-    params, ecfg, metrics = fit_editor(data, cfg, fingerprint, edir, progress)
-    return params, ecfg, metrics, time.perf_counter() - t0
 
 
 def _row(value, report, ref_edited, fit_s: float, fit_metrics: dict | None,
@@ -380,9 +176,8 @@ def run_sweep(param: str, values: list, configs_file, out_dir, *, policy_dir=Non
         if spec.kind == "eval":
             params, ecfg = run.editor_params, settings[v]
         else:
-            params, ecfg, fit_metrics, fit_s = _fitted_editor(run.actor, run.fingerprint,
-                                                              settings[v], cache, progress,
-                                                              policy_dir)
+            params, ecfg, fit_metrics, fit_s = fitted_editor(run, settings[v], cache, progress,
+                                                             policy_dir)
         reports[v] = evaluation.evaluate_lae(run.actor, params, ecfg, env_cfg, seeds,
                                              batch=batch, progress=progress, base_run=base_run,
                                              net=run.net, behaviour=behaviour)

@@ -30,19 +30,23 @@ from pathlib import Path
 
 from experiments import figures, paper
 from experiments.pipeline import PipelineConfig
-from experiments.sweep import GAIN_ROW, STRATEGY_ROWS, TABLE1_PAPER, run_sweep
+from experiments.sweep import run_sweep
+from experiments.sweep_params import GAIN_ROW, STRATEGY_ROWS, TABLE1_PAPER
 from lae_jax.assets import shipped
-from lae_jax.editor_artifact import load_editor
+from lae_jax.loading import load
 from train.collect import CollectConfig
 
 ROWS = ("base",) + STRATEGY_ROWS + (GAIN_ROW,)
 PAPER = {"base": paper.triple(paper.PAPER["base"]), **TABLE1_PAPER}
 
 
-def shipped_pipeline(editor_dir=None) -> PipelineConfig:
-    """The PipelineConfig that refits the shipped editor (`lae pipeline` settings as recorded
-    in its manifest: site, threshold, gain, H, n, m, safe fraction, collection size)."""
-    _params, ecfg, manifest = load_editor(editor_dir)
+def shipped_pipeline(editor_dir=None, policy_dir=None) -> PipelineConfig:
+    """The PipelineConfig that refits the shipped editor, or the editor `editor_dir` of policy
+    `policy_dir` (loaded and checked against it, `lae_jax.loading`): `lae pipeline` settings
+    as recorded in its manifest: site, threshold, gain, H, n, m, safe fraction, collection
+    size."""
+    run = load(policy_dir, editor_dir, with_configs=False)
+    ecfg, manifest = run.editor_cfg, run.editor_manifest
     ds = manifest["config"]["dataset"]
     return PipelineConfig(collect_configs=int(ds["configs"]), editing=ecfg,
                           collect=CollectConfig(horizon_h=int(ds["horizon_h"]),

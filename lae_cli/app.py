@@ -22,14 +22,25 @@ import sys
 import jax
 
 from envs import ConfigError
-from lae_cli import lae_commands, policy_commands, tools
+from lae_cli import editor_commands, evaluation_commands, policy_commands, study_commands, tools
 from lae_cli.cli import UsageError, build_parser, parse
 from lae_cli.signals import StopOnSignal
 from lae_jax.errors import ArtifactError, WriteError
 from lae_jax.lock import OutputLock
 from train import sharding, stopping
 
-COMMANDS = (*lae_commands.COMMANDS, *policy_commands.COMMANDS, *tools.COMMANDS)
+
+def _in_order(*groups) -> tuple:
+    """The commands of `groups`, the LAE ones in the order a user meets them (`lae --help`,
+    the README's command table), then the policy commands and the tools."""
+    by_name = {c.name: c for g in groups for c in g.COMMANDS}
+    first = ("demo", "pipeline", "select-configs", "evaluate", "fit-gain", "sweep", "table1",
+             "sensitivity")
+    return (*(by_name.pop(n) for n in first), *by_name.values())
+
+
+COMMANDS = _in_order(evaluation_commands, editor_commands, study_commands, policy_commands,
+                     tools)
 DESCRIPTION = ("Latent Activation Editing for multi-quadrotor policies (JAX): train a base "
                "policy, fit the editor on its latents, and evaluate the edited policy against it.")
 

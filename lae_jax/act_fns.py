@@ -22,10 +22,11 @@ editing step with a plug-in (the probes of `experiments.probes`).
 from __future__ import annotations
 
 import functools
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from lae_jax import editor as lae_editor
 from lae_jax import policy as lae_policy
@@ -36,7 +37,8 @@ from lae_jax.policy import PolicyConfig
 _DEFAULT_POLICY = PolicyConfig()
 
 
-class EditedCarry(NamedTuple):
+@struct.dataclass
+class EditedCarry:
     actor: Any  # the policy's actor params
     editor: Any  # {'classifier', 'lcwm'} params
     state: EditorState  # (B, N) history buffers
@@ -75,7 +77,7 @@ def edited_carry(actor, editor_params, editor_cfg: EditorConfig,
 def counted(carry: EditedCarry, state: EditorState, obs: jax.Array, x: dict) -> EditedCarry:
     """The carry after one edited step: the new buffers, the counts, the first edits."""
     first = x["edited"] & (carry.first_edit_step < 0)
-    return carry._replace(
+    return carry.replace(
         state=state, flagged_steps=carry.flagged_steps + x["flagged"],
         edited_steps=carry.edited_steps + x["edited"],
         fallback_steps=carry.fallback_steps + (x["bad_input"] | x["bad_output"]),

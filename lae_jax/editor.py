@@ -38,10 +38,10 @@ drones).
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from envs.checks import ConfigError, check, field
 from lae_jax import policy as lae_policy
@@ -96,7 +96,8 @@ class EditorConfig:
         return dataclasses.asdict(self)
 
 
-class EditorState(NamedTuple):
+@struct.dataclass
+class EditorState:
     buffer: jax.Array  # (..., history_n, edit_dim) float32, oldest first, zeros when empty
     count: jax.Array  # (...,) int32 in [0, history_n]: how many flagged latents it holds
 

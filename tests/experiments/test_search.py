@@ -107,7 +107,7 @@ def test_the_search_keeps_each_drones_safest_candidate():
         inner, rest = carry
         gained = {"classifier": inner.editor["classifier"],
                   "at_gain": {"strategy": {"lcwm": inner.editor["lcwm"]}, "gain": gain}}
-        c = (inner._replace(editor=gained), rest)
+        c = (inner.replace(editor=gained), rest)
         ahead = rollout(ENV, plain, c, world, steps, record=True)
         clear = outcomes.clearances(ENV, ahead.trace["pos"], world.pipeline_state.obstacles)
         return jnp.min(clear, axis=0), plain(c, world.obs)[1]

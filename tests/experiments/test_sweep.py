@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from envs import ConfigError, EnvConfig
-from experiments import sweep
+from experiments import sweep, sweep_params
 from experiments.pipeline import PipelineConfig
 from lae_jax import classifier as clf
 from lae_jax import eval_configs, lcwm, stats
@@ -70,7 +70,10 @@ def test_threshold_sweep_rows_are_single_evaluations(dirs, tmp_path):
     assert "0.9999" in sweep.format_sweep(r)
 
 
-def test_fitted_sweep_refits_per_value_and_reuses_its_fits(dirs, tmp_path):
+def test_fitted_sweep_refits_per_value_and_reuses_its_fits(dirs, tmp_path, monkeypatch):
+    from experiments import editor_cache
+    from lae_jax import loading
+
     d, _actor, _e = dirs
     cfg = PipelineConfig(collect_configs=16, env=ENV, batch=4,
                          collect=CollectConfig(horizon_h=60, lookahead_m=10, safe_fraction=0.05))
@@ -80,7 +83,15 @@ def test_fitted_sweep_refits_per_value_and_reuses_its_fits(dirs, tmp_path):
     assert len(list((tmp_path / "cache" / "editors").iterdir())) == 2
     assert len(list((tmp_path / "cache" / "datasets").iterdir())) == 2  # n changes windows
     assert all(row["fit_seconds"] > 0 for row in r["rows"])
+    checked = []  # a kept editor is loaded as every command loads one: spec checked too
+
+    def load_editor_for(editor, net, actor, fingerprint):
+        checked.append(editor)
+        return loading.load_editor_for(editor, net, actor, fingerprint)
+
+    monkeypatch.setattr(editor_cache, "load_editor_for", load_editor_for)
     again = sweep.run_sweep("history", [1], d / "val.json", tmp_path / "b", **kw)
+    assert len(checked) == 2 and all(p.parent == tmp_path / "cache" / "editors" for p in checked)
     assert all(row["fit_seconds"] == 0 for row in again["rows"])
     assert [x["total_collisions"] for x in again["rows"]] == \
         [x["total_collisions"] for x in r["rows"]]
@@ -90,11 +101,11 @@ def test_fitted_sweep_refits_per_value_and_reuses_its_fits(dirs, tmp_path):
 def test_bad_sweeps_are_clear_errors(dirs, tmp_path):
     d, _a, _e = dirs
     with pytest.raises(ConfigError, match="--param"):
-        sweep.parse_values("edit_scale", "1,2")
+        sweep_params.parse_values("edit_scale", "1,2")
     with pytest.raises(ConfigError, match="--values"):
-        sweep.parse_values("horizon", "50,abc")
+        sweep_params.parse_values("horizon", "50,abc")
     with pytest.raises(ConfigError, match="repeats"):
-        sweep.parse_values("horizon", "50,50")
+        sweep_params.parse_values("horizon", "50,50")
     with pytest.raises(ConfigError, match="lookahead|horizon"):
         sweep.run_sweep("lookahead", [300], d / "val.json", tmp_path, policy_dir=d / "policy",
                         pipeline=PipelineConfig(), progress=False)

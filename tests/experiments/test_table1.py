@@ -8,7 +8,7 @@ import jax
 import pytest
 
 from envs import ConfigError, EnvConfig
-from experiments import sweep
+from experiments import sweep_params
 from experiments.pipeline import PipelineConfig
 from experiments.table1 import ROWS, format_table1, run_table1
 from lae_jax import eval_configs
@@ -91,18 +91,18 @@ def test_an_unknown_strategy_is_a_clear_error():
     with pytest.raises(ConfigError, match="strategy"):
         PipelineConfig(strategy="pca")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="strategy"):
-        sweep.parse_values("strategy", "kdtree,pca")
+        sweep_params.parse_values("strategy", "kdtree,pca")
 
 
 def test_a_strategy_hyper_parameter_is_a_sweep_param():
-    spec = sweep.param_spec("strategies.sae.scale")
-    assert sweep.parse_values("strategies.sae.scale", "0,2.5") == [0.0, 2.5]
-    cfg = sweep.settings_of(spec, PipelineConfig(strategy="sae",
-                                                 editing=EditorConfig(threshold=0.7)), 2.5)
+    spec = sweep_params.param_spec("strategies.sae.scale")
+    assert sweep_params.parse_values("strategies.sae.scale", "0,2.5") == [0.0, 2.5]
+    cfg = sweep_params.settings_of(spec, PipelineConfig(strategy="sae",
+                                                        editing=EditorConfig(threshold=0.7)), 2.5)
     assert cfg.strategies.sae.scale == 2.5 and cfg.editing.threshold == 0.7
-    assert sweep.current_of(spec, cfg) == 2.5
+    assert sweep_params.current_of(spec, cfg) == 2.5
     assert cfg.strategies.umap == st.UMAPConfig()
     with pytest.raises(ConfigError, match="strategies.<name>.<field>"):
-        sweep.parse_values("strategies.sae.bogus", "1")
+        sweep_params.parse_values("strategies.sae.bogus", "1")
     with pytest.raises(ConfigError, match="strategies.<name>.<field>"):
-        sweep.parse_values("strategies.max_samples", "1")
+        sweep_params.parse_values("strategies.max_samples", "1")

@@ -102,12 +102,12 @@ def test_every_documented_lae_command_parses(where, command):
     try:
         cmd, options, config = parse(COMMANDS, argv)
         if cmd.name == "sweep":  # its values are checked against the setting they sweep
-            from experiments import sweep
+            from experiments import sweep_params
 
-            spec = sweep.param_spec(options.param)
-            for v in sweep.parse_values(options.param, options.values):
+            spec = sweep_params.param_spec(options.param)
+            for v in sweep_params.parse_values(options.param, options.values):
                 if spec.kind == "fit":
-                    sweep.settings_of(spec, config, v)
+                    sweep_params.settings_of(spec, config, v)
     except SystemExit as e:  # --help
         assert e.code == 0, (where, command)
     except Exception as e:  # noqa: BLE001 - reported with where it is written

@@ -1,5 +1,6 @@
-"""The LAE commands: `demo`, `select-configs`, `evaluate`, `pipeline`, `fit-gain`, `sweep`,
-`table1`, `sensitivity`. Each is an options dataclass (its flags) and a run function.
+"""The commands that replay evaluation configurations, base policy against LAE: `demo`,
+`select-configs` (which configurations), `evaluate`. Each is an options dataclass (its flags)
+and a run function.
 
 Several hosts: set LAE_DISTRIBUTED=1 (and JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES,
 JAX_PROCESS_ID unless the cluster provides them) and start the same command on every host; see
@@ -14,11 +15,9 @@ import sys
 import time
 from pathlib import Path
 
-from envs import ConfigError, EnvConfig
+from envs import ConfigError, EnvConfig, Randomisation, Randomised
 from envs.checks import Checked, field
-from experiments import demo, gain, pipeline, report, sensitivity, sweep, table1
-from experiments.gain import DEFAULT_FIT as GAIN_FIT
-from experiments.pipeline import PipelineConfig
+from experiments import demo, report
 from experiments.probes import Probe
 from lae_cli.cli import Command
 from lae_cli.policy_commands import world_differences
@@ -27,12 +26,10 @@ from lae_jax.behaviours import BehaviourSettings
 from lae_jax.editor import EditorConfig
 from lae_jax.eval_configs import write_configs
 from lae_jax.files import check_output_dir, check_output_file
-from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
-from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, LATENT_COLLECT, REPLAY_RANGES, range_of
+from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, REPLAY_RANGES, range_of
 from train import colliding_configs, lae_runs
 from train import evaluate as evaluation
-from train.fit import FitConfig
 
 
 def _is_writer() -> bool:
@@ -179,6 +176,11 @@ class EvaluateOptions(Checked):
     # another editor's evaluation.json (lae evaluate --out DIR) on the same configurations:
     # this run's edited collisions paired against its, per configuration
     against: Path | None = None
+    # fly every configuration under its own randomised vehicle (model mismatch): the half-width
+    # of a uniform factor per field, e.g. --randomise.mass 0.2 (masses x U(0.8, 1.2)); the
+    # same vehicle with and without LAE, drawn from --randomise_seed and the configuration
+    randomise: Randomisation = Randomisation()
+    randomise_seed: int = field(0, ge=0)
 
 
 def run_evaluate(o: EvaluateOptions) -> int:
@@ -199,12 +201,15 @@ def run_evaluate(o: EvaluateOptions) -> int:
         raise ConfigError(f"--probe: the LCWM's direction and the edit search need an LCWM "
                           f"editor, this one is {run.edit_spec.strategy!r}; add --paper_editor "
                           "for its LCWM")
+    randomised = (None if o.randomise.is_identity else
+                  Randomised(o.randomise, o.randomise_seed))
     rep = evaluation.evaluate_lae(
         run.actor, run.editor_params, run.editor_cfg, run.env_cfg, run.seeds, batch=o.batch,
         stochastic_runs=o.stochastic_runs, noise_seed_start=o.noise_seed_start,
-        expected_base_collisions=run.base_collisions, progress=o.progress,
-        probe=None if o.probe.is_identity else o.probe, net=run.net,
-        behaviour=run.behaviour)
+        # the selection's base collisions were counted on the nominal vehicle
+        expected_base_collisions=run.base_collisions if randomised is None else None,
+        progress=o.progress, probe=None if o.probe.is_identity else o.probe, net=run.net,
+        behaviour=run.behaviour, randomised=randomised)
     result = rep.to_json()
     if other is not None:
         result["against"] = report.against(rep.per_config, other)
@@ -239,225 +244,15 @@ def _write_outputs(o: EvaluateOptions, rep, run) -> list[str]:
     return [str(f) for f in files]
 
 
-# ---- pipeline ------------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class PipelineOptions(Checked):
-    """The flags of `lae pipeline` besides its PipelineConfig."""
-
-    out: Path  # the report directory to write
-    policy: Path | None = None  # policy run directory (default: the shipped policy)
-    # afterwards, install the editor and the evaluation configurations as the package
-    # defaults (lae_jax/assets/)
-    ship: bool = False
-    json: bool = False  # print the report as one JSON object
-    progress: bool = True  # progress bars on stderr
-
-
-def run_pipeline(o: PipelineOptions, cfg: PipelineConfig) -> int:
-    # The latent dataset dominates: 2,000 configurations made 237 MB (the shipped editor's run).
-    check_output_dir(o.out, need_bytes=cfg.collect_configs * 150_000 + 50_000_000)
-    result = pipeline.run_pipeline(o.policy, o.out, cfg, progress=o.progress)
-    if o.ship:
-        print(f"lae pipeline: shipped the editor and configurations to "
-              f"{pipeline.ship(o.out)}", file=sys.stderr)
-    if o.json:
-        print(json.dumps({k: v for k, v in result.items() if k != "per_config"}))
-    else:
-        print((o.out / "report.md").read_text())
-        print(f"report: {o.out}/report.json, figures: {o.out}/*.png")
-    return 0
-
-
-# ---- fit-gain ------------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class FitGainOptions(Checked):
-    """The flags of `lae fit-gain`."""
-
-    out: Path  # the editor directory to write, with each round's outcomes_R.npz (a rerun reuses)
-    policy: Path | None = None  # policy run directory (default: the shipped policy)
-    editor: Path | None = None  # the LCWM editor whose edit the head scales (default: shipped)
-    configs: int = field(500, ge=2)  # collection configurations the outcomes are flown on
-    seed_start: int = LATENT_COLLECT[0]  # the first of them (the collection range)
-    # rounds > 1: the editor just fitted flies the next configurations and the head is refitted
-    # on every round's outcomes (DAgger)
-    rounds: int = field(1, ge=1)
-    gain: GainConfig = GainConfig()  # the head, the outcomes and the objective
-    fit: FitConfig = GAIN_FIT  # the head's optimisation
-    batch: int = field(100, ge=1)  # worlds per jitted chunk of the outcomes
-    json: bool = False  # print the fit's report as one JSON object
-    progress: bool = True  # progress bars on stderr
-
-
-def run_fit_gain(o: FitGainOptions) -> int:
-    end = o.seed_start + o.rounds * o.configs
-    if o.seed_start < LATENT_COLLECT[0] or end > LATENT_COLLECT[1]:
-        raise ConfigError(f"--seed_start: the outcomes are flown on the collection range "
-                          f"[{LATENT_COLLECT[0]:,}, {LATENT_COLLECT[1]:,}), got "
-                          f"[{o.seed_start:,}, {end:,})")
-    check_output_dir(o.out, need_bytes=o.rounds * o.configs * 40_000 + 10_000_000)
-    rep = gain.run_fit_gain(o.out, o.policy, o.editor, o.configs, o.seed_start, o.gain, o.fit,
-                            o.batch, o.progress, o.rounds)
-    if o.json:
-        print(json.dumps(rep))
-        return 0
-    print(gain.format_report(rep))
-    print(f"editor: {o.out} (lae evaluate --editor {o.out})")
-    return 0
-
-
-# ---- sweep ---------------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class SweepOptions(Checked):
-    """The flags of `lae sweep` besides the PipelineConfig of a refitting sweep."""
-
-    # threshold / gain (the editor evaluated per value), horizon (H), lookahead (m), history
-    # (n), site, lcwm, collect_configs, strategy (refitted per value), or a strategy's
-    # hyper-parameter strategies.NAME.FIELD with --strategy NAME
-    param: str
-    values: str  # comma-separated, e.g. 50,100,250
-    # the configuration file to evaluate on: validation ones (lae select-configs --seed_start
-    # 800000000)
-    configs: Path
-    # sweep.json, sweep.png, and the collected latents and fitted editors of a refitting
-    # sweep (reused when rerun)
-    out: Path
-    policy: Path | None = None  # policy run directory (default: the shipped policy)
-    editor: Path | None = None  # the editor of a threshold / gain sweep (default: shipped)
-    # a threshold / gain sweep of the paper's LCWM editor inside --editor (no gain head)
-    paper_editor: bool = False
-    reference: str | None = None  # the value the others are compared with (default: current)
-    # where collected latents and fitted editors are kept and reused (default: --out);
-    # sweeps sharing it share their fits
-    cache: Path | None = None
-    limit: int | None = field(None, ge=2)  # only the first N configurations
-    json: bool = False  # print one JSON object
-    progress: bool = True  # progress bars on stderr
-
-
-def _no_gain_stage(cfg: PipelineConfig) -> None:
-    """`lae sweep` refits the paper's editor (stages 1-2) unless a strategy sweep names the
-    gain row: the gain stage's flags would do nothing there, so they are refused rather than
-    ignored."""
-    given = [f for f, v in (("--gain_configs", cfg.gain_configs is not None),
-                            ("--gain.*", cfg.gain != GainConfig()),
-                            ("--gain_fit.*", cfg.gain_fit != GAIN_FIT)) if v]
-    if given:
-        raise ConfigError(f"{given[0]}: sweep refits and evaluates the paper's editor; "
-                          "the gain head is fitted by the pipeline's stage 3, by fit-gain, "
-                          "by table1's gain row and by a strategy sweep (--param strategy "
-                          "--values ...,gain)")
-
-
-def run_sweep(o: SweepOptions, cfg: PipelineConfig) -> int:
-    values = sweep.parse_values(o.param, o.values)
-    if not (o.param == "strategy" and sweep.GAIN_ROW in values):
-        _no_gain_stage(cfg)
-    if cfg.gain_configs == 0:
-        raise ConfigError("--gain_configs 0: the gain row flies at least one configuration")
-    check_output_dir(o.out)
-    result = sweep.run_sweep(o.param, values, o.configs, o.out, policy_dir=o.policy,
-                             editor_dir=o.editor, pipeline=cfg, reference=o.reference,
-                             limit=o.limit, cache_dir=o.cache, progress=o.progress,
-                             paper_editor=o.paper_editor)
-    if o.json:
-        print(json.dumps(result))
-    else:
-        print(sweep.format_sweep(result))
-        print(f"files: {o.out}/sweep.json, {o.out}/sweep.png")
-    return 0
-
-
-# ---- table1 --------------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class Table1Options(Checked):
-    """The flags of `lae table1` besides the PipelineConfig every row shares."""
-
-    configs: Path | None = None  # configuration file (default: the shipped 2,600)
-    # table1.json, table1.png, strategies.json, and the collected latents and fitted editors
-    # (reused when rerun)
-    out: Path = Path("table1")
-    limit: int | None = field(None, ge=2)  # only the first N configurations
-    policy: Path | None = None  # policy run directory (default: the shipped policy)
-    json: bool = False  # print one JSON object
-    progress: bool = True  # progress bars on stderr
-
-
-def run_table1(o: Table1Options, cfg: PipelineConfig) -> int:
-    if cfg.gain_configs == 0:
-        raise ConfigError("--gain_configs 0: Table I's gain row flies at least one "
-                          "configuration (leave it out: 500)")
-    check_output_dir(o.out)
-    result = table1.run_table1(o.out, o.configs, limit=o.limit, policy_dir=o.policy,
-                               pipeline=cfg, progress=o.progress)
-    if o.json:
-        print(json.dumps(result))
-    else:
-        print(table1.format_table1(result))
-        print(f"files: {o.out}/table1.json, {o.out}/table1.png, {o.out}/strategies.json")
-    return 0
-
-
-# ---- sensitivity ---------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class SensitivityOptions(Checked):
-    """The flags of `lae sensitivity`."""
-
-    dataset: Path  # a collected latent dataset (lae pipeline writes OUT/dataset)
-    policy: Path | None = None  # policy run directory (default: the shipped policy)
-    editor: Path | None = None  # a z1_partial LCWM editor (default: the shipped editor)
-    # LCWM windows drawn (seeded) from the held-out configurations
-    windows: int = field(20000, ge=1)
-    json: bool = False  # print one JSON object
-
-
-def run_sensitivity(o: SensitivityOptions) -> int:
-    out = sensitivity.run(o.dataset, o.policy, o.editor, o.windows)
-    print(json.dumps(out) if o.json else sensitivity.format_sensitivity(out))
-    return 0
-
-
-def _out(o) -> Path:
-    return o.out
-
-
-def _pipeline_kept(o) -> str:
-    return (f"the stages completed in {o.out} are kept ({o.out}/pipeline_stages.json): the same "
-            "command resumes after them")
-
-
-def _cache_kept(o) -> str:
-    return (f"the collected latents and fitted editors under {getattr(o, 'cache', None) or o.out}"
-            " are kept: the same command reuses them")
-
-
-def _outcomes_kept(o) -> str:
-    return (f"the outcomes of each completed round are kept ({o.out}/outcomes_R.npz): the same "
-            "command reuses them")
-
 
 COMMANDS = (
     Command("demo", "base policy vs LAE on the shipped evaluation configurations, with the "
             "shipped policy and editor: the results table and the figures", run_demo,
-            DemoOptions, writes=_out),
-    Command("pipeline", "from a policy to a report: collect latents, fit the classifier and "
-            "the LCWM, the gain head on outcomes, select colliding configurations, evaluate "
-            "base vs LAE, figures",
-            run_pipeline, PipelineOptions, PipelineConfig, writes=_out, kept=_pipeline_kept),
+            DemoOptions, writes=lambda o: o.out),
     Command("select-configs", "the first N configurations of a seed range in which the base "
             "policy collides (LAE_EVAL, or LAE_VALIDATION for the editor's choices)",
-            run_select, SelectOptions, writes=_out),
+            run_select, SelectOptions, writes=lambda o: o.out),
     Command("evaluate", "replay configurations with and without LAE: the paper's metrics, "
             "the paired t-test, per scenario and kind; probes of the editing step",
-            run_evaluate, EvaluateOptions, writes=_out),
-    Command("fit-gain", "the outcome-trained editor: the LCWM's edit at a gain a small head "
-            "chooses per drone-step, trained on what each gain avoided when flown ahead",
-            run_fit_gain, FitGainOptions, writes=_out, kept=_outcomes_kept),
-    Command("sweep", "one editor setting over several values (the paper's ablations), each "
-            "paired with one base run: table, sweep.json, sweep.png", run_sweep, SweepOptions,
-            PipelineConfig, writes=_out, kept=_cache_kept),
-    Command("table1", "the paper's Table I: every edit strategy on the same configurations "
-            "beside the paper's numbers: table1.json, table1.png", run_table1, Table1Options,
-            PipelineConfig, writes=_out, kept=_cache_kept),
-    Command("sensitivity", "how far the frozen policy's action moves under each edit of "
-            "Z1[10:30], on collected LCWM windows", run_sensitivity, SensitivityOptions),
+            run_evaluate, EvaluateOptions, writes=lambda o: o.out),
 )
