@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 
 from envs import EnvConfig, controller_act_fn, make_worlds, rollout
 
@@ -26,6 +27,7 @@ def test_same_seeds_bitwise_identical_twice():
     assert _leaves_equal(a.metrics, b.metrics)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_world_alone_equals_world_in_batch_of_256():
     seeds = np.arange(2000, 2256)
     k = 17

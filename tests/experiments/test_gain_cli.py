@@ -4,6 +4,7 @@ outcomes back, and the editor it writes through the loader and `lae export`."""
 import json
 
 import numpy as np
+import pytest
 
 from lae_cli import main
 from lae_jax.assets import shipped
@@ -11,6 +12,7 @@ from lae_jax.loading import load
 from lae_jax.run_artifact import read_manifest
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_fit_gain_writes_an_editor_that_evaluates_and_exports(tmp_path, capsys):
     out = tmp_path / "gain"
     argv = ["fit-gain", "--out", str(out), "--configs", "20", "--gain.every", "100",

@@ -41,6 +41,7 @@ def _report(capsys) -> dict:
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_pipeline_on_an_mlp_by_site_name(mlp_dir, tmp_path, capsys):
     out = tmp_path / "P"
     assert main(["pipeline", "--policy", str(mlp_dir), "--editing.site", "hidden_1:__call__",
@@ -85,6 +86,7 @@ def test_pipeline_on_an_mlp_by_site_name(mlp_dir, tmp_path, capsys):
     assert "run lae pipeline once per site" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_pipeline_on_a_second_behaviour(tmp_path, capsys):
     policy = tmp_path / "policy"
     save_params(policy, init_policy(jax.random.PRNGKey(3)))

@@ -28,6 +28,7 @@ def random_policy_dir(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_small_pipeline_end_to_end(random_policy_dir, tmp_path):
     from experiments.pipeline import run_pipeline, ship
     from lae_jax import strategies

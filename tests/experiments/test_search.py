@@ -73,6 +73,7 @@ def test_an_act_fn_that_sees_the_world_gets_the_state():
     np.testing.assert_array_equal(a.trace["pos"], b.trace["pos"])
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_a_search_with_nothing_to_edit_is_the_plain_run():
     """(The action search: its escapes ride in the observation; the edit search's gains are
     checked by hand below.)"""
@@ -86,6 +87,7 @@ def test_a_search_with_nothing_to_edit_is_the_plain_run():
     assert searched.probe["search"] == kind
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_the_search_keeps_each_drones_safest_candidate():
     """One searched step against the same step by hand: every candidate flown ahead with the
     plain LAE act_fn, the per-drone argmax of the smallest clearance taken, its action kept."""

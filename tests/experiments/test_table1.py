@@ -31,6 +31,7 @@ SMALL = st.StrategySettings(kdtree=st.KDTreeConfig(store=256),
 FIT = FitConfig(max_epochs=4, patience=4, batch_size=256)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_table1_writes_a_row_per_strategy(tmp_path):
     params = init_policy(jax.random.PRNGKey(3))
     save_params(tmp_path / "policy", params)

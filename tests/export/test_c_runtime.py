@@ -114,6 +114,7 @@ def test_algorithm_1_sequences_match_jax(tmp_path, site, n, gain):
     assert 10 < sum(f >> 1 for f in flags_c) < 110  # edits happened, and not on every step
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_the_outcome_trained_editor_matches_jax_step_by_step(tmp_path):
     """The gain head (lae_jax.gain_editor) in C: its scores, choices and clipped edits on
     random histories, then Algorithm 1 with it over a random walk, against JAX."""

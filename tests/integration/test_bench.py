@@ -7,9 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_profile_step_prints_a_stage_and_the_roofline(tmp_path: Path):
     out = tmp_path / "p.json"
     r = subprocess.run([sys.executable, str(ROOT / "bench" / "profile_step.py"), "--worlds", "2",

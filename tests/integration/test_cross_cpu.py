@@ -66,6 +66,7 @@ def test_evaluation_matches_the_golden():
     assert cross_cpu.evaluation() == GOLDEN["evaluation"]
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_first_training_chunk_matches_the_golden():
     assert cross_cpu.training() == GOLDEN["training"]
 
@@ -130,9 +131,9 @@ def test_ynnpack_gets_single_products_only():
     assert _ynn_fused_ops(hlo) <= {"parameter", "dot"}, _ynn_fused_ops(hlo)
 
 
-# One core in the default run (the farthest from this machine's two); five with `-m slow`
-# (2 min more of CI's time for the same claim).
-@pytest.mark.parametrize("cpus", [1, pytest.param(5, marks=pytest.mark.slow)])
+# One core (the farthest from this machine's two) and five: long proofs, `-m slow`.
+@pytest.mark.parametrize("cpus", [pytest.param(1, marks=pytest.mark.slow),
+                                  pytest.param(5, marks=pytest.mark.slow)])
 def test_results_do_not_depend_on_the_core_count(cpus, tmp_path):
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:

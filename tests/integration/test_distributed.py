@@ -34,6 +34,7 @@ def _without_run_facts(report: dict) -> dict:
     return {k: v for k, v in report.items() if k not in ("timing", "devices")}
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_two_processes_give_the_one_process_report(tmp_path: Path):
     port = _free_port()
     multi, single = tmp_path / "two", tmp_path / "one"

@@ -164,6 +164,7 @@ def test_the_readme_stands_alone():
     assert len(readme.splitlines()) <= 210
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_make_c_runtime_test_works_from_a_fresh_checkout(tmp_path):
     """`make -C c_runtime test`, as c_runtime/README.md and docs/c-runtime.md say, with no
     headers exported yet: its header rule runs `lae export` itself."""

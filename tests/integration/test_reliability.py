@@ -184,6 +184,7 @@ def test_4_native_numerics_warn_once_and_a_bad_value_is_one_line():
 
 
 # ---- 5. Ctrl-C ----------------------------------------------------------------------------
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_5_ctrl_c_after_checkpoints_is_one_line_and_what_was_saved_resumes(tmp_path):
     from train.checkpoint import checkpoint_dirs
     from train.loop import read_rows
@@ -260,6 +261,7 @@ def test_5_a_library_loop_stops_only_when_its_caller_says():
     assert signal.getsignal(signal.SIGTERM) is before  # nothing installed on the way
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_5_sigterm_is_one_line_exit_143_and_what_was_saved_resumes(tmp_path):
     from train.checkpoint import checkpoint_dirs
 

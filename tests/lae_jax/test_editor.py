@@ -90,8 +90,11 @@ def test_hand_made_flag_sequences(site):
         assert not np.allclose(z_e[edited][:, 10:], zs[edited][:, 10:])
 
 
-@pytest.mark.parametrize("site,n,kind", [("z1_partial", 3, "gru"), ("z1_all", 1, "gru"),
-                                         ("z2_all", 5, "transformer"), ("z1_partial", 2, "gru")])
+# The first case in the default run, the other three long: `-m slow`.
+@pytest.mark.parametrize("site,n,kind", [
+    ("z1_partial", 3, "gru"),
+    *(pytest.param(*c, marks=pytest.mark.slow)
+      for c in (("z1_all", 1, "gru"), ("z2_all", 5, "transformer"), ("z1_partial", 2, "gru")))])
 def test_random_sequences_against_reference(site, n, kind):
     cfg = ed.EditorConfig(site=site, history_n=n, threshold=0.5)
     params = _params(site, kind=kind, seed=3)

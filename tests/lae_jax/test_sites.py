@@ -82,7 +82,9 @@ def shipped():
     return actor, worlds, ref
 
 
-@pytest.mark.parametrize("site", ed.SITES)
+# The first site in the default run, the others long: `-m slow`.
+@pytest.mark.parametrize("site", [ed.SITES[0], *(pytest.param(s, marks=pytest.mark.slow)
+                                               for s in ed.SITES[1:])])
 def test_shipped_policy_by_name_is_bitwise_its_explicit_split(site, shipped):
     """Actions, latents, flags and the flight itself, bit for bit, on a rollout with edits."""
     actor, worlds, ref = shipped

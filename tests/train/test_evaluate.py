@@ -126,6 +126,7 @@ def test_report_structure_and_definitions(often):
     assert json.loads(json.dumps(r.to_json(arrays=True)))["per_config"]["seeds"] == SEEDS
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_deterministic_and_independent_of_chunking(often):
     again = ev.evaluate_lae(ACTOR, editor(1.3), ECFG, ENV, SEEDS, batch=7, progress=False)
     for k, v in often.per_drone.items():

@@ -11,6 +11,7 @@ import subprocess
 import sys
 
 import jax
+import pytest
 from tiny_runs import TINY
 
 from lae_jax.run_artifact import read_manifest
@@ -55,6 +56,7 @@ def _rows(run):
             for line in (run / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_killed_twice_then_resumed_is_the_uninterrupted_run(tmp_path):
     ref = tmp_path / "ref"
     # The reference run fills the compilation cache the killed processes then read.

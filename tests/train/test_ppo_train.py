@@ -19,6 +19,7 @@ from train.config import ReplayConfig, TrainConfig
 from train.loop import train
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_same_seed_same_run_bitwise():
     f = ppo.chunk_fn(TINY)
     a, _ = f(ppo.init_train_state(TINY))
@@ -95,6 +96,7 @@ EASY = TrainConfig(
 )
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_short_training_improves_return_on_easy_world():
     """One drone, empty room: 96k agent-steps of PPO raise the mean per-step reward (the last
     three chunks against the first three: the drone starts with its motors at rest and drops,

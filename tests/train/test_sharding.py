@@ -87,6 +87,7 @@ def test_pad_to_refuses_bad_sizes():
         sh.pad_to(np.arange(0), 4)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_two_devices_match_one_device_bit_for_bit(tmp_path):
     one, a = _run(tmp_path, 1)
     two, b = _run(tmp_path, 2)
