@@ -77,6 +77,7 @@ def _bytes_equal(a, b):
         np.asarray(x).tobytes() == np.asarray(y).tobytes() for x, y in zip(la, lb, strict=True))
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_draws_made_only_where_read_give_every_world_its_dense_step_byte_for_byte(monkeypatch):
     # batched_step draws the responses' noise only for the drones that read it (envs.runner);
     # the step of one world alone draws every drone's. Byte for byte (signed zeros included)

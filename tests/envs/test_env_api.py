@@ -23,6 +23,7 @@ def _random_extreme_act_fn(carry, obs):
     return key, a, {}
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_1500_steps_of_random_extreme_and_nan_actions_stay_finite():
     worlds = make_worlds(CFG, np.arange(16))
     res = rollout(CFG, _random_extreme_act_fn, jax.random.PRNGKey(0), worlds, 1500)

@@ -39,7 +39,7 @@ def _leaves_equal(a, b) -> bool:
                for x, y in zip(la, lb, strict=True))
 
 
-@pytest.mark.parametrize("stochastic", [False, True])
+@pytest.mark.parametrize("stochastic", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_the_configs_params_and_factors_of_one_change_no_bit(stochastic):
     cfg = dataclasses.replace(SMALL, stochastic=stochastic)
     seeds = [3, 11, 12]

@@ -102,6 +102,7 @@ def test_exp_map_is_a_rotation():
     np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=2e-6)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_controller_reaches_goal_3m_away_within_5s():
     cfg = EMPTY1
     start = jnp.asarray([[[-1.5, -1.0, 2.0]]])

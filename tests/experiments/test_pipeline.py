@@ -98,6 +98,7 @@ def test_pipeline_rejects_horizon_shorter_than_lookahead_and_a_short_collected_h
         PipelineConfig(editing=EditorConfig(history_n=5))
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_rerun_resumes_after_the_completed_stages(random_policy_dir, tmp_path, capsys):
     """A rerun with the same config and policy (after a kill, say) loads the collected,
     fitted and selected outputs again instead of redoing them, and gives the same report; a

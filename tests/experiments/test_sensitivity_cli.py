@@ -5,6 +5,7 @@ own LCWM's edits it measures."""
 import json
 
 import numpy as np
+import pytest
 
 from envs import EnvConfig
 from lae_cli import main
@@ -12,6 +13,7 @@ from lae_jax.loading import load
 from train.collect import CollectConfig, collect_latents
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_sensitivity_runs_on_a_collected_dataset_with_the_shipped_editor(tmp_path, capsys):
     run = load(with_configs=False)
     data = tmp_path / "dataset"

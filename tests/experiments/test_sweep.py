@@ -70,6 +70,7 @@ def test_threshold_sweep_rows_are_single_evaluations(dirs, tmp_path):
     assert "0.9999" in sweep.format_sweep(r)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_fitted_sweep_refits_per_value_and_reuses_its_fits(dirs, tmp_path, monkeypatch):
     from experiments import editor_cache
     from lae_jax import loading

@@ -82,6 +82,7 @@ def test_evaluation_configurations(tmp_path):
         read_configs(tmp_path / "plausible.json")
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_checkpoint(tmp_path):
     train(TINY, tmp_path / "run", progress=False, stop_after=1)
     (src,) = checkpoint.checkpoint_dirs(tmp_path / "run")

@@ -279,12 +279,15 @@ def test_5_sigterm_is_one_line_exit_143_and_what_was_saved_resumes(tmp_path):
     assert checkpoint_dirs(run) and not list(run.rglob("*orbax-checkpoint-tmp*"))
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_6_a_full_disk_is_one_line_and_leaves_no_temporary(tmp_path):
     cfg = _tiny_config(tmp_path)
     run = tmp_path / "run"
     args = " ".join([sys.executable, "-m", "lae_cli", "train-policy", "--out", str(run),
                      "--config", str(cfg), "--no_progress"])
-    done = subprocess.run(["bash", "-c", f"ulimit -f 20; exec {args}"], cwd=ROOT, env=_env(),
+    # no compilation cache: its writes would hit the limit first (JAX warns, our line follows)
+    done = subprocess.run(["bash", "-c", f"ulimit -f 20; exec {args}"], cwd=ROOT,
+                          env=_env({"JAX_ENABLE_COMPILATION_CACHE": "false"}),
                           capture_output=True, text=True, timeout=300)
     err = _one_line(done.stderr, "lae train-policy: ")
     assert done.returncode == 1 and "cannot write" in err and str(run) in err, err

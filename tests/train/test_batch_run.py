@@ -25,6 +25,7 @@ class Seeds:
                 "pair": jnp.stack([seeds, seeds], -1), "pos": worlds.pipeline_state.pos}
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_outputs_are_in_seed_order_whatever_the_chunking():
     seeds = np.arange(100, 123)
     want = seeds.astype(np.float32) * 2.0

@@ -29,6 +29,7 @@ def teacher(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_distill_policy_writes_an_mlp_policy_that_learned(teacher, tmp_path, capsys):
     out = tmp_path / "mlp"
     argv = ["distill-policy", "--teacher", str(teacher), "--out", str(out), "--configs", "10",

@@ -61,6 +61,7 @@ def _same(a, b):
     return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_classifier_never_firing_gives_the_base_run_bit_for_bit():
     r = evaluate(-1e3)
     assert r.edited["flagged_rate"] == 0.0 and r.edited["edit_rate"] == 0.0
@@ -142,6 +143,7 @@ def test_deterministic_and_independent_of_chunking(often):
     assert int(edits.sum()) == int(often.per_config["edited_steps"][b])
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_figures(often, tmp_path):
     from experiments import figures
 
@@ -156,6 +158,7 @@ def test_figures(often, tmp_path):
         figures.fig4_bars(often)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_stochastic_runs_change_only_the_noise():
     r = ev.evaluate_stochastic(ACTOR, editor(1.3), ECFG, ENV, SEEDS[:4], runs=2, batch=BATCH,
                                progress=False)

@@ -103,6 +103,7 @@ def flown():
     return e, oc.collect_outcomes(ACTOR, e, ECFG, ENV, SEEDS, SMALL, batch=3, progress=False)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_an_outcome_is_the_clearance_of_the_future_flown_by_hand(flown):
     e, got = flown
     assert len(got["seed"]) > 0 and got["outcome"].shape == (len(got["seed"]), len(GAINS))
@@ -127,6 +128,7 @@ def test_an_outcome_is_the_clearance_of_the_future_flown_by_hand(flown):
         np.testing.assert_allclose(got["outcome"][row, k], best[edited], rtol=0, atol=1e-6)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_the_samples_do_not_depend_on_the_chunking(flown):
     e, whole = flown
     split = oc.collect_outcomes(ACTOR, e, ECFG, ENV, SEEDS, SMALL, batch=2, progress=False)

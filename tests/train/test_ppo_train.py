@@ -30,6 +30,7 @@ def test_same_seed_same_run_bitwise():
         jax.device_get(a.params))
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_resume_is_bitwise_identical(tmp_path):
     full = tmp_path / "full"
     killed = tmp_path / "killed"
@@ -111,6 +112,7 @@ def test_short_training_improves_return_on_easy_world():
     assert last > first + 0.1 * abs(first), rewards
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_eval_policy_cli_json_on_a_trained_run(tmp_path, capsys):
     from lae_cli import main
     from train.eval_policy import JSON_KEYS
@@ -139,6 +141,7 @@ def test_finalise_a_stopped_run(tmp_path):
     assert man["params_fingerprint"] is not None and "val_success_rate" in m
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
     from lae_jax.policy_artifact import load_policy
     from train.eval_policy import evaluate_policy
@@ -234,6 +237,7 @@ def test_resuming_a_run_with_a_removed_field_is_one_clear_line(tmp_path, capsys)
     assert "obs_norm" in err and "Traceback" not in err
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_init_from_starts_from_a_finished_policy(tmp_path):
     """`init_from` starts a run from a finished policy's actor and critic (log-std included):
     its first chunk is the chunk a run holding those parameters makes, the manifest records

@@ -25,6 +25,9 @@ from train.collect import CollectConfig, collect_latents, load_dataset
 from train.fit import FitConfig
 from train.fit_strategies import fit_strategy
 
+# Fits every Table I alternative once (a minute): long, `-m slow`.
+pytestmark = pytest.mark.slow
+
 ENV = EnvConfig(episode_steps=200)
 SMALL = st.StrategySettings(kdtree=st.KDTreeConfig(store=256),
                             sae=st.SAEConfig(units=4, scale=3.0),
