@@ -50,6 +50,7 @@ def test_world_alone_equals_world_in_batch_of_256():
                               np.asarray(on.state.pipeline_state.pos))
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_stochastic_mode_differs_across_noise_seeds_only():
     cfg = EnvConfig(stochastic=True)
     act = controller_act_fn(cfg)

@@ -45,6 +45,7 @@ def dirs(tmp_path_factory):
     return d, params["actor"], e
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_threshold_sweep_rows_are_single_evaluations(dirs, tmp_path):
     d, actor, e = dirs
     r = sweep.run_sweep("threshold", [0.2, 0.9999], d / "val.json", tmp_path / "out",

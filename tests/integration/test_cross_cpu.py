@@ -89,6 +89,7 @@ def _dot_contractions(jaxpr) -> list[int]:
     return sizes
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_no_library_product_sums_more_than_a_piece():
     """Every matrix product of a PPO iteration (rollout, loss, gradients) contracts at most
     `invariant.CHUNK` terms: Eigen and oneDNN split longer sums by cache size and thread count.

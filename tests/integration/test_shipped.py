@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from lae_cli import main
 
@@ -48,6 +49,7 @@ def test_the_shipped_editor_is_the_gain_editor_and_the_papers_is_one_flag_away()
     assert outcomes == {"configs": 500, "seed_start": 100_000_000, "rounds": 1}
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_evaluate_pairs_the_shipped_editor_against_the_papers(tmp_path, capsys):
     """`lae evaluate --against` (the README's comparison column): the paper's editor's run,
     then the shipped editor's paired against it on the same configurations."""

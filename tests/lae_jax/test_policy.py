@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from lae_jax import policy as P
 
@@ -64,6 +65,7 @@ def _perturbed(seed):
         lambda x: x + 0.5 * jax.random.normal(jax.random.PRNGKey(seed + 100), x.shape), params)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_training_forward_is_the_module_function_and_gradient():
     """The feature-major training forward (`train_action_mean`, `train_value`) computes the
     modules' function on any leading shape, and the same parameter gradient."""

@@ -49,6 +49,7 @@ def _head_choosing(k: int, lo=-np.inf, hi=np.inf):
     return p
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_an_untrained_gain_editor_is_the_paper_editor_bit_for_bit():
     hist = jax.random.normal(jax.random.PRNGKey(0), (5, 8, 3, 20))
     p = gain_editor.init_gain(jax.random.PRNGKey(5), LCWM, 3, 20)

@@ -55,6 +55,7 @@ def test_resume_is_bitwise_identical(tmp_path):
     assert params_fingerprint(sa) == params_fingerprint(sb)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_resume_with_other_network_config_fails_clearly(tmp_path):
     train(TINY, tmp_path, progress=False, stop_after=1)
     other = dataclasses.replace(TINY, policy=PolicyConfig(width=12))

@@ -44,6 +44,7 @@ def test_trim_is_the_goal_input_shifted():
             apply_trim(actor, bad)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_trim_moves_the_resting_point_and_cancels_a_measured_offset():
     actor, _, pcfg = _shipped()
     env, cfg = EnvConfig(), TrainConfig()
