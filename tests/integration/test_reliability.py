@@ -107,6 +107,7 @@ def _wait_until_locked(run: Path) -> None:
 
 
 # ---- 2. two writers, one run (and 5: Ctrl-C before the first chunk) -----------------------
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_2_a_second_writer_is_refused_before_any_work(tmp_path):
     import fcntl
 

@@ -63,6 +63,7 @@ def test_resume_with_other_network_config_fails_clearly(tmp_path):
         train(other, tmp_path, resume=True, progress=False)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_resume_refuses_a_checkpoint_of_another_config_naming_the_field(tmp_path):
     """A checkpoint made with another config is refused, naming the field, and one whose
     manifest was edited is refused as damaged: no compatibility shims."""
@@ -132,6 +133,7 @@ def test_eval_policy_cli_json_on_a_trained_run(tmp_path, capsys):
     assert out["worlds"] == 3 and (tmp_path / "traj.png").is_file()
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_finalise_a_stopped_run(tmp_path):
     from train.loop import finalise_from_checkpoint
 
@@ -223,6 +225,7 @@ def test_schedule_agent_steps_ends_the_schedules_and_holds_them():
         dataclasses.replace(cfg, schedule_agent_steps=cfg.total_agent_steps + 1)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_resuming_a_run_with_a_removed_field_is_one_clear_line(tmp_path, capsys):
     """A run made by an older lae-jax, whose config holds a field since removed, is refused
     naming the field (no compatibility shims are kept)."""
