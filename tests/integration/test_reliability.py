@@ -185,20 +185,27 @@ def test_4_native_numerics_warn_once_and_a_bad_value_is_one_line():
 
 
 # ---- 5. Ctrl-C ----------------------------------------------------------------------------
+def _signal_after_checkpoint(tmp_path, chunk: int, signum):
+    """A tiny `lae train-policy` run sent `signum` once checkpoint `chunk` is written: (its run
+    directory, the process, its stderr)."""
+    run = tmp_path / "run"
+    proc = _start("train-policy", "--out", str(run), "--config", str(_tiny_config(tmp_path)),
+                  "--no_progress")
+    deadline = time.time() + 240
+    while not (run / "checkpoints" / f"chunk_{chunk:06d}" / "manifest.json").exists() and \
+            time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=300)
+    return run, proc, err
+
+
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_5_ctrl_c_after_checkpoints_is_one_line_and_what_was_saved_resumes(tmp_path):
     from train.checkpoint import checkpoint_dirs
     from train.loop import read_rows
 
-    run = tmp_path / "run"
-    proc = _start("train-policy", "--out", str(run), "--config", str(_tiny_config(tmp_path)),
-                  "--no_progress")
-    deadline = time.time() + 240
-    while not (run / "checkpoints" / "chunk_000003" / "manifest.json").exists() and \
-            time.time() < deadline and proc.poll() is None:
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=300)
+    run, proc, err = _signal_after_checkpoint(tmp_path, 3, signal.SIGINT)
     err = _one_line(err, "lae train-policy: interrupted; the last checkpoint is chunk_")
     assert proc.returncode == 130 and f"lae train-policy --out {run} --resume" in err
     assert not list(run.rglob("*orbax-checkpoint-tmp*"))
@@ -266,15 +273,7 @@ def test_5_a_library_loop_stops_only_when_its_caller_says():
 def test_5_sigterm_is_one_line_exit_143_and_what_was_saved_resumes(tmp_path):
     from train.checkpoint import checkpoint_dirs
 
-    run = tmp_path / "run"
-    proc = _start("train-policy", "--out", str(run), "--config", str(_tiny_config(tmp_path)),
-                  "--no_progress")
-    deadline = time.time() + 240
-    while not (run / "checkpoints" / "chunk_000001" / "manifest.json").exists() and \
-            time.time() < deadline and proc.poll() is None:
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=300)
+    run, proc, err = _signal_after_checkpoint(tmp_path, 1, signal.SIGTERM)
     err = _one_line(err, "lae train-policy: terminated; the last checkpoint is chunk_")
     assert proc.returncode == 143 and f"lae train-policy --out {run} --resume" in err
     assert checkpoint_dirs(run) and not list(run.rglob("*orbax-checkpoint-tmp*"))
