@@ -114,7 +114,6 @@ _CONFIG_FIELDS = ("thrust_noise_theta", "thrust_noise_sigma", "pos_noise", "vel_
                   "gyro_noise", "collision_penalty", "proximity_penalty", "room_penalty",
                   "obstacle_proximity_penalty", "progress_reward", "goal_bonus",
                   "goal_precision", "reward_clip")
-_DERIVED = ("max_thrust", "weight", "inv_mass", "inv_inertia", "motor_alpha")
 # The fields `scale` and `randomise` can change, in the order `randomise` draws their factors.
 SCALABLE = ("mass", "inertia", "thrust_to_weight", "motor_tau", "max_body_rate", "gravity",
             "yaw_torque_coeff", "floor_friction", "thrust_noise_theta", "thrust_noise_sigma",

@@ -83,7 +83,7 @@ def make_world(seed, config: EnvConfig, noise_seed=0, params: EnvParams | None =
     layout either. Jitted (config static); it traces fine inside other jitted code too."""
     if params is None:
         params = EnvParams.from_config(config)
-    check_params(params, None)
+    check_params(params)
     if params.batch_shape:
         raise ValueError(f"params: one world's, got a batch {params.batch_shape}; "
                          "envs.make_worlds takes a batch")
