@@ -31,7 +31,7 @@ from lae_jax import strategies
 from lae_jax.assets import shipped
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor_artifact import save_editor
-from lae_jax.files import save_arrays, write_atomic
+from lae_jax.files import check_fields, read_json, save_arrays, write_atomic
 from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
 from lae_jax.run_artifact import params_fingerprint
@@ -116,7 +116,8 @@ def run_fit_gain(out, policy=None, editor=None, configs: int = 500,
                 strategy_cfg=cfg)
     # beside the LCWM editor's own fit histories (classifier, LCWM), as its manifest's metrics
     src_history = Path(editor if editor is not None else shipped("editor")) / "fit_history.json"
-    before = json.loads(src_history.read_text()) if src_history.is_file() else {}
+    before = check_fields(read_json(src_history, "an editor's fit history"), src_history, {}) \
+        if src_history.is_file() else {}
     write_atomic(out / "fit_history.json",
                  json.dumps({**before, "gain": history}, indent=1))
     return report

@@ -45,8 +45,9 @@ from lae_jax.behaviours import BehaviourSettings
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor import EditorConfig
 from lae_jax.editor_artifact import save_editor
+from lae_jax.errors import ArtifactError
 from lae_jax.eval_configs import read_configs, write_configs
-from lae_jax.files import write_atomic
+from lae_jax.files import check_fields, read_json, write_atomic
 from lae_jax.gain_editor import GainConfig
 from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.loading import load, load_editor_for
@@ -217,8 +218,9 @@ def done_stages(out: Path, record: dict) -> list[str]:
                   "the first stage", file=sys.stderr)
         return []
     try:
-        previous = json.loads(path.read_text())
-    except json.JSONDecodeError:
+        previous = check_fields(read_json(path, "the pipeline's stage record"), path, {},
+                                optional={"done": [str]})
+    except ArtifactError:  # damaged: nothing is known done, the stages run again
         previous = {}
     if {k: previous.get(k) for k in record} != record:
         print(f"lae pipeline: {out} holds a run of another config or policy; restarting from "
@@ -299,10 +301,13 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
                                                 tuple(doc["base_collisions"]),
                                                 tuple(doc["seed_range_scanned"]))
     else:
-        selection = colliding_configs.select(actor, env_cfg, cfg.eval_seed_start,
-                                             cfg.eval_configs, batch=cfg.batch,
-                                             progress=progress, net=net, behaviour=behaviour,
-                                             base_site=editor_cfg)
+        try:
+            selection = colliding_configs.select(actor, env_cfg, cfg.eval_seed_start,
+                                                 cfg.eval_configs, batch=cfg.batch,
+                                                 progress=progress, net=net,
+                                                 behaviour=behaviour, base_site=editor_cfg)
+        except colliding_configs.TooFewConfigs as e:
+            raise ConfigError(f"{e}; lower --eval_configs") from None
         write_configs(out / "eval_configs.json", selection, fingerprint, env_cfg, behaviour)
         _mark_done(out, record, [*done, "select"])
     stages.update()

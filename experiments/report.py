@@ -4,11 +4,12 @@ prints. Every number is read from the report."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from envs import ConfigError
 from lae_jax import stats
+from lae_jax.errors import ArtifactError
+from lae_jax.files import check_fields, read_json
 
 
 def results_markdown(r: dict) -> str:
@@ -158,13 +159,14 @@ def read_against(other_file, seeds, base_collisions=None) -> dict:
     anything runs: otherwise a ConfigError naming --against. Returns {'file', 'seeds',
     'base_collisions', 'edited_collisions'} (lists of ints)."""
     path = Path(other_file)
+    what = "an evaluation.json of `lae evaluate --out`"
     try:
-        per = json.loads(path.read_text())["per_config"]
-        other = {k: [int(x) for x in per[k]]
-                 for k in ("seeds", "base_collisions", "edited_collisions")}
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ConfigError(f"--against {path}: not an evaluation.json of `lae evaluate --out` "
-                          f"({type(e).__name__}: {e})") from None
+        doc = check_fields(read_json(path, what), path, {"per_config": dict})
+        per = check_fields(doc["per_config"], f"{path}: per_config",
+                           {k: [int] for k in ("seeds", "base_collisions", "edited_collisions")})
+    except ArtifactError as e:
+        raise ConfigError(f"--against {e}") from None
+    other = {k: per[k] for k in ("seeds", "base_collisions", "edited_collisions")}
     if other["seeds"] != [int(x) for x in seeds] or (
             base_collisions is not None
             and other["base_collisions"] != [int(x) for x in base_collisions]):

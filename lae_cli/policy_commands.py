@@ -21,7 +21,7 @@ from envs import ConfigError, EnvConfig
 from envs.checks import Checked, field
 from lae_cli.cli import Command
 from lae_jax.errors import ArtifactError
-from lae_jax.files import check_output_dir, check_output_file
+from lae_jax.files import check_fields, check_output_dir, check_output_file, read_json
 from lae_jax.loading import load
 from lae_jax.seeds import POLICY_EVAL, range_of
 from train.config import TrainConfig
@@ -193,12 +193,7 @@ def run_ship_policy(o: ShipOptions) -> int:
     from train.ship import ship_policy
 
     def read(path):
-        if path is None:
-            return None
-        try:
-            return json.loads(Path(path).read_text())
-        except json.JSONDecodeError as e:
-            raise ConfigError(f"{path}: not valid JSON ({e})") from e
+        return None if path is None else check_fields(read_json(path, "a JSON object"), path, {})
 
     dest = o.dest or shipped("policy")
     m = ship_policy(o.run, dest, read(o.eval_json), read(o.extra_json))

@@ -31,7 +31,7 @@ from pathlib import Path
 from envs import EnvConfig, numerics
 from lae_jax.assets import shipped
 from lae_jax.errors import ArtifactError
-from lae_jax.files import read_format, write_atomic
+from lae_jax.files import check_fields, read_format, write_atomic
 from lae_jax.provenance import git_commit
 from lae_jax.seeds import check_eval_seeds, range_of
 
@@ -75,7 +75,7 @@ def reseal(path) -> dict:
     """Record the checksum of a file whose content is known good (one written by an older
     lae-jax); returns it."""
     path = Path(path)
-    doc = json.loads(path.read_text())
+    doc = read_format(path, FORMAT, "an evaluation-configuration file")
     doc["sha256"] = _checksum(doc)
     path.write_text(json.dumps(doc, indent=1) + "\n")
     return doc
@@ -86,20 +86,26 @@ def read_configs(path=None, policy_fingerprint: str | None = None) -> dict:
     added. Raises `ArtifactError` when it is missing, malformed, outside LAE_EVAL, or (given
     `policy_fingerprint`) selected for another policy."""
     path = Path(path) if path is not None else shipped("eval_configs")
+    if path.is_dir():
+        raise ArtifactError(f"{path}: is a directory; give the evaluation-configuration file "
+                            f"(e.g. {path / 'eval_configs.json'}, which `lae select-configs "
+                            f"--out {path / 'eval_configs.json'}` writes)")
     if not path.is_file():
         raise ArtifactError(f"{path}: no evaluation configurations here; create them with "
                             f"`lae select-configs --out {path}` (or `lae pipeline`), or pass "
                             "--configs")
     doc = read_format(path, FORMAT, "an evaluation-configuration file")
-    for field in ("seeds", "count", "policy_fingerprint", "env", "seed_range_scanned"):
-        if field not in doc:
-            raise ArtifactError(f"{path}: missing field '{field}'")
+    check_fields(doc, path, {"seeds": [int], "count": int, "policy_fingerprint": str,
+                             "env": dict, "seed_range_scanned": [int]},
+                 optional={"base_collisions": [int], "sha256": str, "behaviour": dict})
+    if len(doc["seed_range_scanned"]) != 2:
+        raise ArtifactError(f"{path}: field 'seed_range_scanned' must be [start, stop]")
     if len(doc["seeds"]) != doc["count"]:
         raise ArtifactError(f"{path}: count {doc['count']} but {len(doc['seeds'])} seeds")
     try:
         check_eval_seeds(doc["seeds"])
         EnvConfig.from_dict(doc["env"])
-    except ValueError as e:
+    except (TypeError, ValueError) as e:  # a field of the wrong type, or out of range
         raise ArtifactError(f"{path}: {e}") from e
     bc = doc.get("base_collisions")
     if bc is not None and len(bc) != doc["count"]:

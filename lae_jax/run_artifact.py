@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 from lae_jax.errors import ArtifactError, WriteError
-from lae_jax.files import write_atomic
+from lae_jax.files import check_fields, read_json, write_atomic
 from lae_jax.provenance import git_commit, package_versions
 
 MANIFEST = "manifest.json"
@@ -153,7 +153,8 @@ def reseal(run_dir) -> dict:
     """Re-record the checksums of an artifact whose files are known good (shipping one made by
     an older lae-jax); returns the manifest."""
     path = Path(run_dir) / MANIFEST
-    manifest = {k: v for k, v in json.loads(path.read_text()).items()
+    manifest = {k: v for k, v in check_fields(read_json(path, "a run's manifest"), path,
+                                              {}).items()
                 if k not in ("files", "manifest_sha256")}
     manifest = _seal({**manifest, "files": data_files(run_dir)})
     path.write_text(_manifest_text(manifest))
@@ -164,13 +165,9 @@ def read_manifest(run_dir) -> dict:
     path = Path(run_dir) / MANIFEST
     if not path.is_file():
         raise ArtifactError(f"{path}: no manifest (is {run_dir} a run directory?)")
-    try:
-        manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ArtifactError(f"{path}: not valid JSON ({e})") from e
-    for field in ("kind", "config"):
-        if field not in manifest:
-            raise ArtifactError(f"{path}: manifest has no '{field}' field")
+    manifest = check_fields(read_json(path, "a run's manifest"), path,
+                            {"kind": str, "config": dict},
+                            optional={"manifest_sha256": str, "files": dict, "metrics": dict})
     if "manifest_sha256" not in manifest:
         raise ArtifactError(f"{path}: no checksum (written by an older lae-jax?); "
                             f"{_fix(manifest)}")
@@ -295,4 +292,7 @@ def _check_like(ckpt, path: Path, like: Any) -> None:
         wd = np.dtype(want[k].dtype)
         sd = getattr(saved[k], "dtype", None)
         if sd is not None and np.dtype(sd) != wd:
-            raise ArtifactError(f"{path}: parameter {k} has dtype {np.dtype(sd)}, expected {wd}")
+            x64 = " (JAX_ENABLE_X64 is on: lae-jax computes in float32; unset it)" if \
+                jax.config.jax_enable_x64 and wd.itemsize == 8 else ""
+            raise ArtifactError(f"{path}: parameter {k} has dtype {np.dtype(sd)}, expected "
+                                f"{wd}{x64}")

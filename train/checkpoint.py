@@ -27,7 +27,7 @@ import jax
 import numpy as np
 
 from lae_jax.errors import ArtifactError, WriteError
-from lae_jax.files import check_room, write_atomic
+from lae_jax.files import check_fields, check_room, read_json, write_atomic
 from lae_jax.run_artifact import (
     MANIFEST,
     check_manifest,
@@ -126,5 +126,6 @@ def restore(path, like: Any, expected_config: dict) -> tuple[Any, dict]:
     finally:
         ckpt.close()
     ts = jax.tree_util.tree_unflatten(treedef, [restored[f"{i:05d}"] for i in range(len(leaves))])
-    host = json.loads((path / "host.json").read_text())
+    host = check_fields(read_json(path / "host.json", "a checkpoint's host state"),
+                        path / "host.json", {})
     return ts, host

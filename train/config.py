@@ -13,6 +13,7 @@ from typing import Any
 
 from envs.checks import check, field
 from envs.config import ConfigError, EnvConfig
+from lae_jax.files import check_fields, read_json
 from lae_jax.policy import PolicyConfig
 from lae_jax.seeds import POLICY_TRAIN
 
@@ -204,10 +205,11 @@ class TrainConfig:
 
     @classmethod
     def from_file(cls, path: str | Path) -> TrainConfig:
+        doc = check_fields(read_json(path, "a JSON file of TrainConfig fields"), path, {})
         try:
-            return cls.from_dict(json.loads(Path(path).read_text()))
-        except json.JSONDecodeError as e:
-            raise TrainConfigError(f"{path}: not valid JSON ({e})") from e
+            return cls.from_dict(doc)
+        except (TypeError, ValueError) as e:  # a field of the wrong type, or out of range
+            raise TrainConfigError(f"{path}: {e}") from None
 
 
 def _before_whole_chunks(cls, d: dict[str, Any]) -> dict[str, Any]:

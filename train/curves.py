@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from lae_jax.figures_io import save_figure
+from lae_jax.files import read_json_lines
 
 
 def plot_learning_curve(jsonl, png, title: str | None = None,
@@ -17,7 +17,7 @@ def plot_learning_curve(jsonl, png, title: str | None = None,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [json.loads(x) for x in Path(jsonl).read_text().splitlines() if x.strip()]
+    rows = [row for _, row in read_json_lines(jsonl, "a run's metrics log")]
     steps = [r["agent_steps"] / 1e6 for r in rows]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     val = [(r["agent_steps"] / 1e6, r) for r in rows if "val_success_rate" in r]
@@ -76,7 +76,7 @@ def validation_rows(path) -> list[dict]:
     """The validation rows of a run directory's (or a file's) metrics.jsonl; at least one."""
     path = Path(path)
     jsonl = path / "metrics.jsonl" if path.is_dir() else path
-    rows = [json.loads(x) for x in jsonl.read_text().splitlines() if x.strip()]
+    rows = [row for _, row in read_json_lines(jsonl, "a run's metrics log")]
     val = [r for r in rows if "val_success_rate" in r]
     if not val:
         raise ValueError(f"{jsonl}: no validation rows")

@@ -20,7 +20,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from lae_jax.errors import ArtifactError
-from lae_jax.files import write_atomic
+from lae_jax.files import read_json_lines, write_atomic
 from lae_jax.run_artifact import params_fingerprint, save_params, write_manifest
 from train import checkpoint as checkpoints
 from train import ppo, stopping
@@ -91,17 +91,20 @@ def read_rows(path: Path, upto_chunk: int) -> list[dict]:
     older lae-jax, without the chain, is read as it is)."""
     if not path.is_file():
         return []
-    lines = [line + "\n" for line in path.read_text().splitlines() if line.strip()]
+    pairs = read_json_lines(path, "a run's metrics log")
     rows, prev = [], ""
-    chained = bool(lines) and "prev_sha256" in json.loads(lines[0])
-    for i, line in enumerate(lines):
-        row = json.loads(line)
+    chained = bool(pairs) and "prev_sha256" in pairs[0][1]
+    for i, (line, row) in enumerate(pairs):
+        line += "\n"
         want = hashlib.sha256(prev.encode()).hexdigest()
         if chained and row.get("prev_sha256") != want:
             raise ArtifactError(f"{path}: line {i + 1} does not follow line {i} (another run "
                                 "wrote into this run's metrics); the run's log is not its own")
         rows.append(row)
         prev = line
+    if any(not isinstance(r.get("chunk"), int) for r in rows):
+        raise ArtifactError(f"{path}: a row without an integer 'chunk'; the run's log is "
+                            "damaged")
     return [r for r in rows if r["chunk"] <= upto_chunk]
 
 
