@@ -109,7 +109,6 @@ def _wait_until_locked(run: Path) -> None:
 # ---- 2. two writers, one run (and 5: Ctrl-C before the first chunk) -----------------------
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_2_a_second_writer_is_refused_before_any_work(tmp_path):
-    import fcntl
 
     cfg = _tiny_config(tmp_path)
     run = tmp_path / "run"
@@ -128,8 +127,7 @@ def test_2_a_second_writer_is_refused_before_any_work(tmp_path):
     assert first.returncode == 130, err
     _one_line(err, "lae train-policy: interrupted; ")
     assert not list(run.rglob("*orbax-checkpoint-tmp*"))
-    with open(run / LOCK) as f:  # released at exit
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    assert not (run / LOCK).exists()  # released and removed at exit
 
 
 def test_2_an_interleaved_metrics_log_is_detected(tmp_path):
