@@ -108,6 +108,11 @@ def pin() -> dict:
         for k, v in PORTABLE_ENV.items():
             os.environ.setdefault(k, v)
         _state["pinned"] = True
+        voided = overrides()
+        if voided:
+            warnings.warn(f"{'; '.join(voided)}: results will be this machine's, not the "
+                          "portable ones every x86-64 CPU reproduces (docs/determinism.md); "
+                          "unset it to keep them portable", RuntimeWarning, stacklevel=3)
         lacking = [f for f in REQUIRED_CPU_FLAGS if f not in _cpu_flags()]
         if lacking and _cpu_flags():
             warnings.warn(f"lae-jax: this CPU lacks {', '.join(lacking)}; results will not match "
@@ -121,6 +126,21 @@ def _effective(flags: str) -> dict[str, str]:
     for item in flags.split():
         name, _, value = item.partition("=")
         out[name] = value
+    return out
+
+
+def overrides() -> list[str]:
+    """The settings of the user's environment that void a portable setting, each as
+    'XLA_FLAGS sets --name=value over the portable --name=ours' (or ONEDNN_MAX_CPU_ISA)."""
+    flags = _effective(os.environ.get("XLA_FLAGS", ""))
+    out = []
+    for flag in PORTABLE_XLA_FLAGS:
+        name, _, ours = flag.partition("=")
+        if name in flags and flags[name] != ours:
+            out.append(f"XLA_FLAGS sets {name}={flags[name]} over the portable {flag}")
+    for k, v in PORTABLE_ENV.items():
+        if os.environ.get(k, v) != v:
+            out.append(f"{k}={os.environ[k]} is set over the portable {k}={v}")
     return out
 
 

@@ -16,6 +16,7 @@ and how to resume (`lae_cli.signals`).
 from __future__ import annotations
 
 import dataclasses
+import errno
 import os
 import sys
 
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
         # a Ctrl-C or SIGTERM that a library swallows still stops the run's next unit of work
         with stop, stopping.stop_when(stop.received):
             command, options, config = parse(COMMANDS, argv, parser_ or parser(only=name))
-            check_backend()
+            check_environment()
             output = command.writes(options) if command.writes is not None else None
             if _distributed_follower():
                 output = None  # process 0 writes and holds the lock; the others only compute
@@ -95,7 +96,7 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
         what = str(e) if isinstance(e, WriteError) or where is None else \
             f"{where}: cannot write ({e.strerror})"
         print(f"{prefix}: {what}", file=sys.stderr)
-        return 1
+        return 2 if e.errno == errno.ENAMETOOLONG else 1  # a name no file can have: bad input
 
 
 def _distributed_follower() -> bool:
@@ -171,14 +172,27 @@ def _run(command, options, config) -> int:
                 else command.run(options, config)) or 0)
 
 
-def check_backend() -> None:
-    """A JAX_PLATFORMS this machine cannot give is one line, before any work."""
+def check_environment() -> None:
+    """What the environment asks of JAX that lae-jax cannot give is one line, before any work:
+    64-bit arrays (JAX_ENABLE_X64: every policy, editor and golden result is float32), or a
+    JAX_PLATFORMS this machine does not have."""
+    if jax.config.jax_enable_x64:
+        raise ConfigError(f"JAX_ENABLE_X64={os.environ.get('JAX_ENABLE_X64', '1')}: lae-jax "
+                          "computes in float32 (its policies, editors and golden results are "
+                          "float32, bitwise); unset JAX_ENABLE_X64")
     if not os.environ.get("JAX_PLATFORMS"):
         return
-    import jax
-
     try:
         jax.devices()
-    except RuntimeError as e:
+    except Exception as e:  # noqa: BLE001 - JAX raises RuntimeError, or asserts, per platform
+        why = clip(str(e).splitlines()[0] if str(e).strip() else type(e).__name__)
         raise ConfigError(f"JAX_PLATFORMS={os.environ['JAX_PLATFORMS']}: no such device here "
-                          f"({str(e).splitlines()[0][:120]}); unset it to run on the CPU") from None
+                          f"({why}); unset it to run on the CPU") from None
+
+
+def clip(text: str, width: int = 160) -> str:
+    """`text` cut to about `width` characters at a word's end, '...' marking the cut."""
+    text = " ".join(text.split())
+    if len(text) <= width:
+        return text
+    return text[:width].rsplit(" ", 1)[0].rstrip(",;:(") + " ..."
