@@ -26,7 +26,13 @@ from collections.abc import Callable
 from functools import cache
 from typing import Any
 
-from jsonargparse import ActionConfigFile, ActionYesNo, ArgumentParser, Namespace
+from jsonargparse import (
+    ActionConfigFile,
+    ActionYesNo,
+    ArgumentParser,
+    DefaultHelpFormatter,
+    Namespace,
+)
 
 from envs import ConfigError
 
@@ -134,9 +140,28 @@ def _add_config(parser: ArgumentParser, cls: type) -> None:
                              "flags after it override it")
 
 
+class _Formatter(DefaultHelpFormatter):
+    """jsonargparse's help, with types named as in the code (`Path`, not `<class 'Path'>`)."""
+
+    def _get_type_str(self, action) -> str | None:
+        text = super()._get_type_str(action)
+        return None if text is None else _CLASS.sub(lambda m: m.group(1).rsplit(".", 1)[-1],
+                                                    text)
+
+
+def _example(value: Any) -> str | None:
+    """A tuple default as the command line takes it: `[10.0,10.0,10.0]`."""
+    if isinstance(value, tuple) and value and all(isinstance(v, (int, float, str)) for v in value):
+        return "[" + ",".join(str(v) for v in value) + "]"
+    return None
+
+
 def _set_help(parser: ArgumentParser, classes: tuple[type, ...]) -> None:
-    """The help of every generated flag that has none: its field's comment."""
+    """The help of every generated flag that has none: its field's comment; a tuple's
+    metavar is its default as the command line takes it (`--env.room_size [10.0,10.0,10.0]`)."""
     for flag, action in parser._option_string_actions.items():  # argparse's own table
+        if flag.startswith("--") and _example(action.default) is not None:
+            action.metavar = _example(action.default)
         if not flag.startswith("--") or action.help not in (None, "", argparse.SUPPRESS):
             continue
         for cls in classes:
@@ -166,11 +191,14 @@ def build_parser(commands: tuple[Command, ...], prog: str = "lae", description: 
     command line names one command: building the others' costs a second at each start)."""
     # allow_abbrev False: a mistyped or shortened flag is an error, never another field
     parser = ArgumentParser(prog=prog, description=description, epilog=epilog,
-                            exit_on_error=False, default_env=False, allow_abbrev=False)
+                            exit_on_error=False, default_env=False, allow_abbrev=False,
+                            formatter_class=_Formatter)
+    parser.add_argument("--version", action="version", version=f"{prog} {_version()}",
+                        help="print the version of lae-jax and exit")
     sub = parser.add_subcommands(required=True, dest="command")
     for c in commands:
         p = ArgumentParser(description=c.help, exit_on_error=False, allow_abbrev=False,
-                           usage=synopsis(c))
+                           usage=synopsis(c), formatter_class=_Formatter)
         if only is None or c.name == only:
             _add_options(p, c.options)
             if c.config is not None:
@@ -178,6 +206,15 @@ def build_parser(commands: tuple[Command, ...], prog: str = "lae", description: 
             _set_help(p, (c.options,) + ((c.config,) if c.config is not None else ()))
         sub.add_subcommand(c.name, p, help=c.help)
     return parser
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("lae-jax")
+    except PackageNotFoundError:  # run from a source tree that was not installed
+        return "(not installed)"
 
 
 # ---- parsing -------------------------------------------------------------------------------
@@ -240,7 +277,9 @@ def one_line(message: str) -> str:
     keys = _KEY.findall(message)  # a nested dataclass names its key, then the field's
     if not keys:
         return " ".join(part.strip() for part in message.splitlines() if part.strip())
-    flag = "--" + ".".join(keys)
+    # a group's file names its key twice (`env`, then `env.n_drones`): each part once
+    parts = [p for k in keys for p in k.split(".")]
+    flag = "--" + ".".join(p for i, p in enumerate(parts) if i == 0 or p != parts[i - 1])
     sub = re.search(r"Subtypes:\s*\[(.*?)\]", message)
     literal = re.search(r"Literal\[(.*?)\]", message)
     if literal:
@@ -258,12 +297,22 @@ def parse(commands: tuple[Command, ...], argv: list[str] | None,
     """(command, options, config or None) of a command line. Raises `UsageError` or
     `ConfigError`, each one line naming the flag."""
     names = {c.name for c in commands}
-    parser = parser or build_parser(commands, only=next((a for a in argv or [] if a in names),
-                                                        None))
+    name = next((a for a in argv or [] if a in names), None)
+    parser = parser or build_parser(commands, only=name)
+    if name is not None:
+        _check_files(next(c for c in commands if c.name == name), argv)
     try:
         ns = parser.parse_args(argv)
     except argparse.ArgumentError as e:
         text = str(e)
+        tuple_flag = re.search(r"expected tuple", one_line(text))
+        if tuple_flag:  # say the form a tuple takes, with the flag's default as the example
+            flag = one_line(text).split(":", 1)[0]
+            action = _action(parser, name, flag)
+            if action is not None and _example(action.default):
+                got = one_line(text).split(", got ", 1)[-1]
+                raise UsageError(f"{flag}: expected a list in brackets such as "
+                                 f"{_example(action.default)}, got {got}") from None
         if "parsing config" in text and "--config" in (argv or []):
             path = argv[argv.index("--config") + 1] if argv.index("--config") + 1 < len(argv) \
                 else "?"
@@ -279,6 +328,55 @@ def parse(commands: tuple[Command, ...], argv: list[str] | None,
     options = build(command.options, sub)
     config = build(command.config, sub) if command.config is not None else None
     return command, options, config
+
+
+def _action(parser: ArgumentParser, command: str | None, flag: str):
+    """The argparse action of `flag` in `command`'s parser (None when there is none)."""
+    try:
+        sub = parser._subcommands_action._name_parser_map[command]
+    except (AttributeError, KeyError):
+        return None
+    return sub._option_string_actions.get(flag)
+
+
+def _file_flags(cls: type, prefix: str = "") -> dict[str, type]:
+    """{flag: dataclass} of every flag of `cls` that takes a JSON file of a dataclass's fields:
+    its nested dataclasses (`--env FILE`, `--probe FILE`), at any depth."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        hint = typing.get_type_hints(cls)[f.name]
+        if dataclasses.is_dataclass(hint):
+            out[f"--{prefix}{f.name}"] = hint
+            out.update(_file_flags(hint, f"{prefix}{f.name}."))
+    return out
+
+
+def _check_files(command: Command, argv: list[str]) -> None:
+    """Every file a flag of `command` names as a JSON file of fields (`--config FILE`,
+    `--env FILE`, ...) goes through the one reader (`lae_jax.files.read_json`) before the
+    parser sees it: a missing or damaged file is one line naming the flag and the file."""
+    from lae_jax.errors import ArtifactError
+    from lae_jax.files import check_fields, read_json
+
+    flags = _file_flags(command.options)
+    if command.config is not None:
+        flags.update(_file_flags(command.config))
+        flags["--config"] = command.config
+    for i, arg in enumerate(argv):
+        flag, eq, value = arg.partition("=")
+        if flag not in flags:
+            continue
+        if not eq:
+            if i + 1 >= len(argv):
+                continue  # the parser says the value is missing
+            value = argv[i + 1]
+        if value.lstrip().startswith(("{", "[")) or value in ("null", "None"):
+            continue  # the fields inline, as JSON
+        try:
+            check_fields(read_json(value, f"a JSON file of {flags[flag].__name__} fields"),
+                         value, {})
+        except ArtifactError as e:
+            raise UsageError(f"{flag}: {e}") from None
 
 
 # ---- documentation generated from the parser -----------------------------------------------

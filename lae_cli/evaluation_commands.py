@@ -128,9 +128,14 @@ def run_select(o: SelectOptions) -> int:
             raise ConfigError(f"--site: {e}") from None
         base_site = EditorConfig(site=str(site))
     t0 = time.perf_counter()
-    sel = colliding_configs.select(run.actor, env_cfg, o.seed_start, o.count, batch=o.batch,
-                                   max_scan=o.max_scan, progress=o.progress, net=run.net,
-                                   behaviour=behaviour, base_site=base_site)
+    try:
+        sel = colliding_configs.select(run.actor, env_cfg, o.seed_start, o.count,
+                                       batch=o.batch, max_scan=o.max_scan, progress=o.progress,
+                                       net=run.net, behaviour=behaviour, base_site=base_site)
+    except colliding_configs.TooFewConfigs as e:
+        raise ConfigError(f"{e}; " + ("lower --count (the seed range ends there)"
+                                      if e.range_ended else "raise --max_scan or lower --count")
+                          ) from None
     seconds = time.perf_counter() - t0
     if _is_writer():
         write_configs(o.out, sel, run.fingerprint, env_cfg, behaviour)

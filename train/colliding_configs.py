@@ -17,7 +17,7 @@ import sys
 import numpy as np
 from tqdm.auto import tqdm
 
-from envs import EnvConfig, numerics
+from envs import ConfigError, EnvConfig, numerics
 from lae_jax import behaviours, stats
 from lae_jax import editor as lae_editor
 from lae_jax.seeds import LAE_EVAL, replay_range
@@ -40,6 +40,15 @@ class Selection:
         return len(self.seeds)
 
 
+class TooFewConfigs(ConfigError):
+    """`select` ran out of seeds (its `max_scan`, or the seed range: `range_ended`) before it
+    found `count` configurations: the policy shows the behaviour more rarely than asked for."""
+
+    def __init__(self, message: str, range_ended: bool):
+        super().__init__(message)
+        self.range_ended = range_ended
+
+
 def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
            count: int = DEFAULT_COUNT, *, batch: int = DEFAULT_BATCH, mesh=None,
            max_scan: int | None = None, progress: bool = True, net=None, behaviour=None,
@@ -48,7 +57,7 @@ def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
     the editor's choices are made) with the deterministic base policy; keep the first `count`
     whose configuration has >= 1 collision (or, with a `behaviour` other than collisions, >= 1
     counted step of it). Raises if the range (or `max_scan` seeds, default 200 x count) runs
-    out first. `net`, `base_site`: as `run_worlds`."""
+    out first (`TooFewConfigs`). `net`, `base_site`: as `run_worlds`."""
     if count < 1:
         raise ValueError(f"count: must be >= 1, got {count}")
     _lo, hi = replay_range(seed_start)
@@ -78,10 +87,10 @@ def select(actor_params, env_cfg: EnvConfig, seed_start: int = LAE_EVAL[0],
                    progress=False, net=net, behaviour=behaviour, base_site=base_site,
                    consume=keep)
     if len(found) < count:
-        raise RuntimeError(
-            f"select: scanned {stop - seed_start} seeds from {seed_start} and found only "
-            f"{len(found)} of {count} configurations in which the base policy {what}"
-            + ("" if stop == hi else "; raise max_scan (--max-scan)"))
+        raise TooFewConfigs(
+            f"scanned {stop - seed_start} seeds from {seed_start} and found only "
+            f"{len(found)} of {count} configurations in which the base policy {what}",
+            range_ended=stop == hi)
     return Selection(tuple(found), tuple(colls), (seed_start, found[-1] + 1))
 
 

@@ -225,7 +225,7 @@ def test_selection_and_evaluation_refuse_seeds_outside_the_evaluation_range():
                         progress=False)
     with pytest.raises(ValueError, match="more than once"):
         check_eval_seeds([LAE_EVAL[0]] * 2)
-    with pytest.raises(RuntimeError, match="found only"):
+    with pytest.raises(cc.TooFewConfigs, match="found only"):
         cc.select(ACTOR, ENV, SEEDS[0], count=50, batch=BATCH, max_scan=4, progress=False)
 
 
