@@ -25,6 +25,9 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
         from envs import numerics
 
         numerics.pin()  # before anything compiles: XLA reads its flags when its backend starts
+        from lae_cli import compile_cache
+
+        compile_cache.enable()  # a second run reads back what the first compiled
         from lae_cli import app
     except ValueError as e:  # the environment is refused (LAE_NUMERICS, envs.numerics)
         print(f"lae: {e}", file=sys.stderr)
