@@ -10,7 +10,8 @@ Programs are kept under `DIR/<key>/`, `key` a digest of everything that could ma
 program wrong for this process beyond what JAX's own key holds (the HLO, the compile options,
 `XLA_FLAGS`, the jaxlib and platform versions): lae-jax's source files (every `.py` of its
 packages), its numerics (portable or native, `ONEDNN_MAX_CPU_ISA`, and in native mode the
-CPU's model and flags, for which XLA tunes the code), and the Python version. A change of code,
+CPU's model and flags, for which XLA tunes the code), the cores it may use (XLA splits loops
+between them when it compiles) and the Python version. A change of code,
 flags or numerics therefore never reads a program compiled before it
 (tests/integration/test_compile_cache.py). The `KEEP` most recently used keys are kept, older
 ones removed (each holds a few to tens of MB). A cache that cannot be written is one warning,
@@ -60,10 +61,19 @@ def key(root: Path = ROOT) -> str:
     info = numerics.info()
     parts = [source_digest(root), repr(sorted(info.items())), sys.version,
              os.environ.get("XLA_FLAGS", ""), os.environ.get("ONEDNN_MAX_CPU_ISA", ""),
-             os.environ.get("LAE_NUMERICS", "")]
+             os.environ.get("LAE_NUMERICS", ""), str(_cores())]
     if not info["portable"]:  # XLA tunes native code to this CPU: another CPU needs its own
         parts += [platform.processor(), _cpu_model()]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
+
+
+def _cores() -> int:
+    """The cores this process may use: XLA:CPU splits its loops between them when it compiles
+    (the results do not depend on it under the portable numerics; the speed does)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def _cpu_model() -> str:

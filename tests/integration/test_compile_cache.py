@@ -47,7 +47,10 @@ def test_the_key_moves_with_the_code_the_flags_and_the_numerics(tmp_path, monkey
     flags = compile_cache.key(tmp_path)
     assert flags != code
     monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX512_CORE")
-    assert compile_cache.key(tmp_path) != flags
+    onednn = compile_cache.key(tmp_path)
+    assert onednn != flags
+    monkeypatch.setattr(compile_cache, "_cores", lambda: 97)  # another machine's core count
+    assert compile_cache.key(tmp_path) != onednn
 
 
 def test_enable_points_jax_at_the_keyed_directory_or_warns_and_runs_without(tmp_path,
