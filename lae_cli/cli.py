@@ -406,7 +406,7 @@ def help_text(commands: tuple[Command, ...], name: str, width: int = 100) -> str
     old = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = str(width)
     try:
-        parser = build_parser(commands)
+        parser = build_parser(commands, only=name)  # the other commands' flags do not show
         out = io.StringIO()
         with contextlib.redirect_stdout(out):
             try:

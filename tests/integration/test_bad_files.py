@@ -340,12 +340,12 @@ def test_version_and_readable_help_types(capsys):
         main(["--version"])
     assert e.value.code == 0 and capsys.readouterr().out.strip() == f"lae {version('lae-jax')}"
     from lae_cli import COMMANDS
-    from lae_cli.cli import help_text
+    from lae_cli.docs import cli_reference
 
-    for c in COMMANDS:
-        text = help_text(COMMANDS, c.name)
-        assert "<class" not in text, (c.name, text[text.index("<class") - 80:][:160])
-    assert "--env.room_size [10.0,10.0,10.0]" in help_text(COMMANDS, "simulate")
+    text = cli_reference()  # every command's --help (docs/cli.md, which test_docs holds to it)
+    assert text.count("usage: lae ") == len(COMMANDS)
+    assert "<class" not in text, text[text.index("<class") - 80:][:160]
+    assert "--env.room_size [10.0,10.0,10.0]" in text
 
 
 # ---- every command that writes: refused on a bad input, it creates and locks nothing -------
