@@ -25,9 +25,10 @@ def main(argv: list[str] | None = None, parser_=None) -> int:
         from envs import numerics
 
         numerics.pin()  # before anything compiles: XLA reads its flags when its backend starts
-        from lae_cli import compile_cache
+        from lae_cli.compile_cache import enable  # (not `from lae_cli import`: that asks
+        # this module's __getattr__ first, which loads lae_cli.app)
 
-        compile_cache.enable()  # a second run reads back what the first compiled
+        enable()  # a second run reads back what the first compiled
         from lae_cli import app
     except ValueError as e:  # the environment is refused (LAE_NUMERICS, envs.numerics)
         print(f"lae: {e}", file=sys.stderr)
