@@ -41,12 +41,9 @@ def write_atomic(path, text: str) -> Path:
     return path
 
 
-def read_json(path, what: str = "a JSON file"):
-    """The JSON document at `path`: the one reader of every file the tool is handed (manifests,
-    configs, evaluation configurations, edit specs, `--config`, `--against`). Whatever can be
-    wrong with the file itself -- missing, a directory, unreadable, bytes that are not UTF-8,
-    bad syntax -- is one `ArtifactError` naming it and what is wrong."""
-    path = Path(path)
+def _read_text(path: Path, what: str) -> str:
+    """The UTF-8 text of `path`; missing, a directory, unreadable or not UTF-8 is one
+    `ArtifactError` naming it."""
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
@@ -56,10 +53,20 @@ def read_json(path, what: str = "a JSON file"):
     except OSError as e:
         raise ArtifactError(f"{path}: cannot be read ({e.strerror or e})") from None
     try:
-        text = raw.decode("utf-8")
+        return raw.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise ArtifactError(f"{path}: damaged (byte {e.start} is not UTF-8 text); {what} is "
-                            "JSON text") from None
+        line = raw[: e.start].count(b"\n") + 1
+        raise ArtifactError(f"{path}: damaged (byte {e.start}, line {line}, is not UTF-8 text); "
+                            f"{what} is JSON text") from None
+
+
+def read_json(path, what: str = "a JSON file"):
+    """The JSON document at `path`: the one reader of every file the tool is handed (manifests,
+    configs, evaluation configurations, edit specs, `--config`, `--against`). Whatever can be
+    wrong with the file itself -- missing, a directory, unreadable, bytes that are not UTF-8,
+    bad syntax -- is one `ArtifactError` naming it and what is wrong."""
+    path = Path(path)
+    text = _read_text(path, what)  # an ArtifactError is a ValueError: read outside the try
     try:
         return json.loads(text, parse_constant=_no_constant)
     except ValueError as e:  # json.JSONDecodeError, or a constant JSON does not have
@@ -71,16 +78,8 @@ def read_json_lines(path, what: str = "a JSON-lines file") -> list[tuple[str, di
     skipped), each line read as `read_json` reads a file: any damage is one `ArtifactError`
     naming the file and the line."""
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as e:
-        line = path.read_bytes()[: e.start].count(b"\n") + 1
-        raise ArtifactError(f"{path}: damaged (line {line} is not UTF-8 text); expected "
-                            f"{what}") from None
-    except OSError as e:
-        raise ArtifactError(f"{path}: cannot be read ({e.strerror or e})") from None
     out = []
-    for i, line in enumerate(text.splitlines(), start=1):
+    for i, line in enumerate(_read_text(path, what).splitlines(), start=1):
         if not line.strip():
             continue
         try:
@@ -139,9 +138,7 @@ def check_fields(doc, path, required: dict, optional: dict | None = None) -> dic
 def read_format(path, fmt: str, what: str) -> dict:
     """The JSON document at `path` (`read_json`), which must be an object whose `format` is
     `fmt`; anything else is one `ArtifactError` naming the file as `what` it should have been."""
-    doc = read_json(path, what)
-    if not isinstance(doc, dict):
-        raise ArtifactError(f"{path}: expected a JSON object ({what}), got {_name(type(doc))}")
+    doc = check_fields(read_json(path, what), path, {})
     if doc.get("format") != fmt:
         raise ArtifactError(f"{path}: not {what} (format {doc.get('format')!r}, expected "
                             f"{fmt!r})")
