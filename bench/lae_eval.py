@@ -36,8 +36,8 @@ from lae_jax import policy as lae_policy
 from lae_jax.errors import ArtifactError
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL
-from train import evaluate as evaluation
-from train import lae_runs
+from loops import evaluate as evaluation
+from loops import lae_runs
 
 
 def _artifacts(args):

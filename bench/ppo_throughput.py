@@ -17,8 +17,8 @@ import time
 
 import jax
 
-from train import ppo
-from train.config import TrainConfig
+from loops import ppo
+from loops.config import TrainConfig
 
 
 def main() -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from experiments import figures
 from lae_jax.loading import load
-from train import colliding_configs, evaluate
+from loops import colliding_configs, evaluate
 
 
 def run_demo(limit: int | None = None, out: Path = Path("out"), progress: bool = True,

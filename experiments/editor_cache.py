@@ -19,7 +19,7 @@ from experiments.gain import run_fit_gain
 from experiments.pipeline import PipelineConfig, collect, fit_editor
 from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load_editor_for
-from train.collect import load_dataset
+from loops.collect import load_dataset
 
 
 def _digest(body: dict) -> str:

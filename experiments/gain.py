@@ -5,9 +5,9 @@
 
 1. outcomes  the LCWM editor flies `configs` collection configurations (LATENT_COLLECT); every
              `gain.every` steps each gain of `lae_jax.gain_editor.GAINS` is flown
-             `gain.lookahead` steps ahead for the drones it edits (`train.outcomes`)
+             `gain.lookahead` steps ahead for the drones it edits (`loops.outcomes`)
                                                               -> DIR/outcomes_1.npz
-2. fit       the gain head on those outcomes (`train.fit_gain`) -> DIR (an editor artifact of
+2. fit       the gain head on those outcomes (`loops.fit_gain`) -> DIR (an editor artifact of
              strategy "gain": the same classifier, the LCWM inside, the head beside it)
 3. with --rounds R > 1: the editor just fitted flies the next `configs` configurations, and the
    head is refitted on every round's outcomes (DAgger)           -> DIR/outcomes_2.npz, ...
@@ -36,9 +36,9 @@ from lae_jax.gain_editor import GainConfig
 from lae_jax.loading import load
 from lae_jax.run_artifact import params_fingerprint
 from lae_jax.seeds import LATENT_COLLECT
-from train.fit import FitConfig
-from train.fit_gain import fit_gain
-from train.outcomes import collect_outcomes
+from loops.fit import FitConfig
+from loops.fit_gain import fit_gain
+from loops.outcomes import collect_outcomes
 
 DEFAULT_FIT = FitConfig(lr=3e-3, batch_size=512, max_epochs=200, patience=20)
 

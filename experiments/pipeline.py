@@ -53,11 +53,11 @@ from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.loading import load, load_editor_for
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
 from lae_jax.strategies import StrategySettings
-from train import colliding_configs
-from train import evaluate as evaluation
-from train.collect import CollectConfig, collect_latents, load_dataset
-from train.fit import FitConfig, fit_classifier, fit_lcwm
-from train.fit_strategies import fit_strategy
+from loops import colliding_configs
+from loops import evaluate as evaluation
+from loops.collect import CollectConfig, collect_latents, load_dataset
+from loops.fit import FitConfig, fit_classifier, fit_lcwm
+from loops.fit_strategies import fit_strategy
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,7 +18,7 @@ what the library already plugs in elsewhere: a trigger (`lae_jax.triggers`) or a
   each drone keeping its safest (`experiments.search`: what any edit or intervention at this
   trigger could avoid).
 
-A `Probe` is what `train.lae_runs` runs in the edited run's place: from a recorded base run of
+A `Probe` is what `loops.lae_runs` runs in the edited run's place: from a recorded base run of
 the same worlds it builds its references (`references`), and its act_fn writes, at each step t,
 the probe's inputs for t into the editor's params under the plug-ins' names.
 """
@@ -100,7 +100,7 @@ class Probe:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
-    # ---- what train.lae_runs calls ----------------------------------------------------------
+    # ---- what loops.lae_runs calls ----------------------------------------------------------
     def references(self, events: jax.Array, z_part: jax.Array):
         """From a recorded base run: events (T, B, N, 4), z_part (T, B, N, d) ->
         (oracle (T, B, N) bool, future (T, B, N, d)) (`base_references`)."""

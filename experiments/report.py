@@ -1,4 +1,4 @@
-"""The printed forms of an evaluation report (`train.report.EvaluationReport.to_json`): the
+"""The printed forms of an evaluation report (`loops.report.EvaluationReport.to_json`): the
 results table of `lae demo` and `lae pipeline` (`report.md`) and the summary `lae evaluate`
 prints. Every number is read from the report."""
 
@@ -45,7 +45,7 @@ def results_markdown(r: dict) -> str:
 
 
 def behaviour_lines(bh: dict, markdown: bool = False) -> list[str]:
-    """The behaviour block of a report (`train.report.behaviour_block`): its drone-steps and
+    """The behaviour block of a report (`loops.report.behaviour_block`): its drone-steps and
     onsets, base vs LAE, with the paired bootstrap CI of the reduction and the paired t-test."""
     cfg = ", ".join(f"{k} {v}" for k, v in bh["config"].items())
     out = [f"Behaviour {bh['name']}" + (f" ({cfg})" if cfg else "") + ", counted after the "

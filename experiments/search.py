@@ -8,7 +8,7 @@ At every step the search flies each candidate `search_steps` ahead from the true
 simulator is deterministic, so the world in the rollout is the future's start), and each drone
 takes the candidate under which its smallest clearance over that lookahead (`clearance`: the
 distance to the nearest neighbour's arm or column surface, <= 0 in contact;
-`train.outcomes`, which flies the outcome-trained editor's samples the same way) is largest; ties go
+`loops.outcomes`, which flies the outcome-trained editor's samples the same way) is largest; ties go
 to the first candidate, the shipped step. Receding horizon: only the chosen candidate's first
 action is flown, and the next step searches again. A candidate changes only the drones the
 trigger edits at that step; every other drone flies the shipped LAE step (inside the lookahead
@@ -34,7 +34,7 @@ from envs.config import EnvConfig
 from envs.observation import OBS_LAYOUT
 from lae_jax import act_fns, gain_editor
 from lae_jax import editor as lae_editor
-from train.outcomes import clearance, flown_ahead, with_gain
+from loops.outcomes import clearance, flown_ahead, with_gain
 
 __all__ = ["ESCAPES", "EDIT_GAINS", "candidates", "clearance", "escape_obs", "search_act_fn"]
 

@@ -12,7 +12,7 @@ from envs.ops import hash_normal
 from lae_jax import lcwm, strategies
 from lae_jax import policy as lae_policy
 from lae_jax.loading import load
-from train.collect import load_dataset, split_by_seed
+from loops.collect import load_dataset, split_by_seed
 
 EDITS = ("lcwm_both", "lcwm_neighbour", "lcwm_obstacle", "true_future_both",
          "random_direction_both", "natural_m_steps")
@@ -20,7 +20,7 @@ EDITS = ("lcwm_both", "lcwm_neighbour", "lcwm_obstacle", "true_future_both",
 
 def action_sensitivity(actor_params, lcwm_params, seg_z1: jax.Array, win_pos: jax.Array,
                        history_n: int) -> dict:
-    """For K LCWM windows of a collected dataset (`train.collect`: seg_z1 (L, 30), win_pos
+    """For K LCWM windows of a collected dataset (`loops.collect`: seg_z1 (L, 30), win_pos
     (K, 2) flat (t, t*)), the action the frozen policy takes from Z_t as produced and under
     each edit of Z1[10:30] (a z1_partial LCWM's prediction from [Z_{t-n+1}..Z_t] written into
     both tokens, only the neighbour token Z1[10:20] or only the obstacle token Z1[20:30]; the

@@ -10,7 +10,7 @@ Two kinds of setting:
 - fitted settings (`horizon` H, `lookahead` m, `history` n, `site`, `lcwm`, `collect_configs`,
   `strategy`: Table I's edit strategies by their stable names, `STRATEGY_ROWS`, and `gain`,
   the GRU LCWM with the pipeline's stage 3, the outcome-trained gain head on its edit):
-  per value, latents are collected (`train.collect`, cached under CACHE/datasets/, shared by
+  per value, latents are collected (`loops.collect`, cached under CACHE/datasets/, shared by
   the values that need the same collection) and the classifier and LCWM refitted
   (`experiments.pipeline.fit_editor`, cached under CACHE/editors/; the gain head by
   `experiments.gain.run_fit_gain` on that LCWM editor, cached beside it), the rest of the
@@ -47,8 +47,8 @@ from experiments.pipeline import PipelineConfig, gain_configs
 from experiments.sweep_params import current_of, param_spec, settings_of
 from lae_jax import networks, stats
 from lae_jax.loading import load
-from train import evaluate as evaluation
-from train import lae_runs
+from loops import evaluate as evaluation
+from loops import lae_runs
 
 
 def _row(value, report, ref_edited, fit_s: float, fit_metrics: dict | None,

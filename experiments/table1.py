@@ -34,7 +34,7 @@ from experiments.sweep import run_sweep
 from experiments.sweep_params import GAIN_ROW, STRATEGY_ROWS, TABLE1_PAPER
 from lae_jax.assets import shipped
 from lae_jax.loading import load
-from train.collect import CollectConfig
+from loops.collect import CollectConfig
 
 ROWS = ("base",) + STRATEGY_ROWS + (GAIN_ROW,)
 PAPER = {"base": paper.triple(paper.PAPER["base"]), **TABLE1_PAPER}

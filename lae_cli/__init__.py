@@ -1,5 +1,5 @@
 """The `lae` command: the one entry point of lae-jax, on top of every package (envs <- lae_jax <-
-train, export <- experiments <- lae_cli; nothing imports this package).
+loops, export <- experiments <- lae_cli; nothing imports this package).
 
     lae --help
     lae COMMAND --help

@@ -1,5 +1,5 @@
 """The `lae` command: the one entry point of lae-jax, on top of every package (envs <- lae_jax <-
-train, export <- experiments <- lae_cli; nothing imports this package).
+loops, export <- experiments <- lae_cli; nothing imports this package).
 
     lae --help
     lae COMMAND --help
@@ -28,7 +28,7 @@ from lae_cli.cli import UsageError, build_parser, parse
 from lae_cli.signals import StopOnSignal
 from lae_jax.errors import ArtifactError, WriteError
 from lae_jax.lock import OutputLock
-from train import sharding, stopping
+from loops import sharding, stopping
 
 
 def _in_order(*groups) -> tuple:

@@ -28,7 +28,7 @@ import warnings
 from pathlib import Path
 
 OFF = ("off", "0", "false", "no", "none")
-PACKAGES = ("envs", "lae_jax", "train", "export", "experiments", "lae_cli")
+PACKAGES = ("envs", "lae_jax", "loops", "export", "experiments", "lae_cli")
 ROOT = Path(__file__).resolve().parents[1]
 MIN_COMPILE_SECONDS = "0"  # every program: the many small ones add up to seconds
 KEEP = 4  # keys kept: this one and the three used before it

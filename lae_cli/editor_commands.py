@@ -4,7 +4,7 @@ and a run function.
 
 Several hosts: set LAE_DISTRIBUTED=1 (and JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES,
 JAX_PROCESS_ID unless the cluster provides them) and start the same command on every host; see
-`train.sharding`. Only process 0 writes files.
+`loops.sharding`. Only process 0 writes files.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from lae_cli.cli import Command
 from lae_jax.files import check_output_dir
 from lae_jax.gain_editor import GainConfig
 from lae_jax.seeds import LATENT_COLLECT
-from train.fit import FitConfig
+from loops.fit import FitConfig
 
 
 # ---- pipeline ------------------------------------------------------------------------------

@@ -4,7 +4,7 @@ and a run function.
 
 Several hosts: set LAE_DISTRIBUTED=1 (and JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES,
 JAX_PROCESS_ID unless the cluster provides them) and start the same command on every host; see
-`train.sharding`. Only process 0 writes files.
+`loops.sharding`. Only process 0 writes files.
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ from lae_jax.eval_configs import write_configs
 from lae_jax.files import check_output_dir, check_output_file
 from lae_jax.loading import load
 from lae_jax.seeds import LAE_EVAL, LAE_VALIDATION, REPLAY_RANGES, range_of
-from train import colliding_configs, lae_runs
-from train import evaluate as evaluation
+from loops import colliding_configs, lae_runs
+from loops import evaluate as evaluation
 
 
 def _is_writer() -> bool:

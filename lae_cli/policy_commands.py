@@ -24,8 +24,8 @@ from lae_jax.errors import ArtifactError
 from lae_jax.files import check_fields, check_output_dir, check_output_file, read_json
 from lae_jax.loading import load
 from lae_jax.seeds import POLICY_EVAL, range_of
-from train.config import TrainConfig
-from train.distill import DistillConfig
+from loops.config import TrainConfig
+from loops.distill import DistillConfig
 
 
 # ---- train-policy --------------------------------------------------------------------------
@@ -41,7 +41,7 @@ class TrainOptions(Checked):
 
 def run_train_policy(o: TrainOptions, cfg: TrainConfig) -> int:
     from lae_jax.policy import init_policy, param_count
-    from train.loop import finalise_from_checkpoint, train
+    from loops.loop import finalise_from_checkpoint, train
 
     if o.finalise and o.resume:
         raise ConfigError("--resume and --finalise: give one (--resume trains on from the last "
@@ -89,7 +89,7 @@ class PickOptions(Checked):
 
 
 def run_pick_checkpoint(o: PickOptions) -> int:
-    from train.select import select_checkpoint
+    from loops.select import select_checkpoint
 
     m = select_checkpoint(o.run, o.count, o.out, progress=o.progress,
                           max_wall_s=None if o.max_minutes is None else 60.0 * o.max_minutes,
@@ -122,7 +122,7 @@ class EvalPolicyOptions(Checked):
 
 
 def run_eval_policy(o: EvalPolicyOptions) -> int:
-    from train.eval_policy import JSON_KEYS, evaluate_policy, trajectory_figure
+    from loops.eval_policy import JSON_KEYS, evaluate_policy, trajectory_figure
 
     if o.figure:
         check_output_file(Path(o.figure))
@@ -190,7 +190,7 @@ class ShipOptions(Checked):
 
 def run_ship_policy(o: ShipOptions) -> int:
     from lae_jax.assets import shipped
-    from train.ship import ship_policy
+    from loops.ship import ship_policy
 
     def read(path):
         return None if path is None else check_fields(read_json(path, "a JSON object"), path, {})
@@ -213,7 +213,7 @@ class DistillOptions(Checked):
 
 
 def run_distill_policy(o: DistillOptions, cfg: DistillConfig) -> int:
-    from train.distill import distill
+    from loops.distill import distill
 
     m = distill(o.out, cfg, o.teacher, progress=o.progress)
     if o.json:
@@ -232,7 +232,7 @@ def run_distill_policy(o: DistillOptions, cfg: DistillConfig) -> int:
 
 
 def _train_kept(o: TrainOptions) -> str:
-    from train.checkpoint import checkpoint_dirs
+    from loops.checkpoint import checkpoint_dirs
 
     last = checkpoint_dirs(o.out)
     if not last:

@@ -3,7 +3,7 @@ of the unit of work it is in, and says in one line what it kept and how to resum
 
     stop = StopOnSignal()
     with stop, stopping.stop_when(stop.received):
-        ...                      # KeyboardInterrupt, or train.stopping.Stopped a little later
+        ...                      # KeyboardInterrupt, or loops.stopping.Stopped a little later
     stop.exit_code()             # 130 after SIGINT, 143 after SIGTERM
 
 Each signal raises KeyboardInterrupt where the main thread is and is remembered as well: JAX's

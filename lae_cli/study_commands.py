@@ -4,7 +4,7 @@ action). Each is an options dataclass (its flags) and a run function.
 
 Several hosts: set LAE_DISTRIBUTED=1 (and JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES,
 JAX_PROCESS_ID unless the cluster provides them) and start the same command on every host; see
-`train.sharding`. Only process 0 writes files.
+`loops.sharding`. Only process 0 writes files.
 """
 
 from __future__ import annotations

@@ -40,7 +40,7 @@ FORMAT = "lae_eval_configs/1"
 
 def write_configs(path, selection, policy_fingerprint: str, env_cfg, behaviour=None) -> dict:
     """Write a selection (seeds, count, scanned range and base collisions, as in
-    `train.colliding_configs.Selection`) as the JSON above, atomically; returns the dict. A
+    `loops.colliding_configs.Selection`) as the JSON above, atomically; returns the dict. A
     selection for a behaviour other than collisions (`lae_jax.behaviours`: configurations in which
     the base policy shows it) records it as "behaviour" {"name", "config"}."""
     doc = {

@@ -18,7 +18,7 @@ Features (`FEATURES` values): the n flagged latents of the history buffer, flatt
 LCWM's step (target - Z). The head starts with a zero output layer and a bias on gain 1, so an
 untrained "gain" editor is the paper's editor bit for bit (g = 1 writes the prediction itself;
 clipping into a range that holds it changes nothing): only training can move it. The fit is
-`train.fit_gain`, on outcomes flown by `train.outcomes`.
+`loops.fit_gain`, on outcomes flown by `loops.outcomes`.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ INIT_BIAS = 2.0  # the untrained head's score of gain 1 over the others' 0
 
 @dataclasses.dataclass(frozen=True)
 class GainConfig(Checked):
-    """The gain head and its training on outcomes (`train.fit_gain`, `train.outcomes`)."""
+    """The gain head and its training on outcomes (`loops.fit_gain`, `loops.outcomes`)."""
 
     hidden: int = field(16, ge=1)  # the head's hidden units (classifier + editor < 10k params)
     # An outcome's utility is min(clearance, safe_clearance) / safe_clearance: a gain is

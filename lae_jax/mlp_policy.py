@@ -7,7 +7,7 @@ No split points, no named latents: it is a stack of Flax `Dense` layers in a com
 `__call__`, as Brax's PPO networks are (`hidden_0`, `hidden_1`, ... then the output layer).
 LAE edits it by the name of a site (`lae_jax.sites`), e.g. `hidden_1:__call__`: the second
 hidden layer's Dense output (its 64 pre-activations). The observation's mean and spread are
-parameters set once from data (`train.distill`) and held fixed (a gradient never reaches
+parameters set once from data (`loops.distill`) and held fixed (a gradient never reaches
 them). At inference the layers are the batch-invariant ones (`lae_jax.invariant`), as every
 network here; training uses GEMMs with the same parameters.
 """

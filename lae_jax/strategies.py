@@ -17,7 +17,7 @@ rewrite differs:
             decoded: z' = z + W_dec (a * steer - a), a = relu(W_enc (z - b_dec) + b_enc)
             (the reconstruction error is kept, the usual SAE steering).
     gain    the LCWM's edit at a gain a small head chooses per drone-step, trained on what
-            each gain avoided (`lae_jax.gain_editor`; fitted by `train.fit_gain`)
+            each gain avoided (`lae_jax.gain_editor`; fitted by `loops.fit_gain`)
     umap    parametric UMAP (encoder to `code` dimensions trained with the UMAP objective, and
             a decoder): z' = decode(encode(z))
     barlow  encoder-decoder trained with the Barlow Twins loss plus reconstruction: the same
@@ -26,7 +26,7 @@ rewrite differs:
 The encoder-decoders are trained on safe latents, so that a reconstruction maps a latent onto
 the safe manifold (the paper's reading: "implicitly mapping unsafe states closer to the manifold
 of safe activations"); the SAE on unsafe ones (the paper's words). Fitting is
-`train.fit_strategies`; the configs below are its hyper-parameters.
+`loops.fit_strategies`; the configs below are its hyper-parameters.
 
 Which strategy an editor runs is read off its parameters: the editor's params hold a trigger
 ('classifier', `lae_jax.triggers`) and one more entry, named after the strategy ('lcwm',

@@ -12,9 +12,13 @@ warning and compiles the program itself, never a wrong executable.)"""
 
 from __future__ import annotations
 
+import fcntl
 import os
 import shutil
 import tempfile
+from pathlib import Path
+
+import pytest
 
 from envs import numerics
 
@@ -29,3 +33,27 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the first process: pytest, 
 def pytest_unconfigure(config) -> None:
     if _OWN_CACHE is not None:  # the workers inherit the variable and never own it
         shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def _tiny_run_built(tmp_path_factory) -> Path:
+    """`train(TINY)` to its end, once per test run: the base temp's parent is shared by the
+    workers, and a lock makes the first one train while the others wait for it."""
+    from tiny_runs import TINY
+
+    from loops.loop import train
+
+    root = tmp_path_factory.getbasetemp().parent
+    run = root / "tiny_run"
+    with open(root / "tiny_run.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (run / "manifest.json").is_file():
+            shutil.rmtree(run, ignore_errors=True)
+            train(TINY, run, progress=False)
+    return run
+
+
+@pytest.fixture
+def tiny_run(_tiny_run_built, tmp_path) -> Path:
+    """A finished TINY run (tests/tiny_runs.py) of the tests' own: a copy, to read or write."""
+    return Path(shutil.copytree(_tiny_run_built, tmp_path / "tiny_run"))

@@ -1,7 +1,7 @@
 """Tiny training settings the tests share (train, kill/resume, the CLI's reliability cases)."""
 
 from envs import EnvConfig
-from train.config import ReplayConfig, TrainConfig
+from loops.config import ReplayConfig, TrainConfig
 
 # Two drones in a dense forest, a short episode, few worlds: compiles and runs in seconds. The
 # replay curriculum is on from the start, so its insert/sample paths run in the jitted loop too.

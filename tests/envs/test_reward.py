@@ -117,7 +117,7 @@ def test_env_step_applies_progress_to_the_motion_of_the_step():
 
 
 def test_the_terms_add_up_to_the_reward_and_are_in_the_step_metrics():
-    from train.config import training_env
+    from loops.config import training_env
 
     cfg = dataclasses.replace(training_env(), n_drones=3, obstacle_density=0.0)
     pos = jnp.asarray([[0.3, 0.0, 0.0], [3.0, 4.0, 0.0], [1.0, 0.0, 0.2]])

@@ -34,7 +34,7 @@ def test_fit_gain_writes_an_editor_that_evaluates_and_exports(tmp_path, capsys):
     with np.load(out / "outcomes_1.npz") as f:
         assert str(f["record"]) == record
     # the editor loads onto the shipped policy through the one loader (what `lae evaluate
-    # --editor` runs; the gain strategy in the loop: tests/train/test_gain.py) and exports
+    # --editor` runs; the gain strategy in the loop: tests/loops/test_gain.py) and exports
     run = load(editor=out, with_configs=False)
     assert set(run.editor_params) == {"classifier", "gain"}
     assert main(["export", "--policy", str(shipped("policy")), "--classifier", str(out),

@@ -11,8 +11,8 @@ from experiments.pipeline import PipelineConfig
 from lae_jax.gain_editor import GainConfig
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.run_artifact import params_fingerprint, save_params, write_manifest
-from train.collect import CollectConfig
-from train.fit import FitConfig
+from loops.collect import CollectConfig
+from loops.fit import FitConfig
 
 TINY = PipelineConfig(env=EnvConfig(episode_steps=300), collect_configs=24, eval_configs=6,
                       collect=CollectConfig(horizon_h=60, lookahead_m=10, safe_fraction=0.05),

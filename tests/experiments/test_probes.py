@@ -18,7 +18,7 @@ from lae_jax import editor as lae_editor
 from lae_jax.editor import EditorConfig
 from lae_jax.policy import init_policy
 from lae_jax.seeds import LAE_EVAL
-from train import evaluate as ev
+from loops import evaluate as ev
 
 ENV = EnvConfig(episode_steps=200)
 SEEDS = list(range(LAE_EVAL[0], LAE_EVAL[0] + 4))

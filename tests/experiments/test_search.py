@@ -16,8 +16,8 @@ from lae_jax import classifier as clf
 from lae_jax.editor import EditorConfig
 from lae_jax.policy import init_policy
 from lae_jax.seeds import LAE_EVAL
-from train import evaluate as ev
-from train import outcomes
+from loops import evaluate as ev
+from loops import outcomes
 
 ENV = EnvConfig(episode_steps=60)
 SEEDS = list(range(LAE_EVAL[0], LAE_EVAL[0] + 2))

@@ -10,7 +10,7 @@ import pytest
 from envs import EnvConfig
 from lae_cli import main
 from lae_jax.loading import load
-from train.collect import CollectConfig, collect_latents
+from loops.collect import CollectConfig, collect_latents
 
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step

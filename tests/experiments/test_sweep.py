@@ -18,9 +18,9 @@ from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import policy_fingerprint
 from lae_jax.run_artifact import save_params, write_manifest
 from lae_jax.seeds import LAE_VALIDATION
-from train import colliding_configs
-from train import evaluate as ev
-from train.collect import CollectConfig
+from loops import colliding_configs
+from loops import evaluate as ev
+from loops.collect import CollectConfig
 
 ENV = EnvConfig(episode_steps=200)
 SEEDS = list(range(LAE_VALIDATION[0], LAE_VALIDATION[0] + 5))

@@ -20,9 +20,9 @@ from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import policy_fingerprint
 from lae_jax.run_artifact import params_fingerprint, save_params, write_manifest
 from lae_jax.seeds import LAE_VALIDATION
-from train import colliding_configs
-from train.collect import CollectConfig
-from train.fit import FitConfig
+from loops import colliding_configs
+from loops.collect import CollectConfig
+from loops.fit import FitConfig
 
 ENV = EnvConfig(episode_steps=200)
 SMALL = st.StrategySettings(kdtree=st.KDTreeConfig(store=256),

@@ -41,7 +41,7 @@ def evaluation() -> dict:
     from lae_jax import stats
     from lae_jax.loading import load
     from lae_jax.strategies import paper_editor
-    from train import lae_runs
+    from loops import lae_runs
 
     run = load(with_configs=False)
     actor, editor_params, editor_cfg = run.actor, run.editor_params, run.editor_cfg
@@ -60,7 +60,7 @@ def training_config():
     """A small run of the shipped training configuration: 16 worlds of 8 drones, one PPO
     iteration of 32 steps, 4 minibatches of 1,024 samples (so each weight gradient sums 1,024
     terms in pieces)."""
-    from train.config import TrainConfig
+    from loops.config import TrainConfig
 
     return dataclasses.replace(TrainConfig(), n_worlds=16, rollout_len=32, iters_per_chunk=1,
                                minibatches=4, seed=7)
@@ -71,8 +71,8 @@ def training() -> dict:
     import jax
 
     from lae_jax.run_artifact import params_fingerprint
-    from train import ppo
-    from train.loop import chunk_row
+    from loops import ppo
+    from loops.loop import chunk_row
 
     cfg = training_config()
     ts, stats = ppo.chunk_fn(cfg)(ppo.init_train_state(cfg))

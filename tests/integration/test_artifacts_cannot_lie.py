@@ -20,10 +20,10 @@ from lae_jax.eval_configs import read_configs
 from lae_jax.policy_artifact import load_policy
 from lae_jax.run_artifact import MANIFEST, read_manifest
 from lae_jax.seeds import LATENT_COLLECT
-from train import checkpoint, ppo
-from train.collect import CollectConfig, collect_latents, load_dataset
-from train.config import ReplayConfig, TrainConfig
-from train.loop import train
+from loops import checkpoint, ppo
+from loops.collect import CollectConfig, collect_latents, load_dataset
+from loops.config import ReplayConfig, TrainConfig
+from loops.loop import train
 
 TINY = TrainConfig(
     env=EnvConfig(n_drones=2, obstacle_density=0.8, episode_steps=60, grace_steps=10),
@@ -121,10 +121,10 @@ def test_every_loader_goes_through_the_checks():
     import ast
 
     root = Path(__file__).resolve().parents[2]
-    allowed = {("lae_jax/run_artifact.py", "restore"), ("train/checkpoint.py", "restore"),
-               ("train/collect.py", "load")}
+    allowed = {("lae_jax/run_artifact.py", "restore"), ("loops/checkpoint.py", "restore"),
+               ("loops/collect.py", "load")}
     found = set()
-    for package in ("envs", "lae_jax", "train", "export", "lae_cli"):
+    for package in ("envs", "lae_jax", "loops", "export", "lae_cli"):
         for path in (root / package).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text())):
                 if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)):

@@ -74,7 +74,7 @@ def _against(tmp: Path) -> Path:
 
 
 def _metrics(tmp: Path) -> Path:
-    from train.loop import write_rows
+    from loops.loop import write_rows
 
     write_rows(tmp / "metrics.jsonl", [{"chunk": 0, "x": 1.5}, {"chunk": 1, "x": 2.5}])
     return tmp / "metrics.jsonl"
@@ -99,7 +99,7 @@ def _read_configs(path):
 
 
 def _read_train_config(path):
-    from train.config import TrainConfig
+    from loops.config import TrainConfig
 
     return TrainConfig.from_file(path)
 
@@ -111,7 +111,7 @@ def _read_against(path):
 
 
 def _read_metrics(path):
-    from train.loop import read_rows
+    from loops.loop import read_rows
 
     return read_rows(path, 10)
 

@@ -31,7 +31,7 @@ def test_flags_are_the_config_fields_nested_ones_dotted(tmp_path):
     --config file and flags after it combine; a field's own check names the flag."""
     from envs import ConfigError
     from lae_cli import COMMANDS, parse
-    from train.config import TrainConfig
+    from loops.config import TrainConfig
 
     cmd, opts, cfg = parse(COMMANDS, ["train-policy", "--out", "r", "--env.stochastic", "false",
                                       "--lr", "3e-4", "--env.scenarios", "[o_random]",

@@ -51,7 +51,7 @@ def test_importing_the_packages_changes_no_process_setting():
     `envs.numerics.pin()`; the `lae` command pins them itself."""
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "ONEDNN_MAX_CPU_ISA")}
     env["XLA_FLAGS"] = "--xla_cpu_enable_fast_math=false"
-    probe = ("import os, envs, lae_jax, train, export, experiments, lae_jax.loading\n"
+    probe = ("import os, envs, lae_jax, loops, export, experiments, lae_jax.loading\n"
              "print(os.environ['XLA_FLAGS']); print(os.environ.get('ONEDNN_MAX_CPU_ISA'))\n"
              "print(envs.numerics.info()['portable'])\n"
              "envs.numerics.pin(); print(envs.numerics.info()['portable'])")
@@ -97,7 +97,7 @@ def test_no_library_product_sums_more_than_a_piece():
     import jax
 
     from lae_jax import invariant
-    from train import ppo
+    from loops import ppo
 
     cfg = cross_cpu.training_config()
     jaxpr = jax.make_jaxpr(lambda ts: ppo.iteration(cfg, ts))(ppo.init_train_state(cfg))

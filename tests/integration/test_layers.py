@@ -1,8 +1,8 @@
 """The layers point one way, with no circle anywhere:
 
-    envs <- lae_jax <- train, export <- experiments <- lae_cli        (bench: on the library)
+    envs <- lae_jax <- loops, export <- experiments <- lae_cli        (bench: on the library)
 
-The library (envs, lae_jax, train, export) never imports the experiments, nothing imports the
+The library (envs, lae_jax, loops, export) never imports the experiments, nothing imports the
 command line or the benchmarks, no module imports another in a circle (function-level imports
 included: they are imports too), and no module uses another module's underscore names."""
 
@@ -12,16 +12,16 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-LIBRARY = {"envs", "lae_jax", "train", "export"}
+LIBRARY = {"envs", "lae_jax", "loops", "export"}
 # What each package may import of ours (besides itself).
 ALLOWED = {
     "envs": set(),
     "lae_jax": {"envs"},
-    "train": {"envs", "lae_jax"},
+    "loops": {"envs", "lae_jax"},
     "export": {"envs", "lae_jax"},
-    "experiments": {"envs", "lae_jax", "train"},
-    "lae_cli": {"envs", "lae_jax", "train", "export", "experiments"},
-    "bench": {"envs", "lae_jax", "train", "export", "experiments"},
+    "experiments": {"envs", "lae_jax", "loops"},
+    "lae_cli": {"envs", "lae_jax", "loops", "export", "experiments"},
+    "bench": {"envs", "lae_jax", "loops", "export", "experiments"},
 }
 
 
@@ -49,10 +49,10 @@ def _imports(tree):
 
 
 def _targets(module: str, names: list[str], known: set[str], importer: str = "") -> list[str]:
-    """Our modules an import statement in `importer` loads: `from train import evaluate`
-    loads train.evaluate, and the package train unless the importer is part of it (a package's
-    own modules run inside its __init__, so that is no circle; `from train import X` of a name
-    defined in train/__init__.py is one)."""
+    """Our modules an import statement in `importer` loads: `from loops import evaluate`
+    loads loops.evaluate, and the package loops unless the importer is part of it (a package's
+    own modules run inside its __init__, so that is no circle; `from loops import X` of a name
+    defined in loops/__init__.py is one)."""
     out = []
     parts = module.split(".")
     for i in range(1, len(parts) + 1):  # importing a.b.c runs a, a.b and a.b.c
@@ -160,9 +160,9 @@ def test_no_module_uses_another_modules_private_names():
 
 
 def test_the_checks_see_a_violation_and_a_circle():
-    tree = ast.parse("def f():\n    from train import evaluate as ev\n    return ev.base_act\n")
-    assert [m for _, m, _ in _imports(tree)] == ["train"]
-    assert _targets("train", ["evaluate"], {"train", "train.evaluate"}) == ["train",
-                                                                           "train.evaluate"]
+    tree = ast.parse("def f():\n    from loops import evaluate as ev\n    return ev.base_act\n")
+    assert [m for _, m, _ in _imports(tree)] == ["loops"]
+    assert _targets("loops", ["evaluate"], {"loops", "loops.evaluate"}) == ["loops",
+                                                                           "loops.evaluate"]
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []

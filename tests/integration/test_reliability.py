@@ -21,8 +21,8 @@ from lae_cli.signals import StopOnSignal
 from lae_jax.errors import ArtifactError, WriteError
 from lae_jax.figures_io import save_figure
 from lae_jax.lock import LOCK
-from train import stopping
-from train.config import TrainConfig
+from loops import stopping
+from loops.config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 CACHE: dict[str, str] = {}  # one compilation cache for this module's `lae` processes
@@ -131,7 +131,7 @@ def test_2_a_second_writer_is_refused_before_any_work(tmp_path):
 
 
 def test_2_an_interleaved_metrics_log_is_detected(tmp_path):
-    from train.loop import read_rows, write_rows
+    from loops.loop import read_rows, write_rows
 
     rows = [{"chunk": i, "x": i} for i in range(3)]
     write_rows(tmp_path / "a.jsonl", rows)
@@ -200,8 +200,8 @@ def _signal_after_checkpoint(tmp_path, chunk: int, signum):
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_5_ctrl_c_after_checkpoints_is_one_line_and_what_was_saved_resumes(tmp_path):
-    from train.checkpoint import checkpoint_dirs
-    from train.loop import read_rows
+    from loops.checkpoint import checkpoint_dirs
+    from loops.loop import read_rows
 
     run, proc, err = _signal_after_checkpoint(tmp_path, 3, signal.SIGINT)
     err = _one_line(err, "lae train-policy: interrupted; the last checkpoint is chunk_")
@@ -246,7 +246,7 @@ def test_5_a_library_loop_stops_only_when_its_caller_says():
     import numpy as np
 
     from envs import EnvConfig
-    from train import batch_run
+    from loops import batch_run
 
     def fly(worlds):
         return {"s": worlds.pipeline_state.seed * 2}
@@ -269,7 +269,7 @@ def test_5_a_library_loop_stops_only_when_its_caller_says():
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_5_sigterm_is_one_line_exit_143_and_what_was_saved_resumes(tmp_path):
-    from train.checkpoint import checkpoint_dirs
+    from loops.checkpoint import checkpoint_dirs
 
     run, proc, err = _signal_after_checkpoint(tmp_path, 1, signal.SIGTERM)
     err = _one_line(err, "lae train-policy: terminated; the last checkpoint is chunk_")
@@ -313,7 +313,7 @@ def test_6_the_figure_writers_all_go_through_save_figure():
 
     found = []
     for path in [*ROOT.glob("envs/*.py"), *ROOT.glob("lae_jax/**/*.py"),
-                 *ROOT.glob("train/*.py"), *ROOT.glob("experiments/*.py"),
+                 *ROOT.glob("loops/*.py"), *ROOT.glob("experiments/*.py"),
                  *ROOT.glob("lae_cli/*.py"), *ROOT.glob("export/*.py")]:
         code = re.sub(r'"""(?:.|\n)*?"""', "", path.read_text())
         if path.name == "figures_io.py":

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from lae_jax.labels import gather_windows, unsafe_labels, window_index
-from train.collect import CollectConfig, reduce_chunk, split_by_seed
-from train.fit import FitConfig, fit_classifier, fit_lcwm
+from loops.collect import CollectConfig, reduce_chunk, split_by_seed
+from loops.fit import FitConfig, fit_classifier, fit_lcwm
 
 
 def test_unsafe_labels_on_hand_made_sequence():

@@ -1,4 +1,4 @@
-"""Behaviour classifier and LCWM: sizes, train/eval modes, BN folding, the GRU's equations."""
+"""Behaviour classifier and LCWM: sizes, loops/eval modes, BN folding, the GRU's equations."""
 
 import jax
 import jax.numpy as jnp

@@ -114,7 +114,7 @@ def test_collection_reads_by_name_are_bitwise_the_explicit_latents(shipped):
     """What the collection records on the shipped policy (Z1, Z2 read by name) is what the
     explicit split gives, and the flight is the same."""
     actor, worlds, ref = shipped
-    from train.collect import ATTENTION_READS
+    from loops.collect import ATTENTION_READS
 
     got = rollout(ENV, act_fns.reading(P.Actor(), ATTENTION_READS), actor, worlds,
                   ENV.episode_steps, record=True)

@@ -1,6 +1,6 @@
 """The build backend: setuptools' own (`setuptools.build_meta`), with one notice left out.
 
-An editable install of a flat layout (envs/, lae_jax/, train/, ... side by side) makes
+An editable install of a flat layout (envs/, lae_jax/, loops/, ... side by side) makes
 setuptools emit an informational "Editable installation ... be careful with folders in your
 working directory" notice, which pip (26 on) prints as a warning on every `pip install -e .`.
 It says nothing about this project; everything else setuptools warns about still shows.

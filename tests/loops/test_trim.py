@@ -1,4 +1,4 @@
-"""The hover trim (`train.trim`): the folded bias is the shifted goal input, exactly; on the shipped
+"""The hover trim (`loops.trim`): the folded bias is the shifted goal input, exactly; on the shipped
 policy it moves the resting point by the shift, and a measured offset trimmed away leaves little."""
 
 import jax
@@ -8,8 +8,8 @@ import pytest
 from envs import EnvConfig
 from envs.observation import obs_layout
 from lae_jax.policy import Actor, Critic
-from train.config import TrainConfig
-from train.trim import apply_trim, hover_offset, trim, trim_seeds
+from loops.config import TrainConfig
+from loops.trim import apply_trim, hover_offset, trim, trim_seeds
 
 
 def _shipped():

@@ -14,8 +14,8 @@ from lae_jax.mlp_policy import MLPActor
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import load_policy_network, policy_fingerprint
 from lae_jax.run_artifact import save_params, write_manifest
-from train.distill import DistillConfig, distill
-from train.fit import FitConfig
+from loops.distill import DistillConfig, distill
+from loops.fit import FitConfig
 
 ENV = EnvConfig(n_drones=2, episode_steps=100)
 

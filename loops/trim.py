@@ -35,7 +35,7 @@ from envs.config import SCENARIOS
 from envs.observation import obs_layout
 from lae_jax import act_fns
 from lae_jax.policy import PolicyConfig
-from train import batch_run
+from loops import batch_run
 
 TRIM_CONFIGS = 200  # worlds measured per trim
 RADIUS = 1.5  # m: drones that end farther than this from their goal do not count

@@ -1,6 +1,6 @@
-"""The report of a base-vs-LAE evaluation (`train.evaluate.evaluate_lae`): its schema
+"""The report of a base-vs-LAE evaluation (`loops.evaluate.evaluate_lae`): its schema
 (`EvaluationReport`) and the blocks it is made of, from the per-world outputs of
-`train.lae_runs.run_worlds`, base and edited. The metrics are `lae_jax.stats`' (defined there:
+`loops.lae_runs.run_worlds`, base and edited. The metrics are `lae_jax.stats`' (defined there:
 per-configuration collisions = sum over its drones of `collisions`, zero-collision
 trajectories, average success rate over all drones), with the paired t-test on
 per-configuration collision counts. Edit rate = edited drone-steps / all drone-steps (flagged
@@ -36,7 +36,7 @@ class EvaluationReport:
     #             reached at some time), mean_final_distance, nonfinite_actions,
     #             drone_collisions, obstacle_collisions and reference_total_collisions (the
     #             reference's count: drone-drone once per pair,
-    #             `train.trace_metrics.reference_collisions`)
+    #             `loops.trace_metrics.reference_collisions`)
     edited: dict  # the same with LAE, plus edit_rate, flagged_rate, drones_edited_fraction,
     #               configs_edited_fraction, per_drone_edit_fraction_max,
     #               fallback_steps (non-finite observation or action)
@@ -102,7 +102,7 @@ def run_block(out: dict[str, np.ndarray]) -> dict:
     m["drone_collisions"] = int(np.sum(out["drone_collisions"]))
     m["obstacle_collisions"] = int(np.sum(out["obstacle_collisions"]))
     # The reference's count: a drone-drone contact once per pair
-    # (`train.trace_metrics.reference_collisions`).
+    # (`loops.trace_metrics.reference_collisions`).
     m["reference_total_collisions"] = int(np.sum(out["reference_collisions"]))
     # The reference's success: the goal reached at some time (5-step mean), no collision.
     m["success_ever_rate"] = float(np.mean(out["success_ever"]))
@@ -167,7 +167,7 @@ def first_edits(base: dict, edited: dict) -> dict:
     drone saw at its first edit (`act_fns.FIRST_EDIT_OBS`), split by whether it still collides
     with LAE (was the collision left one the policy had no time or room to avoid?); and how
     many of the collisions left with LAE came while the drone was being edited
-    (`train.trace_metrics.collisions_under_edit`: the edit was there and did not prevent it)."""
+    (`loops.trace_metrics.collisions_under_edit`: the edit was there and did not prevent it)."""
     t_c, t_e = base["first_collision_step"], edited["first_edit_step"]
     hit = t_c >= 0
     before = hit & (t_e >= 0) & (t_e <= t_c)

@@ -3,11 +3,11 @@ mode (`run_worlds`), and the protocol of a probe of the editing step run in the 
 place (`Probe`).
 
 Both run in chunks of `batch` worlds, each chunk one jitted `lax.scan` over the episode,
-sharded over every device JAX sees (`train.sharding`). The last chunk is padded with copies
+sharded over every device JAX sees (`loops.sharding`). The last chunk is padded with copies
 of its last seed so there is exactly one compilation per mode; padded worlds are dropped.
 
 Determinism: a world's result depends only on its seed, the noise seed and the parameters,
-not on the chunk it ran in or on the device count (tests/train/test_sharding.py).
+not on the chunk it ran in or on the device count (tests/loops/test_sharding.py).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from envs.runner import rollout
 from lae_jax import act_fns, behaviours
 from lae_jax import editor as lae_editor
 from lae_jax.policy import Actor, PolicyConfig
-from train import batch_run, sharding, trace_metrics
+from loops import batch_run, sharding, trace_metrics
 
 DEFAULT_BATCH = 512
 # Per-drone outputs of one chunk (B, N) that the report keeps.
@@ -71,15 +71,15 @@ def _behaviour_counts(behaviour, env_cfg: EnvConfig, trace: dict) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class _Run:
-    """One mode's flight of a chunk of worlds (`train.batch_run.run_seeds`' `fly`):
+    """One mode's flight of a chunk of worlds (`loops.batch_run.run_seeds`' `fly`):
     (actor, editor params, noise seed (), worlds (B,)) -> dict of per-world outputs:
     the per-drone metrics (B, N), flagged_steps / edited_steps / fallback_steps (B, N) int32
     (the last: steps with a non-finite observation or action), the final pos / vel (B, N, 3)
     and the scenario id (B,); the base run adds first_collision_step (B, N) (the first
     counted collision, -1 if none), an edited run first_edit_step (B, N) (-1 if none) and
     first_edit_obs (B, N, 4) (`lae_jax.act_fns.FIRST_EDIT_OBS`) and collisions_under_edit
-    (B, N) (`train.trace_metrics.collisions_under_edit`); both reference_collisions (B,)
-    (`train.trace_metrics.reference_collisions`). `editor_cfg` None: the base
+    (B, N) (`loops.trace_metrics.collisions_under_edit`); both reference_collisions (B,)
+    (`loops.trace_metrics.reference_collisions`). `editor_cfg` None: the base
     policy. `probe` (with an editor): LAE with that probe of the editing step (`Probe`),
     after a recorded base run of the same worlds when the probe needs one. `net`: the
     policy network (default the shipped one); `base_site`: for another network's base run,
@@ -150,7 +150,7 @@ def run_worlds(actor_params, editor_params, editor_cfg: lae_editor.EditorConfig 
     """Run every world of `seeds` (B,) for `steps` (default: the episode) with the base policy
     (`editor_cfg` None) or with LAE. Returns (outputs, timing): outputs as `_Run` with leading
     axis B on the host (or, with `consume`, what it returned per chunk), timing as
-    `train.batch_run.run_seeds`. `net`: the policy network (a Flax module; default the
+    `loops.batch_run.run_seeds`. `net`: the policy network (a Flax module; default the
     shipped one); `base_site`: for another network's base run, the editor config whose site it
     reads; `behaviour`: a behaviour other than collisions to count (`lae_jax.behaviours`);
     `randomised`: each world flies its own randomised vehicle (`envs.Randomised`)."""

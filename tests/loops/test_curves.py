@@ -1,10 +1,10 @@
-"""Run-comparison figure of `train.curves` on hand-written metrics files."""
+"""Run-comparison figure of `loops.curves` on hand-written metrics files."""
 
 import json
 
 import pytest
 
-from train.curves import plot_validation_comparison
+from loops.curves import plot_validation_comparison
 
 
 def _run(path, success):

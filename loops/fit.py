@@ -3,7 +3,7 @@
     clf_vars, clf_report = fit_classifier(data, "z1_partial", FitConfig())
     lcwm_params, lcwm_report = fit_lcwm(data, "z1_partial", "gru", FitConfig())
 
-`data` is `train.collect.load_dataset(dir)`. Held-out = the configurations `split_by_seed`
+`data` is `loops.collect.load_dataset(dir)`. Held-out = the configurations `split_by_seed`
 marks (every 10th seed): no configuration is on both sides. One epoch is one jitted `lax.scan`
 over shuffled minibatches; training stops early when the held-out loss has not improved for
 `patience` epochs, and the best held-out parameters are returned.
@@ -29,8 +29,8 @@ from tqdm.auto import tqdm
 from envs.checks import Checked, field
 from lae_jax import classifier as clf
 from lae_jax import lcwm, sites
-from train import stopping
-from train.collect import ATTENTION_READS, split_by_seed
+from loops import stopping
+from loops.collect import ATTENTION_READS, split_by_seed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,7 +70,7 @@ def fit_loop(loss_fn: Callable, params, opt_state, optimizer, train_args: tuple,
               should_stop: Callable[[], bool] | None = None):
     """Generic early-stopped minibatch loop. `loss_fn(params, key, batch_idx, *train_args)`
     -> (loss, aux_params) where aux_params replaces non-trained state (batch stats).
-    `should_stop`: checked after every epoch (`train.stopping.check`)."""
+    `should_stop`: checked after every epoch (`loops.stopping.check`)."""
     bs = min(cfg.batch_size, n_train)
     n_batches = max(n_train // bs, 1)
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from train import sharding as sh
+from loops import sharding as sh
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -27,7 +27,7 @@ from lae_jax import classifier as clf, lcwm
 from lae_jax.editor import EditorConfig
 from lae_jax.policy import init_policy
 from lae_jax.seeds import LAE_EVAL
-from train import colliding_configs, evaluate as ev, sharding as sh
+from loops import colliding_configs, evaluate as ev, sharding as sh
 
 env = EnvConfig(episode_steps=200)
 actor = init_policy(jax.random.PRNGKey(3))["actor"]

@@ -22,10 +22,10 @@ from tqdm.auto import tqdm
 from lae_jax.errors import ArtifactError
 from lae_jax.files import read_json_lines, write_atomic
 from lae_jax.run_artifact import params_fingerprint, save_params, write_manifest
-from train import checkpoint as checkpoints
-from train import ppo, stopping
-from train.config import TrainConfig
-from train.eval_policy import evaluate_policy
+from loops import checkpoint as checkpoints
+from loops import ppo, stopping
+from loops.config import TrainConfig
+from loops.eval_policy import evaluate_policy
 
 KIND = "policy"
 
@@ -112,7 +112,7 @@ def train(cfg: TrainConfig, run_dir, resume: bool = False, progress: bool = True
           stop_after: int | None = None, should_stop: Callable[[], bool] | None = None) -> dict:
     """Train (or resume) a run in `run_dir`. `stop_after`: return after that many chunks in
     total without finalising, as a killed run would (used by tests). `should_stop`: checked
-    after every chunk (`train.stopping.check`). Returns the last row."""
+    after every chunk (`loops.stopping.check`). Returns the last row."""
     run_dir = Path(run_dir)
     cfg_path, log_path = run_dir / "config.json", run_dir / "metrics.jsonl"
     cfg_dict = cfg.to_dict()
@@ -188,7 +188,7 @@ def finalise(cfg: TrainConfig, run_dir: Path, params, row: dict, host: dict) -> 
                    {"agent_steps": row.get("agent_steps"), "training_wall_s": row.get("wall_s"),
                     "init_params_fingerprint": host.get("init_params_fingerprint")})
     try:
-        from train.curves import plot_learning_curve
+        from loops.curves import plot_learning_curve
 
         plot_learning_curve(run_dir / "metrics.jsonl", run_dir / "learning_curve.png")
     except Exception as e:  # a figure must never lose a finished run

@@ -7,7 +7,7 @@
 `lae_jax.networks`).
 
 Every world runs a full episode with the action mean (the deployed action) in one jitted scan
-(`envs.rollout`), `batch` worlds at a time over every device (`train.batch_run`); the per-drone
+(`envs.rollout`), `batch` worlds at a time over every device (`loops.batch_run`); the per-drone
 episode metrics are summarised with `envs.summarise`.
 """
 
@@ -23,7 +23,7 @@ from envs import EnvConfig, make_worlds, rollout, summarise
 from lae_jax import act_fns
 from lae_jax.figures_io import save_figure
 from lae_jax.policy import PolicyConfig
-from train import batch_run
+from loops import batch_run
 
 # The keys `lae eval-policy --json` prints.
 JSON_KEYS = ("success_rate", "success_ever_rate", "reached_goal_rate", "reached_ever_rate",
@@ -33,7 +33,7 @@ JSON_KEYS = ("success_rate", "success_ever_rate", "reached_goal_rate", "reached_
 
 @dataclasses.dataclass(frozen=True)
 class _Metrics:
-    """(actor, worlds (B,)) -> per-drone episode metrics (B, N) (`train.batch_run`'s fly)."""
+    """(actor, worlds (B,)) -> per-drone episode metrics (B, N) (`loops.batch_run`'s fly)."""
 
     env_cfg: EnvConfig
     policy_cfg: Any

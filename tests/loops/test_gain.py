@@ -1,4 +1,4 @@
-"""The outcome-trained editor (`lae_jax.gain_editor`, `train.outcomes`, `train.fit_gain`): an
+"""The outcome-trained editor (`lae_jax.gain_editor`, `loops.outcomes`, `loops.fit_gain`): an
 untrained one is the paper's editor bit for bit, a chosen gain edits as written and stays in
 the policy's range, unflagged drones stay the base policy, an outcome is the clearance of the
 future flown by hand, the samples do not depend on the chunking, and the fit lowers its own
@@ -23,9 +23,9 @@ from lae_jax.gain_editor import GAINS, GainConfig
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.run_artifact import params_fingerprint
 from lae_jax.seeds import LATENT_COLLECT
-from train import outcomes as oc
-from train.fit import FitConfig
-from train.fit_gain import fit_gain, utilities
+from loops import outcomes as oc
+from loops.fit import FitConfig
+from loops.fit_gain import fit_gain, utilities
 
 ENV = EnvConfig(episode_steps=60)
 ACTOR = init_policy(jax.random.PRNGKey(3))["actor"]

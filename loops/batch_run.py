@@ -1,5 +1,5 @@
 """The one evaluator loop: make a batch of worlds per chunk of seeds and fly a function of it,
-in padded chunks split over every device (`train.sharding`), with a progress bar.
+in padded chunks split over every device (`loops.sharding`), with a progress bar.
 
     outputs, timing = run_seeds(fly, (actor,), env_cfg, seeds, batch=512, noise_seed=0)
 
@@ -30,7 +30,7 @@ from jax.sharding import PartitionSpec as P
 from tqdm.auto import tqdm
 
 from envs import ConfigError, EnvConfig, Randomised, make_worlds
-from train import sharding, stopping
+from loops import sharding, stopping
 
 
 @functools.lru_cache(maxsize=32)
@@ -85,7 +85,7 @@ def run_seeds(fly: Callable, replicated: tuple, env_cfg: EnvConfig, seeds, *, ba
     that returns `StopIteration` ends the run there. Timing: {'compile_s', 'run_s', 'chunks',
     'chunk_size', 'devices'} (run_s excludes compilation and the first chunk's worlds).
     `should_stop`: checked after the compile and after every chunk; when it holds,
-    `train.stopping.Stopped` is raised (left out: the caller's `stopping.stop_when`, else
+    `loops.stopping.Stopped` is raised (left out: the caller's `stopping.stop_when`, else
     never). `randomised` (`envs.Randomised`): every world flies its own randomised params,
     drawn from its configuration seed (a padded copy flies its seed's)."""
     seeds = np.asarray(seeds, np.int64)

@@ -1,5 +1,5 @@
 """Fitting the outcome-trained editor's gain head (`lae_jax.gain_editor`) on outcomes flown
-ahead (`train.outcomes.collect_outcomes`), in the jitted Optax loop of `train.fit.fit_loop`.
+ahead (`loops.outcomes.collect_outcomes`), in the jitted Optax loop of `loops.fit.fit_loop`.
 
     params, report = fit_gain(outcomes, lcwm_params, GainConfig(), FitConfig())
 
@@ -26,8 +26,8 @@ import optax
 
 from lae_jax import gain_editor, lcwm
 from lae_jax.gain_editor import GAINS, GainConfig
-from train.collect import split_by_seed
-from train.fit import FitConfig, fit_loop
+from loops.collect import split_by_seed
+from loops.fit import FitConfig, fit_loop
 
 
 def utilities(outcome: np.ndarray, cfg: GainConfig) -> np.ndarray:

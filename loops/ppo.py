@@ -28,8 +28,8 @@ from envs import env as _env
 from envs.runner import batched_step, reset_batch
 from envs.state import DRONE, OBSTACLE, State
 from lae_jax import policy as _policy
-from train import replay as replay_buffer
-from train.config import TrainConfig
+from loops import replay as replay_buffer
+from loops.config import TrainConfig
 
 LOG_2PI = float(jnp.log(2.0 * jnp.pi))
 

@@ -1,12 +1,12 @@
 """The base-vs-LAE evaluation (paper Sec. V-B) of selected configurations
-(`train.colliding_configs`).
+(`loops.colliding_configs`).
 
     report = evaluate_lae(actor, editor_params, editor_cfg, env_cfg, seeds)
     print(json.dumps(report.to_json()))
 
 Evaluation replays exactly the selected worlds (same seeds, same initial states) with the
 base policy and with LAE in the loop (Algorithm 1, `lae_jax.editor.lae_forward`), through
-`train.lae_runs.run_worlds`, and reports them (`train.report.EvaluationReport`); per-drone
+`loops.lae_runs.run_worlds`, and reports them (`loops.report.EvaluationReport`); per-drone
 fractions are kept in `report.per_drone`.
 """
 
@@ -18,9 +18,9 @@ from envs import EnvConfig, Randomised, numerics
 from lae_jax import behaviours, stats, strategies
 from lae_jax import editor as lae_editor
 from lae_jax.seeds import check_eval_seeds
-from train import sharding
-from train.lae_runs import DEFAULT_BATCH, Probe, run_worlds
-from train.report import (
+from loops import sharding
+from loops.lae_runs import DEFAULT_BATCH, Probe, run_worlds
+from loops.report import (
     METRICS,
     EvaluationReport,
     behaviour_block,

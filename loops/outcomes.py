@@ -1,5 +1,5 @@
 """Outcomes of candidate edits, flown ahead from the true world: what the outcome-trained editor
-learns from (`train.fit_gain`) and what the edit search chooses by (`experiments.search`).
+learns from (`loops.fit_gain`) and what the edit search chooses by (`experiments.search`).
 
     outcomes = collect_outcomes(actor, editor_params, editor_cfg, env_cfg, seeds, gain_cfg)
 
@@ -30,7 +30,7 @@ from envs.sdf import nearest_axis_sq
 from lae_jax import act_fns, gain_editor, strategies
 from lae_jax import editor as lae_editor
 from lae_jax.gain_editor import GainConfig
-from train import batch_run
+from loops import batch_run
 
 
 def clearance(config: EnvConfig, pos: jax.Array, obstacles: jax.Array) -> jax.Array:

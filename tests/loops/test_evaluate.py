@@ -19,9 +19,9 @@ from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.policy_artifact import policy_fingerprint
 from lae_jax.run_artifact import save_params, write_manifest
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT, check_eval_seeds
-from train import colliding_configs as cc
-from train import evaluate as ev
-from train import lae_runs, trace_metrics
+from loops import colliding_configs as cc
+from loops import evaluate as ev
+from loops import lae_runs, trace_metrics
 
 ENV = EnvConfig(episode_steps=200)
 BATCH = 4

@@ -9,7 +9,7 @@ range at the top of POLICY_TRAIN (never a training world, and disjoint from POLI
 held-out range that `lae eval-policy` reports on), and writes the one with the highest success
 rate (ties: the later) to `--out` as a finished policy run: params/, manifest.json (with the
 selection table), config.json, metrics.jsonl, learning_curve.png (the whole run, the selected
-checkpoint marked) and selection.png. Each checkpoint is hover-trimmed first (`train.trim`: its
+checkpoint marked) and selection.png. Each checkpoint is hover-trimmed first (`loops.trim`: its
 resting offset from the goal, measured on the top `--trim-configs` worlds of the validation
 range, is folded into its goal input) and scored trimmed; `--trim-configs 0` scores and ships
 the checkpoints as trained. `--max-minutes M` leaves out the checkpoints written after
@@ -30,12 +30,12 @@ from tqdm.auto import tqdm
 from lae_jax.errors import ArtifactError
 from lae_jax.figures_io import save_figure
 from lae_jax.run_artifact import read_manifest, save_params, write_manifest
-from train import checkpoint as checkpoints
-from train import ppo
-from train import trim as _trim
-from train.config import TrainConfig
-from train.eval_policy import evaluate_policy
-from train.loop import read_rows
+from loops import checkpoint as checkpoints
+from loops import ppo
+from loops import trim as _trim
+from loops.config import TrainConfig
+from loops.eval_policy import evaluate_policy
+from loops.loop import read_rows
 
 KEYS = ("success_rate", "reached_goal_rate", "collision_rate", "collisions_per_episode",
         "fraction_configs_with_collision", "mean_final_distance")
@@ -162,7 +162,7 @@ def _figures(out: Path, table: list[dict], best: dict, n_configs: int,
         ax.grid(alpha=0.3)
         save_figure(fig, out / "selection.png", dpi=110)
         if (out / "metrics.jsonl").is_file():
-            from train.curves import plot_learning_curve
+            from loops.curves import plot_learning_curve
 
             plot_learning_curve(out / "metrics.jsonl", out / "learning_curve.png",
                                 mark_steps=best["agent_steps"])

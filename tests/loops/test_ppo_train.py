@@ -13,10 +13,10 @@ from envs import EnvConfig
 from lae_jax.errors import ArtifactError
 from lae_jax.policy import PolicyConfig
 from lae_jax.run_artifact import params_fingerprint, read_manifest
-from train import ppo
-from train.checkpoint import checkpoint_dirs
-from train.config import ReplayConfig, TrainConfig
-from train.loop import train
+from loops import ppo
+from loops.checkpoint import checkpoint_dirs
+from loops.config import ReplayConfig, TrainConfig
+from loops.loop import train
 
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
@@ -31,10 +31,9 @@ def test_same_seed_same_run_bitwise():
 
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
-def test_resume_is_bitwise_identical(tmp_path):
-    full = tmp_path / "full"
+def test_resume_is_bitwise_identical(tmp_path, tiny_run):
+    full = tiny_run
     killed = tmp_path / "killed"
-    train(TINY, full, progress=False)
     train(TINY, killed, progress=False, stop_after=2)  # "killed" after 2 of 4 chunks
     assert not (killed / "manifest.json").exists()
     assert [p.name for p in checkpoint_dirs(killed)][-1] == "chunk_000002"
@@ -48,7 +47,7 @@ def test_resume_is_bitwise_identical(tmp_path):
                       for x in (d / "metrics.jsonl").read_text().splitlines()]
     assert rows(full) == rows(killed)
     # The final training states agree too, leaf by leaf (worlds, replay buffer, keys ...).
-    from train import checkpoint as ck
+    from loops import checkpoint as ck
     like = ppo.init_train_state(TINY)
     sa, _ = ck.restore(checkpoint_dirs(full)[-1], like, TINY.to_dict())
     sb, _ = ck.restore(checkpoint_dirs(killed)[-1], like, TINY.to_dict())
@@ -115,13 +114,12 @@ def test_short_training_improves_return_on_easy_world():
 
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
-def test_eval_policy_cli_json_on_a_trained_run(tmp_path, capsys):
+def test_eval_policy_cli_json_on_a_trained_run(tmp_path, capsys, tiny_run):
     from lae_cli import main
-    from train.eval_policy import JSON_KEYS
+    from loops.eval_policy import JSON_KEYS
 
-    train(TINY, tmp_path / "run", progress=False)
-    assert (tmp_path / "run" / "learning_curve.png").is_file()
-    main(["eval-policy", "--policy", str(tmp_path / "run"), "--count", "3",
+    assert (tiny_run / "learning_curve.png").is_file()
+    main(["eval-policy", "--policy", str(tiny_run), "--count", "3",
           "--seed_start", "500000000", "--json", "--figure", str(tmp_path / "traj.png"),
           "--figure_configs", "2", "--env.n_drones", "2", "--env.episode_steps", "200"])
     captured = capsys.readouterr()
@@ -135,7 +133,7 @@ def test_eval_policy_cli_json_on_a_trained_run(tmp_path, capsys):
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_finalise_a_stopped_run(tmp_path):
-    from train.loop import finalise_from_checkpoint
+    from loops.loop import finalise_from_checkpoint
 
     train(TINY, tmp_path, progress=False, stop_after=2)
     m = finalise_from_checkpoint(tmp_path)
@@ -145,13 +143,12 @@ def test_finalise_a_stopped_run(tmp_path):
 
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
-def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
+def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path, tiny_run):
     from lae_jax.policy_artifact import load_policy
-    from train.eval_policy import evaluate_policy
-    from train.select import select_checkpoint
+    from loops.eval_policy import evaluate_policy
+    from loops.select import select_checkpoint
 
-    run = tmp_path / "run"
-    train(TINY, run, progress=False)
+    run = tiny_run
     m = select_checkpoint(run, n_configs=6, progress=False, trim_configs=2)
     table = m["selection"]["candidates"]
     assert [r["chunk"] for r in table] == [1, 2, 3, 4]
@@ -177,7 +174,7 @@ def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path):
     with pytest.raises(ArtifactError, match="run directory"):
         select_checkpoint(run, n_configs=2, out=run, progress=False)
     # A time budget keeps only the checkpoints written within it.
-    from train.select import checkpoint_wall_s
+    from loops.select import checkpoint_wall_s
 
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     walls = [checkpoint_wall_s(rows, c) for c in (1, 2, 3, 4)]
@@ -242,22 +239,22 @@ def test_resuming_a_run_with_a_removed_field_is_one_clear_line(tmp_path, capsys)
 
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
-def test_init_from_starts_from_a_finished_policy(tmp_path):
+def test_init_from_starts_from_a_finished_policy(tmp_path, tiny_run):
     """`init_from` starts a run from a finished policy's actor and critic (log-std included):
     its first chunk is the chunk a run holding those parameters makes, the manifest records
     where it started, and a policy of another network shape fails naming the field."""
-    from train.loop import load_init_params
+    from loops.loop import load_init_params
 
-    train(TINY, tmp_path / "src", progress=False)
-    warm = dataclasses.replace(TINY, init_from=str(tmp_path / "src"), seed=3,
+    src = tiny_run
+    warm = dataclasses.replace(TINY, init_from=str(src), seed=3,
                                total_agent_steps=TINY.steps_per_chunk)
     init = load_init_params(warm)
-    assert params_fingerprint(init) == read_manifest(tmp_path / "src")["params_fingerprint"]
+    assert params_fingerprint(init) == read_manifest(src)["params_fingerprint"]
     from lae_cli import main
 
     (tmp_path / "tiny.json").write_text(TINY.to_json())
     main(["train-policy", "--out", str(tmp_path / "warm"), "--config", str(tmp_path / "tiny.json"),
-          "--init_from", str(tmp_path / "src"), "--seed", "3", "--total_agent_steps",
+          "--init_from", str(src), "--seed", "3", "--total_agent_steps",
           str(TINY.steps_per_chunk), "--no_progress"])
     assert TrainConfig.from_file(tmp_path / "warm" / "config.json") == warm
     expected, _ = ppo.chunk_fn(warm)(ppo.init_train_state(warm, params=init))

@@ -9,7 +9,7 @@ its observations and action means every `every`-th step; each later round flies 
 with the teacher's action there (DAgger: the student learns to recover from its own mistakes,
 which imitation of the teacher's states alone never shows it). After each round the MLP is
 refitted on every sample so far (mean squared error on the action means, Adam, early-stopped on
-the held-out configurations, `train.fit.fit_loop`); the observation's mean and spread are those
+the held-out configurations, `loops.fit.fit_loop`); the observation's mean and spread are those
 of round 1's samples, set once and held fixed. Each round's flown student is scored on its own
 configurations (success, collisions per drone), which is the learning curve of the manifest.
 
@@ -38,9 +38,9 @@ from lae_jax.mlp_policy import MLPActor, MLPConfig, init_mlp
 from lae_jax.policy_artifact import policy_fingerprint, save_network_policy
 from lae_jax.run_artifact import read_manifest
 from lae_jax.seeds import POLICY_TRAIN
-from train import batch_run
-from train.collect import split_by_seed
-from train.fit import FitConfig, fit_loop
+from loops import batch_run
+from loops.collect import split_by_seed
+from loops.fit import FitConfig, fit_loop
 
 DEFAULT_FIT = FitConfig(lr=1e-3, batch_size=2048, max_epochs=40, patience=5)
 

@@ -15,18 +15,18 @@ import pytest
 from tiny_runs import TINY
 
 from lae_jax.run_artifact import read_manifest
-from train.checkpoint import checkpoint_dirs
-from train.loop import train
+from loops.checkpoint import checkpoint_dirs
+from loops.loop import train
 
 # Runs `lae` with a SIGKILL planted at the n-th call of a function: `write_manifest` in
-# train.checkpoint (its state/ and host.json are on disk, the manifest not yet), or `chunk_row`
-# in train.loop (a chunk computed, nothing of it written).
+# loops.checkpoint (its state/ and host.json are on disk, the manifest not yet), or `chunk_row`
+# in loops.loop (a chunk computed, nothing of it written).
 KILLER = r"""
 import os, signal, sys
-import train.checkpoint, train.loop
+import loops.checkpoint, loops.loop
 where, n = sys.argv[1], int(sys.argv[2])
-module, name = {"checkpoint": (train.checkpoint, "write_manifest"),
-                "chunk": (train.loop, "chunk_row"), "none": (None, None)}[where]
+module, name = {"checkpoint": (loops.checkpoint, "write_manifest"),
+                "chunk": (loops.loop, "chunk_row"), "none": (None, None)}[where]
 if module is not None:
     real, calls = getattr(module, name), [0]
     def planted(*a, **k):

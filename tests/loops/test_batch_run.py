@@ -1,4 +1,4 @@
-"""The one evaluator loop (train/batch_run.py): the worlds of each chunk made by
+"""The one evaluator loop (loops/batch_run.py): the worlds of each chunk made by
 envs.make_worlds, chunking, padding, order, early stop."""
 
 import dataclasses
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from envs import ConfigError, EnvConfig, make_worlds
-from train import batch_run, sharding
+from loops import batch_run, sharding
 
 ENV = EnvConfig(n_drones=2, n_neighbours=1)
 

@@ -1,5 +1,5 @@
 """Fitting the edit strategies of Table I other than the LCWM (`lae_jax.strategies`) on a
-collected latent dataset, each in jitted Optax loops (`train.fit.fit_loop`: early stopping on
+collected latent dataset, each in jitted Optax loops (`loops.fit.fit_loop`: early stopping on
 the held-out loss, the best held-out parameters kept).
 
     params, config, report = fit_strategy(data, "z1_partial", "sae", StrategySettings())
@@ -30,8 +30,8 @@ import optax
 from lae_jax import invariant
 from lae_jax import strategies as st
 from lae_jax.editor import EditorConfig
-from train.collect import split_by_seed
-from train.fit import FitConfig, fit_loop, site_latents
+from loops.collect import split_by_seed
+from loops.fit import FitConfig, fit_loop, site_latents
 
 VAL_CAP = 20_000  # held-out samples a validation loss reads
 # UMAP's curve 1 / (1 + a d^(2b)) for min_dist 0.1, spread 1 (UMAP's defaults; the values its
@@ -60,7 +60,7 @@ def fit_strategy(data: dict, site: str, name: str, settings: st.StrategySettings
     settings = st.StrategySettings() if settings is None else settings
     fit = FitConfig() if fit is None else fit
     if name == "lcwm":
-        raise ValueError("fit_strategy: the LCWM is fitted by train.fit.fit_lcwm")
+        raise ValueError("fit_strategy: the LCWM is fitted by loops.fit.fit_lcwm")
     fitter = {"kdtree": _fit_kdtree, "sae": _fit_sae}.get(name, _fit_encoder_decoder)
     params, cfg, report = fitter(data, site, name, settings, fit, progress)
     report.update(strategy=name, site=site,

@@ -1,10 +1,10 @@
-"""The collision replay buffer: insert, sample and drop rules (train/replay.py)."""
+"""The collision replay buffer: insert, sample and drop rules (loops/replay.py)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train import replay as rb
+from loops import replay as rb
 
 
 def _states(values):

@@ -5,7 +5,7 @@
 A configuration is a seed of `lae_jax.seeds.LAE_EVAL` together with an `EnvConfig`; selection
 and evaluation draw from that range only. Selection scans seeds upwards from `seed_start` and
 keeps, in seed order, the first `count` in which the deterministic base policy collides at
-least once (`train.lae_runs` flies them). `selection_warning` says when a replay does not give
+least once (`loops.lae_runs` flies them). `selection_warning` says when a replay does not give
 the collisions recorded at selection.
 """
 
@@ -21,7 +21,7 @@ from envs import ConfigError, EnvConfig, numerics
 from lae_jax import behaviours, stats
 from lae_jax import editor as lae_editor
 from lae_jax.seeds import LAE_EVAL, replay_range
-from train.lae_runs import DEFAULT_BATCH, run_worlds
+from loops.lae_runs import DEFAULT_BATCH, run_worlds
 
 DEFAULT_COUNT = 2600
 

@@ -43,7 +43,7 @@ from lae_jax.errors import ArtifactError
 from lae_jax.labels import unsafe_labels, window_index
 from lae_jax.policy import Actor
 from lae_jax.run_artifact import read_manifest, verify_files, write_manifest
-from train import batch_run
+from loops import batch_run
 
 KIND = "latent_dataset"
 

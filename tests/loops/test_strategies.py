@@ -1,4 +1,4 @@
-"""Table I's edit strategies (`lae_jax.strategies`, fitted by `train.fit_strategies`) on a small
+"""Table I's edit strategies (`lae_jax.strategies`, fitted by `loops.fit_strategies`) on a small
 collection of a random policy: each fit lowers its own loss, an edit touches only the edited
 drone-steps, shapes and dtypes hold, artifacts round-trip, bad settings are clear errors
 (`lae table1` itself: tests/experiments/test_table1.py)."""
@@ -21,9 +21,9 @@ from lae_jax.editor_artifact import load_editor, save_editor
 from lae_jax.policy import PolicyConfig, init_policy
 from lae_jax.run_artifact import params_fingerprint, save_params, write_manifest
 from lae_jax.seeds import LATENT_COLLECT
-from train.collect import CollectConfig, collect_latents, load_dataset
-from train.fit import FitConfig
-from train.fit_strategies import fit_strategy
+from loops.collect import CollectConfig, collect_latents, load_dataset
+from loops.fit import FitConfig
+from loops.fit_strategies import fit_strategy
 
 # Fits every Table I alternative once (a minute): long, `-m slow`.
 pytestmark = pytest.mark.slow

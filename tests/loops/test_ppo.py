@@ -1,9 +1,9 @@
-"""GAE and the clipped PPO loss against small numpy references (train/ppo.py)."""
+"""GAE and the clipped PPO loss against small numpy references (loops/ppo.py)."""
 
 import numpy as np
 
-from train.config import TrainConfig
-from train.ppo import gae, gaussian_logp, ppo_loss
+from loops.config import TrainConfig
+from loops.ppo import gae, gaussian_logp, ppo_loss
 
 
 def gae_numpy(r, v, nv, d, gamma, lam):
