@@ -3,7 +3,7 @@
 
     lae train-policy --out runs/policy [--config cfg.json] [--lr 3e-4 --env.n_drones 1]
     lae train-policy --out runs/policy --resume           # continue a killed run, bitwise
-    lae pick-checkpoint --run RUN_DIR [--count 1000] [--max_minutes M] [--trim_configs 200]
+    lae pick-checkpoint --run RUN_DIR [--count 1000] [--max_minutes M] [--chunk N]
     lae eval-policy [--policy RUN_DIR] [--count N] [--seed_start S] [--json]
     lae ship-policy --run RUN_DIR [--eval_json FILE]      # install as lae_jax/assets/policy
     lae distill-policy --out DIR [--configs 64 --rounds 3]  # an MLP imitating the shipped one
@@ -85,6 +85,8 @@ class PickOptions(Checked):
     # validation worlds (the top of the range) on which each checkpoint's hover offset is
     # measured and trimmed before scoring; 0 = no trim
     trim_configs: int = 200
+    # only the checkpoint of this chunk (a policy of a chosen strength), not the best one
+    chunk: int | None = field(None, ge=1)
     progress: bool = True  # progress bars on stderr
 
 
@@ -93,7 +95,7 @@ def run_pick_checkpoint(o: PickOptions) -> int:
 
     m = select_checkpoint(o.run, o.count, o.out, progress=o.progress,
                           max_wall_s=None if o.max_minutes is None else 60.0 * o.max_minutes,
-                          trim_configs=o.trim_configs)
+                          trim_configs=o.trim_configs, chunk=o.chunk)
     print(f"lae pick-checkpoint: {len(m['selection']['candidates'])} checkpoints of {o.run} "
           f"on {o.count} validation configurations")
     for r in m["selection"]["candidates"]:

@@ -50,12 +50,13 @@ def checkpoint_wall_s(rows: list[dict], chunk: int) -> float | None:
 
 def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool = True,
                       max_wall_s: float | None = None,
-                      trim_configs: int = _trim.TRIM_CONFIGS) -> dict:
+                      trim_configs: int = _trim.TRIM_CONFIGS, chunk: int | None = None) -> dict:
     """Evaluate the retained checkpoints of `run_dir` and write the best to `out` (default
     `run_dir/selected`). Returns the new manifest. `max_wall_s`: consider only checkpoints
     written within this much training wall time (a time budget for the shipped policy).
     `trim_configs`: worlds (the top of the validation range) on which each checkpoint's hover
-    offset is measured and trimmed before it is scored; 0 = no trim."""
+    offset is measured and trimmed before it is scored; 0 = no trim. `chunk`: only the checkpoint
+    of that chunk (a policy of a chosen strength rather than the best), scored the same way."""
     run_dir = Path(run_dir)
     out = Path(out) if out is not None else run_dir / "selected"
     cfg = TrainConfig.from_file(run_dir / "config.json")
@@ -85,6 +86,12 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
                                 f"training (the earliest, {ckpts[0].name}, came at "
                                 f"{timed[ckpts[0]]:.0f} s)")
         ckpts = within
+    if chunk is not None:
+        chosen = [p for p in ckpts if int(p.name.split("_")[1]) == chunk]
+        if not chosen:
+            raise ArtifactError(f"{run_dir}: no retained checkpoint of chunk {chunk} (retained: "
+                                f"{', '.join(str(int(p.name.split('_')[1])) for p in ckpts)})")
+        ckpts = chosen
     seeds = cfg.validation_seed_start + np.arange(n_configs)
     trim_seeds = (_trim.trim_seeds(cfg.validation_seed_start, cfg.validation_seeds, trim_configs)
                   if trim_configs else None)
@@ -132,6 +139,7 @@ def select_checkpoint(run_dir, n_configs: int = 1000, out=None, progress: bool =
         "trim": best_trim,
         "selection": {"configs": n_configs, "seed_start": int(seeds[0]),
                       "max_wall_s": max_wall_s, "trim_configs": trim_configs,
+                      "chunk": chunk,
                       "metric": "success_rate", "seconds": round(seconds, 1),
                       "candidates": table},
     }

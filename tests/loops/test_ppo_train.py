@@ -184,6 +184,13 @@ def test_select_policy_ships_the_best_checkpoint_on_validation(tmp_path, tiny_ru
     assert m2["trim"] is None and "trim_offset" not in m2["selection"]["candidates"][0]
     assert [r["chunk"] for r in m2["selection"]["candidates"]] == [1, 2]
     assert m2["selection"]["max_wall_s"] == walls[1]
+    # --chunk: that checkpoint only, scored the same way
+    m3 = select_checkpoint(run, n_configs=2, out=tmp_path / "chunk2", progress=False,
+                           trim_configs=0, chunk=2)
+    assert [r["chunk"] for r in m3["selection"]["candidates"]] == [2]
+    assert m3["selected_chunk"] == 2 and m3["selection"]["chunk"] == 2
+    with pytest.raises(ArtifactError, match=r"no retained checkpoint of chunk 7 \(retained: 1, 2"):
+        select_checkpoint(run, n_configs=2, out=tmp_path / "chunk7", progress=False, chunk=7)
     with pytest.raises(ArtifactError, match="no retained checkpoint within"):
         select_checkpoint(run, n_configs=2, out=tmp_path / "budget", progress=False,
                           max_wall_s=walls[0] / 2)
