@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -17,8 +18,10 @@ from matplotlib.figure import Figure
 from envs import EnvConfig, make_worlds, rollout
 from envs.plots import plot_pair, world_trace
 from experiments import paper
+from experiments.report import editor_label
 from lae_jax import act_fns, networks
 from lae_jax.figures_io import save_figure
+from lae_jax.strategies import name_of
 
 _PANELS = (("total_collisions", "total collisions", "{:,.0f}"),
            ("zero_collision_trajectories", "zero-collision trajectories", "{:,.0f}"),
@@ -26,20 +29,23 @@ _PANELS = (("total_collisions", "total collisions", "{:,.0f}"),
 _COLOURS = ("tab:gray", "tab:blue")
 
 
-def _bars(values, errors, title: str) -> Figure:
-    """values/errors: {metric: (base, edited)}; errors are (lo, hi) offsets or None."""
-    fig = Figure(figsize=(10, 3.6), layout="constrained")
+def _bars(values, errors, title: str,
+          names: tuple[str, ...] = ("base policy", "with LAE")) -> Figure:
+    """values/errors: {metric: (one value per bar)}; errors are (lo, hi) offsets or None."""
+    fig = Figure(figsize=(10 if len(names) == 2 else 12, 3.6), layout="constrained")
+    colours = _COLOURS if len(names) == 2 else ("tab:gray", "tab:orange", "tab:blue")
+    x = list(range(len(names)))
     for i, (key, label, fmt) in enumerate(_PANELS):
         ax = fig.add_subplot(1, 3, i + 1)
         v = values[key]
         err = errors.get(key) if errors else None
-        yerr = None if err is None else np.asarray(err, float).T  # (2, 2): lower, upper
-        bars = ax.bar([0, 1], v, color=_COLOURS, yerr=yerr, capsize=6 if yerr is not None else 0)
-        for b, x in zip(bars, v, strict=True):
-            ax.annotate(fmt.format(x), (b.get_x() + b.get_width() / 2, b.get_height()),
+        yerr = None if err is None else np.asarray(err, float).T  # (2, bars): lower, upper
+        bars = ax.bar(x, v, color=colours, yerr=yerr, capsize=6 if yerr is not None else 0)
+        for b, val in zip(bars, v, strict=True):
+            ax.annotate(fmt.format(val), (b.get_x() + b.get_width() / 2, b.get_height()),
                         ha="center", va="bottom", fontsize=9, xytext=(0, 2),
                         textcoords="offset points")
-        ax.set_xticks([0, 1], ["base policy", "with LAE"])
+        ax.set_xticks(x, names, fontsize=8 if len(names) > 2 else None)
         ax.set_title(label, fontsize=10)
         top = max(v) if yerr is None else max(np.add(v, yerr[1]))
         ax.set_ylim(0, top * 1.18 if top > 0 else 1.0)
@@ -55,21 +61,33 @@ def fig3_bars(report) -> Figure:
     return _bars(values, None, f"{report.configs:,} configurations, deterministic")
 
 
-def fig4_bars(report) -> Figure:
+def fig4_bars(report, against: dict | None = None, label: str = "with LAE") -> Figure:
     """The same with motor and sensor noise: means over K noise seeds with 95% CIs as error
-    bars (the paper's Fig. 4). Needs `evaluate_lae(..., stochastic_runs=K)`."""
+    bars (the paper's Fig. 4). Needs `evaluate_lae(..., stochastic_runs=K)`. `against`: another
+    editor's stochastic block on the same configurations and noise seeds
+    (`experiments.report.read_against`), drawn between the base policy and this editor, whose
+    bars are named `label`."""
     st = report.stochastic
     if not st:
         raise ValueError("fig4_bars: the report has no stochastic runs (stochastic_runs=K)")
+    blocks = [st["base"], st["edited"]]
+    names = ("base policy", label)
+    if against is not None:
+        other = against["stochastic"]
+        same = lambda a, b: json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+        if not (same(other["noise_seeds"], st["noise_seeds"]) and same(other["base"], st["base"])):
+            raise ValueError("fig4_bars: the other editor's noisy runs are not of these noise "
+                             "seeds and base runs")
+        blocks.insert(1, other["edited"])
+        names = ("base policy", against["label"], label)
     values, errors = {}, {}
     for k, _, _ in _PANELS:
-        b, e = st["base"][k], st["edited"][k]
-        values[k] = (b["mean"], e["mean"])
-        if b["ci95"] is not None:
-            errors[k] = [(b["mean"] - b["ci95"][0], b["ci95"][1] - b["mean"]),
-                         (e["mean"] - e["ci95"][0], e["ci95"][1] - e["mean"])]
+        values[k] = tuple(b[k]["mean"] for b in blocks)
+        if all(b[k]["ci95"] is not None for b in blocks):
+            errors[k] = [(b[k]["mean"] - b[k]["ci95"][0], b[k]["ci95"][1] - b[k]["mean"])
+                         for b in blocks]
     return _bars(values, errors, f"{report.configs:,} configurations, stochastic, "
-                                 f"{st['runs']} noise seeds (95% CI)")
+                                 f"{st['runs']} noise seeds (95% CI)", names)
 
 
 def showcase_config(report) -> int | None:
@@ -137,17 +155,19 @@ def fig5_pair(report, env_cfg: EnvConfig, actor, editor_params, editor_cfg,
 
 
 def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg,
-                  net=None) -> list[Path]:
-    """Fig. 3 (and Fig. 4 when the report has stochastic runs) and Fig. 5 into `out`; returns
-    the files written. A probed report (`report.probe`) gets Fig. 3 only: Fig. 5 replays the
-    plain editor."""
+                  net=None, against: dict | None = None) -> list[Path]:
+    """Fig. 3 (and Fig. 4 when the report has stochastic runs, with the `against` editor's
+    bars when it has them too) and Fig. 5 into `out`; returns the files written. A probed
+    report (`report.probe`) gets Fig. 3 only: Fig. 5 replays the plain editor."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "fig3_base_vs_lae.png"]
     save_figure(fig3_bars(report), files[-1], dpi=130)
     if report.stochastic is not None:
         files.append(out / "fig4_stochastic.png")
-        save_figure(fig4_bars(report), files[-1], dpi=130)
+        with_other = against if against and against.get("stochastic") else None
+        label = "with LAE" if with_other is None else editor_label(name_of(editor_params))
+        save_figure(fig4_bars(report, with_other, label), files[-1], dpi=130)
     if report.probe is not None:
         return files
     fig5 = fig5_pair(report, env_cfg, actor, editor_params, editor_cfg, net=net)

@@ -167,12 +167,24 @@ def read_against(other_file, seeds, base_collisions=None) -> dict:
     except ArtifactError as e:
         raise ConfigError(f"--against {e}") from None
     other = {k: per[k] for k in ("seeds", "base_collisions", "edited_collisions")}
+    editor = doc.get("editor") if isinstance(doc.get("editor"), dict) else {}
+    other["label"] = editor_label(editor.get("strategy"), editor.get("paper_editor")) if editor \
+        else path.parent.name or str(path)
+    if isinstance(doc.get("stochastic"), dict):
+        other["stochastic"] = doc["stochastic"]  # Fig. 4 draws its bars beside this run's
     if other["seeds"] != [int(x) for x in seeds] or (
             base_collisions is not None
             and other["base_collisions"] != [int(x) for x in base_collisions]):
         raise ConfigError(f"--against {path}: evaluated on other configurations than these "
                           f"{len(seeds)} (its seeds or base collisions differ)")
     return {**other, "file": str(path)}
+
+
+def editor_label(strategy: str | None, paper_editor: bool | None = None) -> str:
+    """How a figure names an editor: the paper's (the LCWM alone) or the shipped kind."""
+    if paper_editor or strategy == "lcwm":
+        return "paper's editor (LCWM)"
+    return {"gain": "LCWM + gain head"}.get(strategy, f"{strategy} editor")
 
 
 def against(per_config: dict, other: dict) -> dict:

@@ -227,7 +227,7 @@ def run_evaluate(o: EvaluateOptions) -> int:
         print(f"lae evaluate: note: the configurations were selected for {selected_for}, the "
               f"editor steers away from {run.behaviour.name}", file=sys.stderr)
     if _is_writer():
-        result["files"] = _write_outputs(o, rep, run)
+        result["files"] = _write_outputs(o, rep, run, result["editor"], other)
     result["seconds_total"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(result) if o.json else report.format_report(result))
     warning = colliding_configs.selection_warning(rep.stats, run.configs.get("numerics"))
@@ -236,16 +236,17 @@ def run_evaluate(o: EvaluateOptions) -> int:
     return 0
 
 
-def _write_outputs(o: EvaluateOptions, rep, run) -> list[str]:
+def _write_outputs(o: EvaluateOptions, rep, run, editor: dict, other: dict | None) -> list[str]:
     from experiments import figures
 
     out = Path(o.out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "evaluation.json"]
-    files[0].write_text(json.dumps(rep.to_json(arrays=True), indent=1) + "\n")
+    doc = {**rep.to_json(arrays=True), "editor": {**editor, "paper_editor": o.paper_editor}}
+    files[0].write_text(json.dumps(doc, indent=1) + "\n")
     if o.figures:
         files += figures.write_figures(out, rep, run.env_cfg, run.actor, run.editor_params,
-                                       run.editor_cfg, net=run.net)
+                                       run.editor_cfg, net=run.net, against=other)
     return [str(f) for f in files]
 
 
