@@ -54,6 +54,7 @@ from envs.ops import (
     hash_uniform,
     norm2,
     norm3,
+    sqrt,
     sum_axis,
     sum_last,
 )
@@ -112,7 +113,7 @@ def detect(config: EnvConfig, pos: jax.Array, obstacles: jax.Array):
     pair = dist <= 2.0 * arm
     drone = any_last(pair)
     d2, axis = nearest_axis_sq(pos[:, :2], obstacles)
-    obst = jnp.sqrt(d2) <= config.obstacle_radius + arm
+    obst = sqrt(d2) <= config.obstacle_radius + arm
     floor = pos[:, 2] <= arm
     hx, hy = config.room_size[0] / 2.0, config.room_size[1] / 2.0
     wall = (jnp.abs(pos[:, 0]) > hx) | (jnp.abs(pos[:, 1]) > hy) | (pos[:, 2] > config.room_size[2])
@@ -130,7 +131,7 @@ def downwash_pairs(config: EnvConfig, rel, dist, rot) -> jax.Array:
     """(N, N) bool: drone j within the downwash of drone i (rel, dist from `pair_distances`)."""
     z = rot[:, :, 2]  # (N, 3) body z axis of each drone i, world frame
     along = dot3(rel, z[:, None, :])  # (N, N): p_j - p_i along z_i
-    across = jnp.sqrt(jnp.maximum(dist * dist - along * along, 0.0))
+    across = sqrt(jnp.maximum(dist * dist - along * along, 0.0))
     return (along > -config.downwash_depth) & (along < 0.0) & (across < config.downwash_radius)
 
 
@@ -195,7 +196,7 @@ def _obstacle(config: EnvConfig, pos, vel, omega, axis, new, g, u):
         draw = _OBSTACLE_NOISE * g[:, 3 * t:3 * t + 3]
         noise = jnp.where((dot3(v_out + draw, normal) > 0.0)[:, None], draw, noise)
     # The reference measures "inside" from the column's centre at half the room's height.
-    centre_gap = jnp.sqrt(norm2(pos[:, :2] - axis) ** 2
+    centre_gap = sqrt(norm2(pos[:, :2] - axis) ** 2
                           + (pos[:, 2] - config.room_size[2] / 2.0) ** 2)
     decay = jnp.where(centre_gap < config.obstacle_radius, 1.0, 0.2 + 0.6 * u[:, _OB_DECAY])
     v_new = _rescale(v_out + noise, decay, speed)

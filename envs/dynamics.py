@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.config import EnvConfig, VehicleParams
-from envs.ops import cross, dot3, matmul3, norm2, norm3  # noqa: F401  (re-exported)
+from envs.ops import cross, dot3, matmul3, norm2, norm3, sqrt  # noqa: F401  (re-exported)
 from envs.params import EnvParams
 
 
@@ -26,7 +26,7 @@ def skew(v: jax.Array) -> jax.Array:
 def exp_so3(phi: jax.Array) -> jax.Array:
     """Rodrigues' formula: (..., 3) rotation vector -> (..., 3, 3) rotation matrix."""
     theta2 = dot3(phi, phi)
-    theta = jnp.sqrt(theta2)
+    theta = sqrt(theta2)
     # sin(t)/t and (1 - cos t)/t^2 = 0.5 sinc(t/2)^2, both free of cancellation near t = 0.
     a = jnp.sinc(theta / jnp.pi)
     b = 0.5 * jnp.sinc(theta / (2.0 * jnp.pi)) ** 2
@@ -70,7 +70,7 @@ def level(rot: jax.Array) -> jax.Array:
     """(N, 3, 3) -> the rotation about z with the same heading (yaw) as `rot`. The heading's
     cosine and sine are the body x axis's horizontal part, normalised: no trigonometry."""
     hx, hy = rot[:, 0, 0], rot[:, 1, 0]
-    n = jnp.sqrt(hx * hx + hy * hy)
+    n = sqrt(hx * hx + hy * hy)
     flat = n < 1e-6  # body x axis vertical: heading undefined, take yaw 0
     c = jnp.where(flat, 1.0, hx / jnp.where(flat, 1.0, n))
     s = jnp.where(flat, 0.0, hy / jnp.where(flat, 1.0, n))
@@ -124,7 +124,7 @@ def physics_substep(config: EnvConfig, pos, vel, rot, omega, motor, cmd, thrust_
     p = EnvParams.from_config(config) if params is None else params
     dt = config.sim_dt
     # Motor lag: first-order filter on sqrt(cmd), coefficient 4 dt / tau (settles in ~tau).
-    motor = motor + p.motor_alpha * (jnp.sqrt(cmd) - motor)
+    motor = motor + p.motor_alpha * (sqrt(cmd) - motor)
     f = rotor_thrusts(config, motor, cmd, thrust_noise, p)
     # Unrolled over the 4 rotors (see envs.ops): the arm's rows are static, the yaw row's
     # coefficient is the world's (spin is +-1, so spin * coeff is exact either way).

@@ -63,13 +63,30 @@ def dot3(a: jax.Array, b: jax.Array) -> jax.Array:
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
+@jax.custom_jvp
+def sqrt(x: jax.Array) -> jax.Array:
+    """`jnp.sqrt`, bit for bit, whose derivative at 0 is 0 instead of infinity: the norm of a
+    zero vector (a drone at rest, no rotation, an idle motor) then passes a zero gradient, not
+    NaN (infinity times the zero of the branch not taken), so the world can be differentiated
+    through (an edit trained by gradients, `docs/lae-diagnosis.md`)."""
+    return jnp.sqrt(x)
+
+
+@sqrt.defjvp
+def _sqrt_jvp(primals, tangents):
+    (x,), (t,) = primals, tangents
+    y = jnp.sqrt(x)
+    pos = x > 0
+    return y, jnp.where(pos, t / (2.0 * jnp.where(pos, y, 1.0)), 0.0)
+
+
 def norm3(v: jax.Array, keepdims: bool = False) -> jax.Array:
-    n = jnp.sqrt(dot3(v, v))
+    n = sqrt(dot3(v, v))
     return n[..., None] if keepdims else n
 
 
 def norm2(v: jax.Array, keepdims: bool = False) -> jax.Array:
-    n = jnp.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
+    n = sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
     return n[..., None] if keepdims else n
 
 

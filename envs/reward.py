@@ -29,7 +29,7 @@ from flax import struct
 
 from envs.collisions import proximity_penalty
 from envs.config import EnvConfig
-from envs.ops import norm3, sum_last
+from envs.ops import norm3, sqrt, sum_last
 from envs.params import EnvParams
 from envs.state import DRONE, FLOOR, OBSTACLE, WALL
 
@@ -61,7 +61,7 @@ def reference(config: EnvConfig, x: RewardInputs) -> jax.Array:
     floor = x.contact[:, FLOOR]
     orient = jnp.where(floor, 1.0, -x.rot[:, 2, 2])  # the reference's cost_orient_raw
     return -0.005 * (norm3(x.pos - x.goal)
-                     + 0.05 * jnp.sqrt(sum_last(x.action * x.action))
+                     + 0.05 * sqrt(sum_last(x.action * x.action))
                      + floor.astype(jnp.float32)
                      + orient
                      + 0.1 * norm3(x.omega))

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.config import EnvConfig
+from envs.ops import sqrt
 
 
 def sdf_offsets(config: EnvConfig) -> np.ndarray:
@@ -55,7 +56,7 @@ def nearest_axis_sq(
 def sdf(points: jax.Array, obstacles: jax.Array, config: EnvConfig) -> jax.Array:
     """(..., 2) points -> (...,) signed distance to the nearest column surface."""
     d2, _ = nearest_axis_sq(points, obstacles, with_axis=False)
-    return jnp.minimum(jnp.sqrt(d2) - config.obstacle_radius, config.sdf_max)
+    return jnp.minimum(sqrt(d2) - config.obstacle_radius, config.sdf_max)
 
 
 def sdf_observation(pos: jax.Array, obstacles: jax.Array, config: EnvConfig) -> jax.Array:

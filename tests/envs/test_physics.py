@@ -116,3 +116,36 @@ def test_controller_reaches_goal_3m_away_within_5s():
     assert dist.min() < 0.05, f"closest approach {dist.min():.3f} m"
     assert dist[-1] < 0.1, f"final distance {dist[-1]:.3f} m after 5 s"
     assert int(res.state.pipeline_state.collisions.sum()) == 0
+
+
+def test_sqrt_is_jnp_sqrt_with_a_zero_derivative_at_zero():
+    from envs.ops import sqrt
+
+    x = jnp.asarray([0.0, 1e-30, 0.25, 2.0, 7.3e5], jnp.float32)
+    assert np.array_equal(np.asarray(jax.jit(sqrt)(x)), np.asarray(jax.jit(jnp.sqrt)(x)))
+    g = jax.vmap(jax.grad(sqrt))(x)
+    assert g[0] == 0.0 and np.allclose(g[2:], 0.5 / np.sqrt(np.asarray(x[2:])))
+
+
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
+def test_the_world_is_differentiable_through_contacts_and_the_floor():
+    """The gradient of where the drones are after 150 policy steps of the shipped policy, with
+    respect to every action added along the way, is finite: the world can be trained through
+    (spawned on the floor, at rest, idle motors, columns and neighbours in reach)."""
+    from envs import make_worlds
+    from envs.runner import batched_step
+    from lae_jax import policy as lae_policy
+    from lae_jax.loading import load
+
+    run = load(limit=4)
+    worlds = make_worlds(run.env_cfg, list(run.seeds[:4]))
+
+    def loss(delta):
+        def body(s, d):
+            a, _, _ = lae_policy.forward(run.actor, s.obs, lae_policy.PolicyConfig())
+            s = batched_step(run.env_cfg, s, a + d)
+            return s, jnp.sum(s.pipeline_state.pos) + jnp.sum(s.pipeline_state.collisions)
+        return jnp.sum(jax.lax.scan(body, worlds, delta)[1])
+
+    g = jax.jit(jax.grad(loss))(jnp.zeros((150, 4, run.env_cfg.n_drones, 4), jnp.float32))
+    assert bool(jnp.all(jnp.isfinite(g))) and float(jnp.abs(g).max()) > 0.0
