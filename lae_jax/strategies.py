@@ -139,12 +139,18 @@ def check_name(name: str) -> None:
 _PLUGINS: dict = {}
 
 
-def register(name: str, edit_fn) -> None:
+_PLUGIN_DIMS: dict = {}
+
+
+def register(name: str, edit_fn, dim_fn=None) -> None:
     """Make `name` an edit strategy: an editor whose params hold `name` rewrites a flagged
-    latent with `edit_fn(params[name], history, z)`. The built-in names are taken."""
+    latent with `edit_fn(params[name], history, z)`. `dim_fn(params[name])`: the latent size
+    d it reads and writes (default: the length of its 'mean'). The built-in names are taken."""
     if name in NAMES or _PLUGINS.get(name, edit_fn) is not edit_fn:
         raise ValueError(f"strategy {name!r} is registered already")
     _PLUGINS[name] = edit_fn
+    if dim_fn is not None:
+        _PLUGIN_DIMS[name] = dim_fn
 
 
 def name_of(params: dict) -> str:
@@ -182,6 +188,8 @@ def dim_of(params: dict) -> int:
         return int(p["enc"]["kernel"].shape[0])
     if name == "gain":
         return gain_editor.dim_of(p)
+    if name in _PLUGIN_DIMS:
+        return int(_PLUGIN_DIMS[name](p))
     return int(p["mean"].shape[0])
 
 
