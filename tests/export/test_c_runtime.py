@@ -136,19 +136,23 @@ def test_the_outcome_trained_editor_matches_jax_step_by_step(tmp_path):
     assert np.mean(np.abs(out_c - np.where(g_j[:, None] == 1.0, pred, free)) > 0) > 0.01  # clips
     # Algorithm 1 with the head, step by step
     cfg = bundle.editor
-    fwd = jax.jit(lambda s, o: ed.lae_forward(bundle.actor, bundle.editor_params, s, o, cfg))
+    @jax.jit
+    def fwd(s, o):  # one step, and the gain the head chose on the buffer it edited from
+        s, a, ex = ed.lae_forward(bundle.actor, bundle.editor_params, s, o, cfg)
+        target = lcwm.predict(bundle.lcwm, s.buffer)
+        return s, a, ex, gain_editor.choose(p, s.buffer, s.buffer[-1], target)[0]
+
     st_j, st_c = ed.init_state((), cfg), lib.new_states(1)
     chosen, edits = set(), 0
     for o in walk:
-        target = lcwm.predict(bundle.lcwm, fwd(st_j, jnp.asarray(o))[0].buffer)
-        st_j, a_j, ex = fwd(st_j, jnp.asarray(o))
+        st_j, a_j, ex, g = fwd(st_j, jnp.asarray(o))
         a_c, f, tr = lib.step_ex(st_c[0], o)
         assert f == int(ex["flagged"]) | int(ex["edited"]) << 1
         assert_close(tr["z_site"], ex["z_edited"], "site latent")
         assert_close(a_c, a_j, "action")
         if ex["edited"]:
             edits += 1
-            chosen.add(float(gain_editor.choose(p, st_j.buffer, st_j.buffer[-1], target)[0]))
+            chosen.add(float(g))
     assert edits > 10 and len(chosen) >= 2, (edits, chosen)
     # and the golden-vector C test (ASan + UBSan) with the head's vectors
     if subprocess.run(["make", "--version"], capture_output=True).returncode != 0:
