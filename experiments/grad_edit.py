@@ -47,7 +47,7 @@ from envs import EnvConfig, make_worlds
 from envs.checks import Checked, field
 from envs.ops import norm2, norm3
 from envs.runner import batched_step, rollout
-from lae_jax import act_fns, gain_editor, invariant, lcwm, strategies
+from lae_jax import act_fns, gain_editor, lcwm, strategies
 from lae_jax.editor import EditorConfig, EditorState
 from lae_jax.seeds import LATENT_COLLECT
 
@@ -79,24 +79,16 @@ class GradEditConfig(Checked):
 
 
 # ---- the strategy --------------------------------------------------------------------------
-def _dense(p: dict, x: jax.Array) -> jax.Array:
-    return invariant.dot_general(x, p["kernel"], (((x.ndim - 1,), (0,)), ((), ()))) + p["bias"]
-
-
 def residual_of(p: dict, history: jax.Array, z: jax.Array, target: jax.Array) -> jax.Array:
     g = p["gain"]
     x = (gain_editor.features(history, z, target) - g["mean"]) / g["std"]
-    return _dense(p["net"]["h1"], jnp.tanh(_dense(p["net"]["h0"], x)))
+    return strategies.dense(p["net"]["h1"], jnp.tanh(strategies.dense(p["net"]["h0"], x)))
 
 
 def edit(p: dict, history: jax.Array, z: jax.Array) -> jax.Array:
     """The strategy's rewrite: history (..., n, d), z (..., d) -> z' (..., d)."""
-    g = p["gain"]
-    target = lcwm.predict(g["lcwm"], history)
-    gain = gain_editor.choose(g, history, z, target)
-    free = jnp.where(gain == 1.0, target, z + gain * (target - z))
-    out = free + residual_of(p, history, z, target)
-    return jnp.clip(out, jnp.minimum(g["lo"], target), jnp.maximum(g["hi"], target))
+    out, target = gain_editor.unclipped(p["gain"], history, z)
+    return gain_editor.clip(p["gain"], out + residual_of(p, history, z, target), target)
 
 
 def register() -> None:

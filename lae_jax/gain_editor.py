@@ -98,12 +98,22 @@ def choose(p: dict, history: jax.Array, z: jax.Array, target: jax.Array) -> jax.
     return jnp.take(jnp.asarray(GAINS, jnp.float32), best)[..., None]
 
 
-def edit(p: dict, history: jax.Array, z: jax.Array) -> jax.Array:
-    """The strategy's rewrite: history (..., n, d), z (..., d) -> z' (..., d)."""
+def unclipped(p: dict, history: jax.Array, z: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The edit at the chosen gain before its clip, and the LCWM's target it steps toward."""
     target = lcwm.predict(p["lcwm"], history)
     g = choose(p, history, z, target)
-    out = jnp.where(g == 1.0, target, z + g * (target - z))
+    return jnp.where(g == 1.0, target, z + g * (target - z)), target
+
+
+def clip(p: dict, out: jax.Array, target: jax.Array) -> jax.Array:
+    """An edit clipped into [min(lo, target), max(hi, target)]."""
     return jnp.clip(out, jnp.minimum(p["lo"], target), jnp.maximum(p["hi"], target))
+
+
+def edit(p: dict, history: jax.Array, z: jax.Array) -> jax.Array:
+    """The strategy's rewrite: history (..., n, d), z (..., d) -> z' (..., d)."""
+    out, target = unclipped(p, history, z)
+    return clip(p, out, target)
 
 
 def dim_of(p: dict) -> int:
