@@ -50,9 +50,12 @@ def test_untrained_is_the_shipped_editor_and_training_moves_it():
                         progress=False)
     for k, v in a.per_drone.items():
         assert np.array_equal(np.asarray(v), np.asarray(b.per_drone[k])), k
-    # a smaller world for the training part: three drones, 2 s episodes
-    cfg = ge.GradEditConfig(start_configs=4, segment=20, batch=2, horizon=6, updates=2, hidden=4)
-    env = dataclasses.replace(run.env_cfg, n_drones=3, episode_steps=200)
+    # a smaller world for the training part: three drones, 2 s episodes, one physics sub-step
+    # per policy step and one-step windows (XLA:CPU's compilation of the backward program grows
+    # with the window: this test ran 95 s so, 342 s with 3-step windows, and the 6-step windows
+    # of 2 sub-steps took 4-6 minutes to compile alone)
+    cfg = ge.GradEditConfig(start_configs=4, segment=20, batch=2, horizon=1, updates=2, hidden=4)
+    env = dataclasses.replace(run.env_cfg, n_drones=3, episode_steps=200, sim_substeps=1)
     trained, hist = ge.train_residual(run.actor, run.editor_params, run.editor_cfg, env, cfg,
                                       progress=False)
     rows = hist["updates"]
