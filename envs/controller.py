@@ -49,7 +49,16 @@ def geometric_controller(
     lat = lat * jnp.minimum(1.0, gains.max_lateral_acc / jnp.maximum(lat_n, 1e-9))
     az = jnp.clip(acc[..., 2], -0.7 * g, gains.max_climb_acc) + g
     a_des = jnp.concatenate([lat, az[..., None]], -1)
+    return thrust_actions(config, a_des, rot, omega, gains)
 
+
+def thrust_actions(config: EnvConfig, a_des: jax.Array, rot: jax.Array, omega: jax.Array,
+                   gains: ControllerGains = ControllerGains()) -> jax.Array:
+    """The attitude loop and the mixer: a desired specific force a_des (..., 3) (the
+    acceleration plus gravity, m/s^2, world frame), the attitude rot (..., 3, 3) and the body
+    rates omega (..., 3) -> actions (..., 4) in [-1, 1] (the safety filter of `envs.safety`
+    flies its corrected acceleration through it)."""
+    v = config.vehicle
     b3 = rot[..., :, 2]
     thrust = v.mass * dot3(a_des, b3)
     b3_des = a_des / norm3(a_des, keepdims=True)
