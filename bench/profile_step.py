@@ -29,7 +29,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from envs import EnvConfig
+from envs import EnvConfig, safety
 from envs import env as _env
 from envs import reward as _reward
 from envs.collisions import N_UNIFORMS, contacts, detect, downwash, draws, resolve
@@ -266,6 +266,9 @@ def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, carry):
             "scan", reward, (), (w.pos, w.goal, w.goal_radius, w.rot, w.omega, acts, w.contact,
                                  w.events, w.obstacles, w.penalty_scale)),
         "sim/env.step": ("scan", env_step, (), (st, acts)),
+        "filter/CBF safety filter (envs.safety, defaults)": (
+            "scan", vm(lambda ww, a: safety.filter_actions(cfg, safety.CBFConfig(), ww, a)[0]),
+            (), (w, acts)),
         "policy/encode (obs -> Z1)": (
             "scan", lambda p, o: lae_policy.encode(p, o, pcfg), (actor,), (obs,)),
         "policy/mix (Z1 -> Z2)": ("scan", lambda p, z: lae_policy.mix(p, z, pcfg), (actor,),

@@ -141,6 +141,8 @@ def format_report(r: dict) -> str:
     ]
     if r.get("behaviour"):
         lines += behaviour_lines(r["behaviour"])
+    if r.get("safety_filter"):
+        lines += filter_lines(r)
     st = r.get("stochastic")
     if st:
         lines.append(f"  stochastic, {st['runs']} noise seeds (mean [95% CI]):")
@@ -151,6 +153,42 @@ def format_report(r: dict) -> str:
     if r.get("files"):
         lines.append("  wrote " + ", ".join(r["files"]))
     return "\n".join(lines)
+
+
+def filter_lines(r: dict) -> list[str]:
+    """The safety filter's rows (`loops.report.filter_block`) beside base and LAE."""
+    f, vs = r["safety_filter"], r["safety_filter"]["vs_base"]
+    rows = (("base", r["base"], None), ("LAE", r["edited"], vs["lae"]),
+            ("filter", f["filter"], vs["filter"]), ("LAE + filter", f["lae_filter"],
+                                                    vs["lae_filter"]))
+    out = [f"  safety filter (CBF, {', '.join(f'{k} {v}' for k, v in f['config'].items())}):",
+           f"    {'':14s} {'collisions':>10s} {'fewer [95% CI]':>20s} {'zero-coll.':>10s} "
+           f"{'success':>8s} {'clean hit':>9s} {'filtered':>9s} {'shift':>7s}"]
+    for name, m, p in rows:
+        red = "" if p is None or p["collision_reduction_pct"] is None else (
+            f"{p['collision_reduction_pct']:.1f}% [{p['collision_reduction_ci95'][0]:.1f}, "
+            f"{p['collision_reduction_ci95'][1]:.1f}]")
+        hit = "" if p is None else f"{p['clean_drones_colliding']:,d}"
+        filt = (f"{100 * m['intervention_rate']:.2f}%" if "intervention_rate" in m else "")
+        shift = f"{m['mean_shift']:.2f}" if "mean_shift" in m else ""
+        out.append(f"    {name:14s} {m['total_collisions']:>10,d} {red:>20s} "
+                   f"{m['zero_collision_trajectories']:>10,d} {m['success_rate']:>8.3f} "
+                   f"{hit:>9s} {filt:>9s} {shift:>7s}")
+    c, i = f["lae_filter_vs_filter"]["collisions"], f["lae_filter_vs_filter"]["interventions"]
+    left = f["left_by_filter_removed_by_lae"]
+    out.append(f"    LAE + filter vs filter: collisions {c['mean_reduction']:+.3f} fewer per "
+               f"configuration [{c['ci95'][0]:.3f}, {c['ci95'][1]:.3f}]; filtered drone-steps "
+               f"{i['mean_reduction']:+.1f} fewer per configuration [{i['ci95'][0]:.1f}, "
+               f"{i['ci95'][1]:.1f}]")
+    out.append(f"    drones the filter alone leaves colliding that LAE alone flies clean: "
+               f"{left['drones']:,d} ({left['collisions']:,d} collisions); shift: mean change "
+               "of the commanded acceleration where filtered, m/s^2")
+    if "timing" in f:
+        t = f["timing"]
+        out.append(f"    time: filter {t['seconds_filter']:.1f} s "
+                   f"(x{t['filter_overhead_ratio']:.2f} the base run), LAE + filter "
+                   f"{t['seconds_lae_filter']:.1f} s")
+    return out
 
 
 def read_against(other_file, seeds, base_collisions=None) -> dict:

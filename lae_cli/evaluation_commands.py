@@ -14,9 +14,11 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Literal
 
 from envs import ConfigError, EnvConfig, Randomisation, Randomised
 from envs.checks import Checked, field
+from envs.safety import CBFConfig
 from experiments import demo, report
 from experiments.probes import Probe
 from lae_cli.cli import Command
@@ -186,6 +188,10 @@ class EvaluateOptions(Checked):
     # same vehicle with and without LAE, drawn from --randomise_seed and the configuration
     randomise: Randomisation = Randomisation()
     randomise_seed: int = field(0, ge=0)
+    # cbf: also fly the same worlds with the control-barrier safety filter (envs/safety.py)
+    # behind the base policy and behind LAE (deterministic runs only)
+    filter: Literal["none", "cbf"] = "none"
+    cbf: CBFConfig = CBFConfig()
 
 
 def run_evaluate(o: EvaluateOptions) -> int:
@@ -193,6 +199,11 @@ def run_evaluate(o: EvaluateOptions) -> int:
     if not o.probe.is_identity and o.stochastic_runs:
         raise ConfigError("--stochastic_runs with a probe (--probe.trigger/--probe.edit): "
                           "probes run deterministic only")
+    if o.filter == "none" and o.cbf != CBFConfig():
+        raise ConfigError("--cbf.*: the safety filter's numbers need --filter cbf")
+    if o.filter != "none" and not o.probe.is_identity:
+        raise ConfigError("--filter with a probe (--probe.trigger/--probe.edit): a probe runs "
+                          "without the safety filter")
     run = load(o.policy, o.editor, o.configs, limit=o.limit, threshold=o.threshold,
                gain=o.gain, paper_editor=o.paper_editor)
     if _is_writer():
@@ -214,7 +225,8 @@ def run_evaluate(o: EvaluateOptions) -> int:
         # the selection's base collisions were counted on the nominal vehicle
         expected_base_collisions=run.base_collisions if randomised is None else None,
         progress=o.progress, probe=None if o.probe.is_identity else o.probe, net=run.net,
-        behaviour=run.behaviour, randomised=randomised)
+        behaviour=run.behaviour, randomised=randomised,
+        safety_filter=o.cbf if o.filter == "cbf" else None)
     result = rep.to_json()
     if other is not None:
         result["against"] = report.against(rep.per_config, other)

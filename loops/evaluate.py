@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 
 from envs import EnvConfig, Randomised, numerics
+from envs.safety import CBFConfig
 from lae_jax import behaviours, stats, strategies
 from lae_jax import editor as lae_editor
 from lae_jax.seeds import check_eval_seeds
@@ -27,6 +28,7 @@ from loops.report import (
     by_scenario,
     compare,
     edit_block,
+    filter_block,
     first_edits,
     run_block,
     trigger_by_base_outcome,
@@ -59,7 +61,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
                  noise_seed_start: int = 0, expected_base_collisions=None,
                  progress: bool = True, probe: Probe | None = None,
                  base_run: tuple[dict, dict] | None = None, net=None,
-                 behaviour=None, randomised: Randomised | None = None) -> EvaluationReport:
+                 behaviour=None, randomised: Randomised | None = None,
+                 safety_filter: CBFConfig | None = None) -> EvaluationReport:
     """Replay configurations `seeds` (B,) of LAE_EVAL (or LAE_VALIDATION) with and without
     LAE, deterministic. `probe`: LAE with that probe of its editing step (`Probe`) in the
     edited run. `base_run`: the (outputs, timing) of `run_worlds` for the base policy on
@@ -68,7 +71,9 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
     default the shipped one). `behaviour` (`lae_jax.behaviours`, other than collisions): the
     report's `behaviour` block counts it, base and edited, with paired CIs. `randomised`
     (`envs.Randomised`): every world flies its own randomised vehicle, the same one with and
-    without LAE (and in every noise run), so the comparison stays paired.
+    without LAE (and in every noise run), so the comparison stays paired. `safety_filter`
+    (`envs.safety.CBFConfig`): also the same worlds with that filter behind the base policy
+    and behind LAE (the report's `safety_filter` block, `loops.report.filter_block`).
 
     Returns an `EvaluationReport` (its fields say what each block holds).
     """
@@ -109,6 +114,18 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
     timing = {"seconds_base": tb["run_s"], "seconds_edited": te["run_s"],
               "compile_s": tb["compile_s"] + te["compile_s"],
               "edit_overhead_ratio": te["run_s"] / tb["run_s"], "chunk_size": tb["chunk_size"]}
+    filtered = None
+    if safety_filter is not None:
+        if probe is not None:
+            raise ValueError("evaluate_lae: a probe runs without the safety filter")
+        base_f, tbf = run_worlds(actor_params, None, None, det, seeds, desc="base + filter",
+                                 base_site=editor_cfg, safety_filter=safety_filter, **kw)
+        edited_f, tef = run_worlds(actor_params, editor_params, editor_cfg, det, seeds,
+                                   desc="LAE + filter", safety_filter=safety_filter, **kw)
+        filtered = filter_block(safety_filter.to_dict(), base, edited, base_f, edited_f, steps)
+        filtered["timing"] = {"seconds_filter": tbf["run_s"], "seconds_lae_filter": tef["run_s"],
+                              "filter_overhead_ratio": tbf["run_s"] / tb["run_s"],
+                              "compile_s": tbf["compile_s"] + tef["compile_s"]}
     stochastic = None
     if stochastic_runs:
         stochastic = evaluate_stochastic(
@@ -126,7 +143,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
         probe=None if probe is None else probe.to_dict(),
         behaviour=None if behaviours.is_collision(behaviour) else
         behaviour_block(behaviour, base, edited, steps, det),
-        randomised=None if randomised is None else randomised.to_dict())
+        randomised=None if randomised is None else randomised.to_dict(),
+        safety_filter=filtered)
 
 
 def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_editor.EditorConfig,

@@ -20,8 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import EnvConfig, Randomised
+from envs import EnvConfig, Randomised, safety
 from envs.runner import rollout
+from envs.safety import CBFConfig
 from lae_jax import act_fns, behaviours
 from lae_jax import editor as lae_editor
 from lae_jax.policy import Actor, PolicyConfig
@@ -93,10 +94,24 @@ class _Run:
     net: Any = None
     behaviour: Any = None
     base_site: lae_editor.EditorConfig | None = None
+    safety_filter: CBFConfig | None = None
 
     def __post_init__(self) -> None:
         if self.probe is not None and not (self.net is None or isinstance(self.net, Actor)):
             raise ValueError("probes of the editing step run on the shipped network only")
+        if self.probe is not None and self.safety_filter is not None:
+            raise ValueError("a probe of the editing step runs without the safety filter")
+
+    def _fly(self, act, carry, worlds, steps):
+        """`rollout` with the safety filter behind `act` when there is one; returns the
+        result with the act_fn's own carry and the filter's counts (none without it)."""
+        if self.safety_filter is None:
+            return rollout(self.env_cfg, act, carry, worlds, steps, record=True), {}
+        fn = safety.filtered(self.env_cfg, self.safety_filter, act)
+        fc = safety.filter_carry(carry, (worlds.obs.shape[0], self.env_cfg.n_drones))
+        res = rollout(self.env_cfg, fn, fc, worlds, steps, record=True)
+        return (res.replace(carry=res.carry.inner),
+                {"filter_steps": res.carry.steps, "filter_shift": res.carry.shift})
 
     def __call__(self, actor, eparams, noise, worlds):
         env_cfg, editor_cfg, steps, probe, net = (self.env_cfg, self.editor_cfg, self.steps,
@@ -104,8 +119,7 @@ class _Run:
         zeros = jnp.zeros((worlds.obs.shape[0], env_cfg.n_drones), jnp.int32)
         extra = {}
         if editor_cfg is None:
-            res = rollout(env_cfg, _base_act_fn(net, self.base_site), actor, worlds, steps,
-                          record=True)
+            res, filt = self._fly(_base_act_fn(net, self.base_site), actor, worlds, steps)
             flagged = edited = fallback = zeros
             extra["first_collision_step"] = trace_metrics.first_counted_collision(env_cfg,
                                                                      res.trace["events"])
@@ -120,12 +134,12 @@ class _Run:
                 carry = (act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape),
                          probe.initial(refs, noise))
                 act = probe.act_fn(editor_cfg, ("edited",), env_cfg)
-                res = rollout(env_cfg, act, carry, worlds, steps, record=True)
+                res, filt = self._fly(act, carry, worlds, steps)
                 ec = res.carry[0]
             else:
                 carry = act_fns.edited_carry(actor, eparams, editor_cfg, zeros.shape)
-                res = rollout(env_cfg, act_fns.edited(editor_cfg, ("edited",), net), carry,
-                              worlds, steps, record=True)
+                res, filt = self._fly(act_fns.edited(editor_cfg, ("edited",), net), carry,
+                                      worlds, steps)
                 ec = res.carry
             flagged, edited, fallback = ec.flagged_steps, ec.edited_steps, ec.fallback_steps
             extra.update(first_edit_step=ec.first_edit_step, first_edit_obs=ec.first_edit_obs,
@@ -136,7 +150,7 @@ class _Run:
                                                                            res.trace["events"])
         out = {k: res.metrics[k] for k in _PER_DRONE[:-2]}
         out.update(flagged_steps=flagged, edited_steps=edited, fallback_steps=fallback,
-                   final_pos=w.pos, final_vel=w.vel, scenario=w.scenario, **extra,
+                   final_pos=w.pos, final_vel=w.vel, scenario=w.scenario, **extra, **filt,
                    **_behaviour_counts(self.behaviour, env_cfg, res.trace))
         return out
 
@@ -146,14 +160,18 @@ def run_worlds(actor_params, editor_params, editor_cfg: lae_editor.EditorConfig 
                batch: int = DEFAULT_BATCH, mesh=None, progress: bool = True,
                desc: str = "worlds", probe: Probe | None = None, net=None, behaviour=None,
                base_site: lae_editor.EditorConfig | None = None, consume=None,
-               randomised: Randomised | None = None) -> tuple[Any, dict[str, float]]:
+               randomised: Randomised | None = None,
+               safety_filter: CBFConfig | None = None) -> tuple[Any, dict[str, float]]:
     """Run every world of `seeds` (B,) for `steps` (default: the episode) with the base policy
     (`editor_cfg` None) or with LAE. Returns (outputs, timing): outputs as `_Run` with leading
     axis B on the host (or, with `consume`, what it returned per chunk), timing as
     `loops.batch_run.run_seeds`. `net`: the policy network (a Flax module; default the
     shipped one); `base_site`: for another network's base run, the editor config whose site it
     reads; `behaviour`: a behaviour other than collisions to count (`lae_jax.behaviours`);
-    `randomised`: each world flies its own randomised vehicle (`envs.Randomised`)."""
+    `randomised`: each world flies its own randomised vehicle (`envs.Randomised`);
+    `safety_filter`: the control-barrier filter (`envs.safety`) behind the policy or LAE, its
+    interventions counted per drone (filter_steps, filter_shift: the sum of its changes of the
+    commanded acceleration, m/s^2)."""
     steps = env_cfg.episode_steps if steps is None else int(steps)
     if steps < 1:
         raise ValueError(f"steps: must be >= 1, got {steps}")
@@ -165,7 +183,8 @@ def run_worlds(actor_params, editor_params, editor_cfg: lae_editor.EditorConfig 
     if net is None or editor_cfg is not None:
         base_site = None
     fly = _Run(env_cfg, editor_cfg, steps, probe, net,
-               None if behaviours.is_collision(behaviour) else behaviour, base_site)
+               None if behaviours.is_collision(behaviour) else behaviour, base_site,
+               safety_filter)
     eparams = {} if editor_cfg is None else editor_params
     noise = np.asarray(noise_seed, np.uint32)
     return batch_run.run_seeds(fly, (actor_params, eparams, noise), env_cfg, seeds,

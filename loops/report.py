@@ -69,6 +69,8 @@ class EvaluationReport:
     probe: dict | None = None  # `Probe.to_dict()` of a probed edited run
     behaviour: dict | None = None  # `behaviour_block`, for a behaviour other than collisions
     randomised: dict | None = None  # `envs.Randomised.to_dict()`: the worlds' vehicles drawn
+    safety_filter: dict | None = None  # `filter_block`: the same worlds with the safety filter
+    #                                    behind the base policy and behind LAE
 
     def to_json(self, arrays: bool = False) -> dict:
         out = {k: getattr(self, k) for k in ("configs", "steps", "n_drones", "devices", "base",
@@ -82,6 +84,8 @@ class EvaluationReport:
             out["behaviour"] = self.behaviour
         if self.randomised is not None:
             out["randomised"] = self.randomised
+        if self.safety_filter is not None:
+            out["safety_filter"] = self.safety_filter
         if arrays:
             out["per_config"] = {k: np.asarray(v).tolist() for k, v in self.per_config.items()}
         return out
@@ -256,3 +260,48 @@ def behaviour_block(behaviour, base: dict, edited: dict, steps: int, env_cfg: En
                       # mean_reduction < 0: more drones succeed with LAE
                       "paired": stats.paired_collision_test(bs, es) if bs.size >= 2 else None}
     return out
+
+
+def _paired(before: dict, after: dict) -> dict:
+    """Collisions of two runs of the same worlds paired per configuration (before - after):
+    `stats.paired_collision_test`, the reduction with its bootstrap CI, and the drones clean
+    before that collide after."""
+    b = stats.config_collisions(before["collisions"])
+    a = stats.config_collisions(after["collisions"])
+    ci = stats.reduction_ci(b, a)
+    clean_hit = (before["collisions"] == 0) & (after["collisions"] > 0)
+    return {**stats.paired_collision_test(b, a), "collision_reduction_pct": ci["reduction_pct"],
+            "collision_reduction_ci95": ci["ci95"], "clean_drones_colliding": int(clean_hit.sum())}
+
+
+def _interventions(out: dict, steps: int) -> dict:
+    n = out["filter_steps"]
+    total = int(n.sum())
+    return {"intervention_rate": float(total / (n.size * steps)),
+            "drones_filtered_fraction": float(np.mean(n > 0)),
+            "mean_shift": float(out["filter_shift"].sum() / max(total, 1))}
+
+
+def filter_block(cfg: dict, base: dict, edited: dict, base_f: dict, edited_f: dict,
+                 steps: int) -> dict:
+    """The safety filter's rows beside Table I's, all on the same worlds: the filter behind
+    the base policy ('filter') and behind LAE ('lae_filter'), each with `run_block`'s metrics
+    and its interventions (the rate over drone-steps, the drones it ever overrode, the mean
+    change of the commanded acceleration where it did, m/s^2); each run paired against the
+    base run ('vs_base'); LAE + filter against the filter alone ('lae_filter_vs_filter':
+    collisions, and the interventions per configuration, paired: positive, fewer with LAE);
+    and the collisions the filter leaves that LAE removes: drones colliding with the filter
+    alone that LAE alone flies clean ('left_by_filter_removed_by_lae')."""
+    rows = {"filter": {**run_block(base_f), **_interventions(base_f, steps)},
+            "lae_filter": {**run_block(edited_f), **_interventions(edited_f, steps)}}
+    per_cfg = lambda out: out["filter_steps"].sum(1)
+    left = (base_f["collisions"] > 0) & (edited["collisions"] == 0)
+    return {"config": cfg, **rows,
+            "vs_base": {"filter": _paired(base, base_f), "lae": _paired(base, edited),
+                        "lae_filter": _paired(base, edited_f)},
+            "lae_filter_vs_filter": {
+                "collisions": _paired(base_f, edited_f),
+                "interventions": stats.paired_collision_test(per_cfg(base_f),
+                                                             per_cfg(edited_f))},
+            "left_by_filter_removed_by_lae": {"drones": int(left.sum()),
+                                              "collisions": int(base_f["collisions"][left].sum())}}

@@ -326,6 +326,30 @@ def test_evaluate_command_flies_a_randomised_vehicle(run_dirs, tmp_path, capsys)
     assert j["base"] != nominal["base"]
 
 
+def test_evaluate_command_with_the_safety_filter(run_dirs, tmp_path, capsys):
+    d, _ = run_dirs
+    argv = ["evaluate", "--policy", str(d / "policy"), "--editor", str(d / "editor"),
+            "--configs", str(d / "configs.json"), "--batch", str(BATCH), "--no_progress",
+            "--no_figures", "--limit", "3"]
+    assert _lae(argv + ["--json", "--out", str(tmp_path / "a"), "--filter", "cbf",
+                        "--cbf.margin", "0.2"]) == 0
+    j = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    f = j["safety_filter"]
+    assert f["config"]["margin"] == 0.2
+    for row in ("filter", "lae_filter"):
+        assert 0.0 <= f[row]["intervention_rate"] <= 1.0
+        assert f[row]["total_collisions"] >= 0
+        assert f["vs_base"][row]["n"] == 3
+    assert f["vs_base"]["lae"]["mean_reduction"] == j["stats"]["mean_reduction"]
+    # the plain report prints the four rows
+    assert _lae(argv + ["--out", str(tmp_path / "b"), "--filter", "cbf"]) == 0
+    text = capsys.readouterr().out
+    assert "safety filter (CBF" in text and "LAE + filter" in text
+    # the filter's numbers without the filter: refused, not ignored
+    assert _lae(argv + ["--out", str(tmp_path / "c"), "--cbf.alpha", "2"]) == 2
+    assert "--filter cbf" in capsys.readouterr().err
+
+
 def test_a_randomised_world_flies_its_own_vehicle_whatever_its_chunk():
     from envs import Randomisation, Randomised
 
