@@ -2,6 +2,7 @@
 
     fig3_bars(report).savefig("fig3.png")     # Fig. 3: base vs LAE on the three metrics
     fig4_bars(report).savefig("fig4.png")     # Fig. 4: the same over K noise seeds, 95% CIs
+    filter_bars(report).savefig("f.png")      # base, LAE, the safety filter, LAE + filter
     fig5_pair(report, env_cfg, actor, editor_params, editor_cfg).savefig("fig5.png")
                                               # Fig. 5: one configuration without / with LAE
 """
@@ -33,7 +34,8 @@ def _bars(values, errors, title: str,
           names: tuple[str, ...] = ("base policy", "with LAE")) -> Figure:
     """values/errors: {metric: (one value per bar)}; errors are (lo, hi) offsets or None."""
     fig = Figure(figsize=(10 if len(names) == 2 else 12, 3.6), layout="constrained")
-    colours = _COLOURS if len(names) == 2 else ("tab:gray", "tab:orange", "tab:blue")
+    colours = {2: _COLOURS, 3: ("tab:gray", "tab:orange", "tab:blue"),
+               4: ("tab:gray", "tab:blue", "tab:green", "tab:purple")}[len(names)]
     x = list(range(len(names)))
     for i, (key, label, fmt) in enumerate(_PANELS):
         ax = fig.add_subplot(1, 3, i + 1)
@@ -88,6 +90,21 @@ def fig4_bars(report, against: dict | None = None, label: str = "with LAE") -> F
                          for b in blocks]
     return _bars(values, errors, f"{report.configs:,} configurations, stochastic, "
                                  f"{st['runs']} noise seeds (95% CI)", names)
+
+
+def filter_bars(report) -> Figure:
+    """Fig. 3 with the safety filter's rows (`loops.report.filter_block`): base, LAE, the filter
+    behind the base policy and behind LAE, on the same configurations."""
+    f = report.safety_filter
+    if not f:
+        raise ValueError("filter_bars: the report has no safety-filter runs (--filter cbf)")
+    rows = (report.base, report.edited, f["filter"], f["lae_filter"])
+    values = {k: tuple(r[k] for r in rows) for k, _, _ in _PANELS}
+    rates = ", ".join(f"{n} {100 * f[k]['intervention_rate']:.1f}%"
+                      for n, k in (("filter", "filter"), ("LAE + filter", "lae_filter")))
+    return _bars(values, None, f"{report.configs:,} configurations, deterministic; drone-steps "
+                               f"the filter overrode: {rates}",
+                 ("base policy", "with LAE", "CBF filter", "LAE + filter"))
 
 
 def showcase_config(report) -> int | None:
@@ -157,7 +174,8 @@ def fig5_pair(report, env_cfg: EnvConfig, actor, editor_params, editor_cfg,
 def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg,
                   net=None, against: dict | None = None) -> list[Path]:
     """Fig. 3 (and Fig. 4 when the report has stochastic runs, with the `against` editor's
-    bars when it has them too) and Fig. 5 into `out`; returns the files written. A probed
+    bars when it has them too; the safety filter's bars when it has its runs) and Fig. 5 into
+    `out`; returns the files written. A probed
     report (`report.probe`) gets Fig. 3 only: Fig. 5 replays the plain editor."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -168,6 +186,9 @@ def write_figures(out, report, env_cfg, actor, editor_params, editor_cfg,
         with_other = against if against and against.get("stochastic") else None
         label = "with LAE" if with_other is None else editor_label(name_of(editor_params))
         save_figure(fig4_bars(report, with_other, label), files[-1], dpi=130)
+    if report.safety_filter is not None:
+        files.append(out / "fig_safety_filter.png")
+        save_figure(filter_bars(report), files[-1], dpi=130)
     if report.probe is not None:
         return files
     fig5 = fig5_pair(report, env_cfg, actor, editor_params, editor_cfg, net=net)

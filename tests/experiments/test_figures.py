@@ -52,3 +52,17 @@ def test_read_against_carries_the_noisy_runs_and_names_the_editor(tmp_path):
     got = read_against(path, [1, 2])
     assert got["label"] == "A" and "stochastic" not in got
     assert editor_label("kdtree") == "kdtree editor"
+
+
+def test_filter_bars_draw_base_lae_filter_and_both():
+    row = lambda c, z, s, rate=None: {"total_collisions": c, "zero_collision_trajectories": z,
+                                      "success_rate": s,
+                                      **({} if rate is None else {"intervention_rate": rate})}
+    rep = SimpleNamespace(configs=20, base=row(100, 0, 0.7), edited=row(30, 12, 0.8),
+                          safety_filter={"filter": row(10, 15, 0.82, 0.03),
+                                         "lae_filter": row(5, 17, 0.84, 0.02)})
+    fig = figures.filter_bars(rep)
+    assert _bar_heights(fig) == [[100, 30, 10, 5], [0, 12, 15, 17], [0.7, 0.8, 0.82, 0.84]]
+    assert "filter 3.0%" in fig._suptitle.get_text()
+    with pytest.raises(ValueError, match="no safety-filter runs"):
+        figures.filter_bars(SimpleNamespace(safety_filter=None))
