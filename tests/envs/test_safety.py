@@ -60,12 +60,12 @@ def test_no_active_barrier_leaves_the_action_bitwise():
     for k in ("pos", "vel", "events"):
         assert np.array_equal(np.asarray(base.trace[k]), np.asarray(filt.trace[k])), k
     # step level: in a real world, every drone the filter leaves alone keeps its action's bits
-    env8 = EnvConfig()
-    worlds = make_worlds(env8, np.arange(900_000_000, 900_000_016))
+    env4 = EnvConfig(n_drones=4)
+    worlds = make_worlds(env4, np.arange(900_000_000, 900_000_016))
     # thrusts from none to about hover: a slow barrier (alpha 1/s) stops the weakest falling
-    actions = jax.random.uniform(jax.random.PRNGKey(1), (16, 8, 4), minval=-1.0, maxval=0.2)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (16, 4, 4), minval=-1.0, maxval=0.2)
     slow = CBFConfig(alpha=1.0)
-    out, active, shift = jax.vmap(lambda s, a: filter_actions(env8, slow, s, a))(
+    out, active, shift = jax.jit(jax.vmap(lambda s, a: filter_actions(env4, slow, s, a)))(
         worlds.pipeline_state, actions)
     keep = ~np.asarray(active)
     assert keep.any() and (~keep).any()
@@ -124,7 +124,7 @@ def test_barriers_see_columns_floor_and_walls():
 
 
 def test_filtered_runs_are_deterministic_and_independent_of_the_batch():
-    env = EnvConfig(episode_steps=120)
+    env = EnvConfig(n_drones=4, episode_steps=120)
     seeds = np.arange(900_000_000, 900_000_006)
     act = controller_act_fn(env)
     fn = filtered(env, CBFConfig(), act)
