@@ -266,7 +266,7 @@ def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, carry):
             "scan", reward, (), (w.pos, w.goal, w.goal_radius, w.rot, w.omega, acts, w.contact,
                                  w.events, w.obstacles, w.penalty_scale)),
         "sim/env.step": ("scan", env_step, (), (st, acts)),
-        "filter/CBF safety filter (envs.safety, defaults)": (
+        "filter/CBF safety filter (defaults)": (
             "scan", vm(lambda ww, a: safety.filter_actions(cfg, safety.CBFConfig(), ww, a)[0]),
             (), (w, acts)),
         "policy/encode (obs -> Z1)": (
