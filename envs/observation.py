@@ -59,7 +59,7 @@ def _ranking(pos: jax.Array, vel: jax.Array):
     return score, rel, rel_v
 
 
-def _top_k(score: jax.Array, values: jax.Array, k: int):
+def top_k(score: jax.Array, values: jax.Array, k: int):
     """Insertion of each column j into k sorted slots, unrolled (see envs.ops).
 
     score (N, N), values (N, N, V) -> (slot scores (N, k), slot indices (N, k), slot values
@@ -87,7 +87,7 @@ def rank_neighbours(pos: jax.Array, vel: jax.Array, k: int) -> jax.Array:
     """(N, 3), (N, 3) -> (N, k) indices of the k best-ranked other drones. With fewer than k
     others the surplus slots hold -1."""
     score, rel, rel_v = _ranking(pos, vel)
-    _, idx, _ = _top_k(score, jnp.concatenate([rel, rel_v], -1), k)
+    _, idx, _ = top_k(score, jnp.concatenate([rel, rel_v], -1), k)
     return idx
 
 
@@ -95,7 +95,7 @@ def neighbour_observation(config: EnvConfig, pos: jax.Array, vel: jax.Array) -> 
     """(N, 6 K) clipped relative positions and velocities of the ranked neighbours."""
     k = config.n_neighbours
     score, rel, rel_v = _ranking(pos, vel)
-    _, idx, vals = _top_k(score, jnp.concatenate([rel, rel_v], -1), k)
+    _, idx, vals = top_k(score, jnp.concatenate([rel, rel_v], -1), k)
     missing = (idx < 0)[..., None]
     rel_p = jnp.where(missing, config.neighbour_pos_clip, vals[..., :3])
     rel_v = jnp.where(missing, 0.0, vals[..., 3:])

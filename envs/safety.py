@@ -41,6 +41,7 @@ from flax import struct
 from envs.checks import Checked, check, field
 from envs.config import EnvConfig
 from envs.controller import ControllerGains, thrust_actions
+from envs.observation import top_k
 from envs.ops import dot3, norm2, norm3
 
 
@@ -76,11 +77,6 @@ def commanded_acceleration(config: EnvConfig, rot: jax.Array, actions: jax.Array
     return a.at[:, 2].add(-v.gravity)
 
 
-def _nearest(d: jax.Array, k: int) -> jax.Array:
-    """(N, k) indices of the k smallest of each row of d (N, M), ties to the lower index."""
-    return jnp.argsort(d, axis=-1, stable=True)[:, :k]
-
-
 def barriers(config: EnvConfig, cfg: CBFConfig, w) -> tuple[jax.Array, jax.Array]:
     """The constraints G a >= b on each drone's acceleration in one world `w` (WorldState):
     G (N, C, 3) unit normals, b (N, C)."""
@@ -98,10 +94,9 @@ def barriers(config: EnvConfig, cfg: CBFConfig, w) -> tuple[jax.Array, jax.Array
     if k > 0:
         rel = pos[:, None, :] - pos[None, :, :]  # (N, N, 3): i minus j
         dist = jnp.where(jnp.eye(n, dtype=bool), jnp.inf, norm3(rel))
-        j = _nearest(dist, k)  # (N, k)
-        rel = jnp.take_along_axis(rel, j[..., None], 1)
-        d = jnp.take_along_axis(dist, j, 1)
-        v_rel = vel[:, None, :] - vel[j]
+        v_rel = vel[:, None, :] - vel[None, :, :]
+        d, _, vals = top_k(dist, jnp.concatenate([rel, v_rel], -1), k)  # nearest first
+        rel, v_rel = vals[..., :3], vals[..., 3:]
         nrm = rel / jnp.maximum(d, 1e-6)[..., None]
         hdot = dot3(nrm, v_rel)
         curv = (dot3(v_rel, v_rel) - hdot * hdot) / jnp.maximum(d, 1e-6)
@@ -111,10 +106,7 @@ def barriers(config: EnvConfig, cfg: CBFConfig, w) -> tuple[jax.Array, jax.Array
     m = min(cfg.columns, w.obstacles.shape[0])
     if m > 0:
         rel = pos[:, None, :2] - w.obstacles[None, :, :]  # (N, M, 2)
-        dist = norm2(rel)
-        j = _nearest(dist, m)
-        rel = jnp.take_along_axis(rel, j[..., None], 1)
-        d = jnp.take_along_axis(dist, j, 1)
+        d, _, rel = top_k(norm2(rel), rel, m)
         nrm2 = rel / jnp.maximum(d, 1e-6)[..., None]
         nrm = jnp.concatenate([nrm2, jnp.zeros_like(nrm2[..., :1])], -1)
         v_xy = vel[:, None, :2]
