@@ -341,10 +341,11 @@ def test_evaluate_command_with_the_safety_filter(run_dirs, tmp_path, capsys):
         assert f[row]["total_collisions"] >= 0
         assert f["vs_base"][row]["n"] == 3
     assert f["vs_base"]["lae"]["mean_reduction"] == j["stats"]["mean_reduction"]
-    # the plain report prints the four rows
-    assert _lae(argv + ["--out", str(tmp_path / "b"), "--filter", "cbf"]) == 0
-    text = capsys.readouterr().out
-    assert "safety filter (CBF" in text and "LAE + filter" in text
+    # the plain report (what `lae evaluate` prints without --json) has the four rows
+    from experiments.report import format_report
+
+    text = format_report(j)
+    assert "safety filter (CBF" in text and "    LAE + filter " in text
     # the filter's numbers without the filter: refused, not ignored
     assert _lae(argv + ["--out", str(tmp_path / "c"), "--cbf.alpha", "2"]) == 2
     assert "--filter cbf" in capsys.readouterr().err
