@@ -82,6 +82,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
     if probe is not None and stochastic_runs:
         raise ValueError("evaluate_lae: a probe runs in the deterministic setting only "
                          "(stochastic_runs must be 0)")
+    if probe is not None and safety_filter is not None:
+        raise ValueError("evaluate_lae: a probe runs without the safety filter")
     det = dataclasses.replace(env_cfg, stochastic=False)
     steps = det.episode_steps if steps is None else int(steps)
     mesh = sharding.world_mesh() if mesh is None else mesh
@@ -116,8 +118,6 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
               "edit_overhead_ratio": te["run_s"] / tb["run_s"], "chunk_size": tb["chunk_size"]}
     filtered = None
     if safety_filter is not None:
-        if probe is not None:
-            raise ValueError("evaluate_lae: a probe runs without the safety filter")
         base_f, tbf = run_worlds(actor_params, None, None, det, seeds, desc="base + filter",
                                  base_site=editor_cfg, safety_filter=safety_filter, **kw)
         edited_f, tef = run_worlds(actor_params, editor_params, editor_cfg, det, seeds,

@@ -198,17 +198,12 @@ def first_edits(base: dict, edited: dict) -> dict:
 def compare(base: dict, edited: dict, expected_base_collisions=None) -> dict:
     """Paired test plus the consistency checks of one base/edited pair of runs."""
     b = stats.config_collisions(base["collisions"])
-    e = stats.config_collisions(edited["collisions"])
-    out = stats.paired_collision_test(b, e)
-    out["collision_reduction_pct"] = stats.reduction(b, e)
-    # The same reduction with a paired bootstrap CI over configurations (None without a base
-    # collision).
-    out["collision_reduction_ci95"] = stats.reduction_ci(b, e)["ci95"]
+    out = _paired(base, edited)
     out["reference_collision_reduction_pct"] = stats.reduction(base["reference_collisions"],
                                                                edited["reference_collisions"])
     # Drones the edit hurt: clean in the base run, colliding with LAE.
+    out["clean_drones_colliding_edited"] = out.pop("clean_drones_colliding")
     clean_hit = (base["collisions"] == 0) & (edited["collisions"] > 0)
-    out["clean_drones_colliding_edited"] = int(clean_hit.sum())
     out["collisions_of_clean_drones_edited"] = int(edited["collisions"][clean_hit].sum())
     never_flagged = edited["flagged_steps"].sum(1) == 0
     never_edited = edited["edited_steps"].sum(1) == 0
@@ -264,8 +259,9 @@ def behaviour_block(behaviour, base: dict, edited: dict, steps: int, env_cfg: En
 
 def _paired(before: dict, after: dict) -> dict:
     """Collisions of two runs of the same worlds paired per configuration (before - after):
-    `stats.paired_collision_test`, the reduction with its bootstrap CI, and the drones clean
-    before that collide after."""
+    `stats.paired_collision_test`, the reduction with its paired bootstrap CI over
+    configurations (None without a collision before), and the drones clean before that collide
+    after. `compare` and `filter_block` read it."""
     b = stats.config_collisions(before["collisions"])
     a = stats.config_collisions(after["collisions"])
     ci = stats.reduction_ci(b, a)
