@@ -8,14 +8,19 @@ of the unit of work it is in, and says in one line what it kept and how to resum
 
 Each signal raises KeyboardInterrupt where the main thread is and is remembered as well: JAX's
 compile path catches bare exceptions around calls into XLA, so a KeyboardInterrupt that lands
-just after a long compile can be swallowed there; the long loops check `received` (every batch
-of worlds, training chunk and fitting epoch) and stop there, with what they saved whole. Only
-the command installs these handlers, only while it runs, and only in the main thread.
+just after a long compile can be swallowed there, and one that lands in a garbage-collection
+callback (JAX registers one) or a `__del__` is swallowed by Python itself, which would print it
+as "Exception ignored in ..." with a traceback. The long loops check `received` (every batch of
+worlds, training chunk and fitting epoch) and stop there, with what they saved whole; the
+swallowed KeyboardInterrupt is not printed (`sys.unraisablehook`), every other unraisable
+exception is, as before. Only the command installs these handlers, only while it runs, and only
+in the main thread.
 """
 
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 
 HANDLED = (signal.SIGINT, signal.SIGTERM)
@@ -30,6 +35,7 @@ class StopOnSignal:
     def __init__(self):
         self.signum: int | None = None
         self._previous: dict[int, object] = {}
+        self._previous_hook = None
 
     def received(self) -> bool:
         """Whether a SIGINT or SIGTERM came while entered (the loops' stop condition)."""
@@ -40,18 +46,28 @@ class StopOnSignal:
             self.signum = signum
         raise KeyboardInterrupt
 
+    def _on_unraisable(self, unraisable) -> None:
+        # Our own KeyboardInterrupt, swallowed where Python cannot raise (a gc callback, a
+        # __del__): `received` already says so and the loops stop at their next check.
+        if issubclass(unraisable.exc_type, KeyboardInterrupt) and self.signum is not None:
+            return
+        (self._previous_hook or sys.__unraisablehook__)(unraisable)
+
     def __enter__(self) -> StopOnSignal:
         self.signum = None
         self._previous = {}
         if threading.current_thread() is threading.main_thread():
             for s in HANDLED:
                 self._previous[s] = signal.signal(s, self._on_signal)
+            self._previous_hook, sys.unraisablehook = sys.unraisablehook, self._on_unraisable
         return self
 
     def __exit__(self, *exc) -> None:
         for s, previous in self._previous.items():
             signal.signal(s, previous)
         self._previous = {}
+        if self._previous_hook is not None:
+            sys.unraisablehook, self._previous_hook = self._previous_hook, None
 
     def word(self) -> str:
         """'terminated' after SIGTERM, else 'interrupted' (a Ctrl-C, or one Python raised)."""

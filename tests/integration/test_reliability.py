@@ -240,6 +240,43 @@ def test_5_a_signal_a_library_swallows_still_stops_the_next_unit_of_work(signum)
     assert {s: signal.getsignal(s) for s in before} == before
 
 
+def test_5_a_signal_in_a_gc_callback_is_silent_and_still_stops(monkeypatch):
+    """A signal whose KeyboardInterrupt lands in a garbage-collection callback (JAX registers
+    one) is swallowed by Python, which printed it with a traceback in CI ("Exception ignored
+    in: <function _xla_gc_callback>"): now silent, remembered, and the next unit of work stops.
+    Any other exception in such a callback still reaches the hook that was there before."""
+    import gc
+
+    printed = []  # what Python's default hook would have printed
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: printed.append(u.exc_type))
+
+    def signal_here(phase, info):
+        if phase == "start":
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the handler runs at a bytecode boundary in here
+                pass
+
+    def fails(phase, info):
+        raise ValueError("a real bug in a callback")
+
+    def collect_with(callback):
+        gc.callbacks.append(callback)
+        try:
+            gc.collect()
+        finally:
+            gc.callbacks.remove(callback)
+
+    stop = StopOnSignal()
+    with stop, stopping.stop_when(stop.received):
+        collect_with(signal_here)
+        assert stop.received() and printed == []
+        with pytest.raises(stopping.Stopped):
+            stopping.check()
+        collect_with(fails)
+    assert printed == [ValueError, ValueError]  # the start and stop phases
+    assert sys.unraisablehook is not stop._on_unraisable  # the previous hook is back
+
+
 def test_5_a_library_loop_stops_only_when_its_caller_says():
     """The library installs no handler: a loop's stop condition is its caller's (default
     never), passed in or set around the call."""
