@@ -42,16 +42,18 @@ def _nested(a: np.ndarray, fmt: str, indent: int, per_line: int) -> str:
 
 
 def c_array(name: str, a, ctype: str = "float", fmt: str = "hex", comment: str = "",
-            per_line: int = 4) -> str:
-    """`static const <ctype> NAME[d0][d1]... = {...};` with the array's own shape. A 0-d
-    array becomes a one-element array."""
+            per_line: int = 4, attribute: str = "") -> str:
+    """`static const <ctype> NAME[d0][d1]... = {...};` with the array's own shape (and
+    `attribute`, a macro such as an alignment, after it). A 0-d array becomes a one-element
+    array."""
     a = np.asarray(a)
     if ctype == "float":
         a = a.astype(np.float32)
     a = a.reshape(1) if a.ndim == 0 else a
     dims = "".join(f"[{d}]" for d in a.shape)
     head = f"/* {comment} */\n" if comment else ""
-    return f"{head}static const {ctype} {name}{dims} = {_nested(a, fmt, 0, per_line)};\n"
+    attr = f" {attribute}" if attribute else ""
+    return f"{head}static const {ctype} {name}{dims}{attr} = {_nested(a, fmt, 0, per_line)};\n"
 
 
 def c_define(name: str, value, fmt: str = "hex", comment: str = "") -> str:

@@ -90,10 +90,23 @@ def config_header(bundle: ModelBundle, fmt: str = "hex") -> str:
     return c_header("LAE_CONFIG_H", body, _preamble(bundle, "LAE model configuration."))
 
 
+# Every weight array starts a 16-byte line: the STM32F405's flash is read (and its ART data
+# cache filled) a line at a time, so where the arrays fall must not change what a row costs.
+FLASH_ALIGN = """#ifndef LAE_FLASH_ALIGN
+#if defined(__GNUC__)
+#define LAE_FLASH_ALIGN __attribute__((aligned(16)))
+#else
+#define LAE_FLASH_ALIGN
+#endif
+#endif
+
+"""
+
+
 def params_header(bundle: ModelBundle, fmt: str = "hex") -> str:
     bundle.validate()
     p = bundle.actor["trunk"]
-    a = lambda name, x, c="": c_array(name, x, fmt=fmt, comment=c)
+    a = lambda name, x, c="": c_array(name, x, fmt=fmt, comment=c, attribute="LAE_FLASH_ALIGN")
     parts = [
         a("LAE_W_SELF", _t(p["self_encoder"]["kernel"]), "self encoder [out][in]"),
         a("LAE_B_SELF", p["self_encoder"]["bias"]),
@@ -136,7 +149,7 @@ def params_header(bundle: ModelBundle, fmt: str = "hex") -> str:
                   a("LAE_GAIN_HI", g["hi"]),
                   a("LAE_GAIN_VALUES", np.asarray(gain_editor.GAINS, np.float32),
                     "the gains the head chooses among")]
-    body = '#include "lae_config.h"\n\n' + "\n".join(parts)
+    body = '#include "lae_config.h"\n\n' + FLASH_ALIGN + "\n".join(parts)
     return c_header("LAE_PARAMS_H", body, _preamble(
         bundle, "LAE weights. Include from lae.c only (static const arrays)."))
 

@@ -121,6 +121,17 @@ static inline float lae_expf(float x)
     return x < -103.97208f ? 0.0f : exp_subnormal(x);
 }
 
+/* lae_expf for x >= 0 or NaN: the same bits, with only the overflow test (tanh's e^2|x|, whose
+ * argument is never below 1.25; the tests it skips cost the policy's 60 tanh a taken branch
+ * each on the Cortex-M4) */
+static inline float lae_expf_nonneg(float x)
+{
+    if (__builtin_expect(!(x < 88.72284f), 0)) {
+        return x > 0.0f ? INFINITY : x;
+    }
+    return exp_normal(x);
+}
+
 /* tanh: Cephes' odd polynomial below 0.625, else 1 - 2 / (e^2|x| + 1) with the sign of x
  * (e^2|x| = inf gives exactly 1). */
 static inline float lae_tanhf(float x)
@@ -134,7 +145,7 @@ static inline float lae_tanhf(float x)
         p = mul_add(p, z, -3.33332819422e-1f);
         return mul_add(p * z, x, x);
     }
-    const float t = 1.0f - 2.0f / (lae_expf(a + a) + 1.0f);
+    const float t = 1.0f - 2.0f / (lae_expf_nonneg(a + a) + 1.0f);
     return x < 0.0f ? -t : t;
 }
 #define LAE_EXPF lae_expf
@@ -308,6 +319,61 @@ static float gate_tanh(float x) { return tanhf(x); }
             "vpop {s16-s31}\n\t"                                                              \
             "pop {r4-r11, pc}\n\t");                                                          \
     }
+/* The same kernel for one input width N known when it is built (the policy's layers, whose
+ * widths are 9 to 30): the chunk loop only where N >= 16, then the tail as straight code, so a
+ * block costs one taken branch (the block loop's) plus one per extra chunk, where the kernel
+ * above takes three to five for these widths. The same instructions on each weight, in the same
+ * order: the same bits. */
+#define LAE_STR_(x) #x
+#define LAE_STR(x) LAE_STR_(x)
+#define LAE_DOT_KERNEL_FIXED(NAME, R, N, BIAS, SLIST)                                         \
+    void NAME(const float *w, int n, const float *x, float *out, const float *b, int blocks, \
+              int wstride, int bstride);                                                      \
+    __attribute__((naked, noinline)) void NAME(                                               \
+        const float *w LAE_UNUSED, int n LAE_UNUSED, const float *x LAE_UNUSED,              \
+        float *out LAE_UNUSED, const float *b LAE_UNUSED, int blocks LAE_UNUSED,             \
+        int wstride LAE_UNUSED, int bstride LAE_UNUSED)                                       \
+    {                                                                                         \
+        __asm__ volatile(                                                                     \
+            "push {r4-r11, lr}\n\t"                                                           \
+            "vpush {s16-s31}\n\t"                                                             \
+            "sub sp, sp, #8\n\t"                                                              \
+            "str r0, [sp]\n\t"                                                                \
+            "ldr r0, [sp, #112]\n\t"                                                          \
+            "str r0, [sp, #4]\n\t"                                                            \
+            "lsls r12, r1, #2\n\t" /* row stride in bytes (n is N) */                         \
+            "mov lr, r2\n"         /* x */                                                    \
+            "0:\n\t"                                                                          \
+            "ldr r0, [sp]\n\t" LAE_PTRS##R "movs r1, #0\n\t" /* the sums start at +0.0 */     \
+            LAE_ROWS##R(LAE_ZROW) "mov r2, lr\n\t"                                            \
+            ".if (" LAE_STR(N) ") >= 16\n\t"                                                  \
+            "movs r1, #((" LAE_STR(N) ") >> 3)\n"                                             \
+            "1:\n\t"                                                                          \
+            "vldmia r2!, {s16-s23}\n\t" LAE_ROWS##R(LAE_ROW8)                                 \
+            "subs r1, r1, #1\n\t"                                                             \
+            "bne 1b\n\t"                                                                      \
+            ".elseif (" LAE_STR(N) ") >= 8\n\t"                                               \
+            "vldmia r2!, {s16-s23}\n\t" LAE_ROWS##R(LAE_ROW8)                                 \
+            ".endif\n\t"                                                                      \
+            ".if ((" LAE_STR(N) ") & 7) >= 4\n\t"                                             \
+            "vldmia r2!, {s16-s19}\n\t" LAE_ROWS##R(LAE_ROW4)                                 \
+            ".endif\n\t"                                                                      \
+            ".rept ((" LAE_STR(N) ") & 3)\n\t"                                                \
+            "vldmia r2!, {s16}\n\t" LAE_ROWS##R(LAE_ROW1)                                     \
+            ".endr\n\t" BIAS                                                                  \
+            "vstmia r3!, " SLIST "\n\t"                                                       \
+            "ldr r0, [sp]\n\t"                                                                \
+            "ldr r1, [sp, #116]\n\t"                                                          \
+            "add r0, r0, r1\n\t"                                                              \
+            "str r0, [sp]\n\t"                                                                \
+            "ldr r0, [sp, #4]\n\t"                                                            \
+            "subs r0, r0, #1\n\t"                                                             \
+            "str r0, [sp, #4]\n\t"                                                            \
+            "bne 0b\n\t"                                                                      \
+            "add sp, sp, #8\n\t"                                                              \
+            "vpop {s16-s31}\n\t"                                                              \
+            "pop {r4-r11, pc}\n\t");                                                          \
+    }
 /* _b: with a bias (b not NULL); _n: without (b ignored) */
 #define LAE_DOT_KERNELS(R, BLIST, SLIST)                                                      \
     LAE_DOT_KERNEL(lae_m4_dot##R##_b, R, LAE_BIAS_ADD(R, BLIST), SLIST)                       \
@@ -317,6 +383,29 @@ LAE_DOT_KERNELS(5, "{s0-s4}", "{s24-s28}")
 LAE_DOT_KERNELS(4, "{s0-s3}", "{s24-s27}")
 LAE_DOT_KERNELS(2, "{s0-s1}", "{s24-s25}")
 LAE_DOT_KERNELS(1, "{s0}", "{s24}")
+/* the policy's layers, each at its own input width (5 rows: its widths are multiples of 5) */
+#define LAE_POLICY_FIXED (LAE_ENC_WIDTH % 5 == 0 && LAE_Z_DIM % 5 == 0 && LAE_ACT_DIM == 4)
+#if LAE_POLICY_FIXED
+LAE_DOT_KERNEL_FIXED(lae_m4_dot5_b_self, 5, LAE_SELF_DIM, LAE_BIAS_ADD(5, "{s0-s4}"), "{s24-s28}")
+LAE_DOT_KERNEL_FIXED(lae_m4_dot5_b_neigh, 5, LAE_NEIGH_DIM, LAE_BIAS_ADD(5, "{s0-s4}"), "{s24-s28}")
+LAE_DOT_KERNEL_FIXED(lae_m4_dot5_b_obst, 5, LAE_OBST_DIM, LAE_BIAS_ADD(5, "{s0-s4}"), "{s24-s28}")
+LAE_DOT_KERNEL_FIXED(lae_m4_dot5_n_enc, 5, LAE_ENC_WIDTH, "", "{s24-s28}")
+LAE_DOT_KERNEL_FIXED(lae_m4_dot5_b_mix, 5, LAE_Z_DIM, LAE_BIAS_ADD(5, "{s0-s4}"), "{s24-s28}")
+LAE_DOT_KERNEL_FIXED(lae_m4_dot4_b_act, 4, LAE_Z_DIM, LAE_BIAS_ADD(4, "{s0-s3}"), "{s24-s27}")
+#endif
+/* the editor's: the GRU's input and recurrent products, the classifier's and the gain head's
+ * hidden layers */
+LAE_DOT_KERNEL_FIXED(lae_m4_dot8_b_in, 8, LAE_EDIT_DIM, LAE_BIAS_ADD(8, "{s0-s7}"), "{s24-s31}")
+LAE_DOT_KERNEL_FIXED(lae_m4_dot8_n_h, 8, LAE_GRU_HIDDEN, "", "{s24-s31}")
+#define LAE_CLF_FIXED (LAE_CLF_HIDDEN % 8 == 0)
+#if LAE_CLF_FIXED
+LAE_DOT_KERNEL_FIXED(lae_m4_dot8_b_clf, 8, LAE_Z_DIM, LAE_BIAS_ADD(8, "{s0-s7}"), "{s24-s31}")
+#endif
+#define LAE_GAIN_FIXED (LAE_GAIN_HEAD && LAE_GAIN_HIDDEN % 8 == 0)
+#if LAE_GAIN_FIXED
+LAE_DOT_KERNEL_FIXED(lae_m4_dot8_b_gain, 8, LAE_GAIN_FEATURES, LAE_BIAS_ADD(8, "{s0-s7}"),
+                     "{s24-s31}")
+#endif
 /* one block-kernel call: the _b or the _n variant */
 #define LAE_DOT(R, w, n, x, out, b, blocks, ws, bs)                                           \
     ((b) ? lae_m4_dot##R##_b((w), (n), (x), (out), (b), (blocks), (ws), (bs))                 \
@@ -363,6 +452,14 @@ static void dense(const float *w, const float *b, const float *x, float *y, int 
     }
 #endif
 }
+
+/* y = W x (+ b) by one of the policy's fixed-width kernels K (R rows a block), or dense() */
+#if LAE_M4_ASM && LAE_POLICY_FIXED
+#define DENSE_FIXED(K, R, w, b, x, y, n_in, n_out)                                            \
+    K((w), (n_in), (x), (y), (b), (n_out) / (R), (R) * 4 * (n_in), 4 * (R))
+#else
+#define DENSE_FIXED(K, R, w, b, x, y, n_in, n_out) dense((w), (b), (x), (y), (n_in), (n_out))
+#endif
 
 /* ---- the weights: the generated flash arrays or the caller's copies -------------------- */
 
@@ -510,9 +607,11 @@ static void policy_encode(const policy_w_t *p, const float obs[LAE_OBS_DIM],
 {
     enum { W = LAE_ENC_WIDTH, T = LAE_N_TOKENS };
     float pre[3][W], tok[T][W], qkv[T][3][W], ctx[W], att[T][W];
-    dense(p->w_self, p->b_self, obs, pre[0], LAE_SELF_DIM, W);
-    dense(p->w_neigh, p->b_neigh, obs + LAE_SELF_DIM, pre[1], LAE_NEIGH_DIM, W);
-    dense(p->w_obst, p->b_obst, obs + LAE_SELF_DIM + LAE_NEIGH_DIM, pre[2], LAE_OBST_DIM, W);
+    DENSE_FIXED(lae_m4_dot5_b_self, 5, p->w_self, p->b_self, obs, pre[0], LAE_SELF_DIM, W);
+    DENSE_FIXED(lae_m4_dot5_b_neigh, 5, p->w_neigh, p->b_neigh, obs + LAE_SELF_DIM, pre[1],
+                LAE_NEIGH_DIM, W);
+    DENSE_FIXED(lae_m4_dot5_b_obst, 5, p->w_obst, p->b_obst, obs + LAE_SELF_DIM + LAE_NEIGH_DIM,
+                pre[2], LAE_OBST_DIM, W);
     for (int i = 0; i < W; ++i) {
         z1[i] = LAE_TANHF(pre[0][i]);
         tok[0][i] = LAE_TANHF(pre[1][i]);
@@ -520,11 +619,11 @@ static void policy_encode(const policy_w_t *p, const float obs[LAE_OBS_DIM],
     }
     for (int t = 0; t < T; ++t) {
         if (p->qkv) {
-            dense(p->w_q, NULL, tok[t], qkv[t][0], W, 3 * W);
+            DENSE_FIXED(lae_m4_dot5_n_enc, 5, p->w_q, NULL, tok[t], qkv[t][0], W, 3 * W);
         } else {
-            dense(p->w_q, NULL, tok[t], qkv[t][0], W, W);
-            dense(p->w_k, NULL, tok[t], qkv[t][1], W, W);
-            dense(p->w_v, NULL, tok[t], qkv[t][2], W, W);
+            DENSE_FIXED(lae_m4_dot5_n_enc, 5, p->w_q, NULL, tok[t], qkv[t][0], W, W);
+            DENSE_FIXED(lae_m4_dot5_n_enc, 5, p->w_k, NULL, tok[t], qkv[t][1], W, W);
+            DENSE_FIXED(lae_m4_dot5_n_enc, 5, p->w_v, NULL, tok[t], qkv[t][2], W, W);
         }
     }
     /* single-head attention of the two tokens over each other, softmax over keys */
@@ -549,7 +648,7 @@ static void policy_encode(const policy_w_t *p, const float obs[LAE_OBS_DIM],
             }
             ctx[i] = c;
         }
-        dense(p->w_o, NULL, ctx, att[t], W, W);
+        DENSE_FIXED(lae_m4_dot5_n_enc, 5, p->w_o, NULL, ctx, att[t], W, W);
         float res[W];
         for (int i = 0; i < W; ++i) {
             res[i] = tok[t][i] + att[t][i];
@@ -572,7 +671,7 @@ static void policy_encode(const policy_w_t *p, const float obs[LAE_OBS_DIM],
 
 static void policy_mix(const policy_w_t *p, const float z1[LAE_Z_DIM], float z2[LAE_Z_DIM])
 {
-    dense(p->w_mix, p->b_mix, z1, z2, LAE_Z_DIM, LAE_Z_DIM);
+    DENSE_FIXED(lae_m4_dot5_b_mix, 5, p->w_mix, p->b_mix, z1, z2, LAE_Z_DIM, LAE_Z_DIM);
     for (int i = 0; i < LAE_Z_DIM; ++i) {
         z2[i] = LAE_TANHF(z2[i]);
     }
@@ -580,7 +679,7 @@ static void policy_mix(const policy_w_t *p, const float z1[LAE_Z_DIM], float z2[
 
 static void policy_act(const policy_w_t *p, const float z2[LAE_Z_DIM], float action[LAE_ACT_DIM])
 {
-    dense(p->w_act, p->b_act, z2, action, LAE_Z_DIM, LAE_ACT_DIM);
+    DENSE_FIXED(lae_m4_dot4_b_act, 4, p->w_act, p->b_act, z2, action, LAE_Z_DIM, LAE_ACT_DIM);
 }
 
 void lae_policy_encode(const float obs[LAE_OBS_DIM], float z1[LAE_Z_DIM],
@@ -613,7 +712,12 @@ static float classifier_logit(const editor_w_t *w, const float z[LAE_Z_DIM],
                               float hidden[LAE_CLF_HIDDEN])
 {
     float h[LAE_CLF_HIDDEN];
+#if LAE_M4_ASM && LAE_CLF_FIXED
+    lae_m4_dot8_b_clf(w->clf_w1, LAE_Z_DIM, z, h, w->clf_b1, LAE_CLF_HIDDEN / 8,
+                      8 * 4 * LAE_Z_DIM, 32);
+#else
     dense(w->clf_w1, w->clf_b1, z, h, LAE_Z_DIM, LAE_CLF_HIDDEN);
+#endif
     float acc = 0.0f;
 #if defined(__GNUC__)
 #pragma GCC unroll 8
@@ -646,8 +750,15 @@ static inline void gate_block(const float *const gates[3], const float *const bi
 {
 #if LAE_M4_ASM
     if (n == BLK && gate_stride) { /* the three gates' blocks in one kernel call */
-        LAE_DOT(8, gates[0] + (size_t)j0 * (size_t)n_in, n_in, v, out,
-                bias[0] ? bias[0] + j0 : NULL, 3, gate_stride, bias_stride);
+        const float *w0 = gates[0] + (size_t)j0 * (size_t)n_in;
+        if (n_in == D_ && bias[0]) { /* W_i x + b_i */
+            lae_m4_dot8_b_in(w0, n_in, v, out, bias[0] + j0, 3, gate_stride, bias_stride);
+        } else if (n_in == H_ && !bias[0]) { /* W_h h */
+            lae_m4_dot8_n_h(w0, n_in, v, out, NULL, 3, gate_stride, 0);
+        } else {
+            LAE_DOT(8, w0, n_in, v, out, bias[0] ? bias[0] + j0 : NULL, 3, gate_stride,
+                    bias_stride);
+        }
         return;
     }
 #else
@@ -787,10 +898,18 @@ float lae_gain_edit(const float *history, const float z[LAE_EDIT_DIM],
     for (int i = 0; i < LAE_EDIT_DIM; ++i) {
         x[LAE_HISTORY_N * LAE_EDIT_DIM + i] = pred[i] - z[i];
     }
+#if defined(__GNUC__)
+#pragma GCC unroll 4
+#endif
     for (int i = 0; i < LAE_GAIN_FEATURES; ++i) {
         x[i] = (x[i] - LAE_GAIN_MEAN[i]) / LAE_GAIN_STD[i];
     }
+#if LAE_M4_ASM && LAE_GAIN_FIXED
+    lae_m4_dot8_b_gain(&LAE_GAIN_W0[0][0], LAE_GAIN_FEATURES, x, h, LAE_GAIN_B0,
+                       LAE_GAIN_HIDDEN / 8, 8 * 4 * LAE_GAIN_FEATURES, 32);
+#else
     dense(&LAE_GAIN_W0[0][0], LAE_GAIN_B0, x, h, LAE_GAIN_FEATURES, LAE_GAIN_HIDDEN);
+#endif
     for (int i = 0; i < LAE_GAIN_HIDDEN; ++i) {
         h[i] = h[i] > 0.0f ? h[i] : 0.0f;
     }
@@ -802,6 +921,9 @@ float lae_gain_edit(const float *history, const float z[LAE_EDIT_DIM],
         }
     }
     const float g = LAE_GAIN_VALUES[best];
+#if defined(__GNUC__)
+#pragma GCC unroll 4
+#endif
     for (int i = 0; i < LAE_EDIT_DIM; ++i) { /* as the JAX edit: subtract, multiply, add */
         float v = g == 1.0f ? pred[i] : z[i] + g * (pred[i] - z[i]);
         const float lo = LAE_GAIN_LO[i] < pred[i] ? LAE_GAIN_LO[i] : pred[i];
