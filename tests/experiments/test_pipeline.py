@@ -28,15 +28,22 @@ def random_policy_dir(tmp_path_factory):
     return d
 
 
+@pytest.fixture(scope="module")
+def tiny_run(random_policy_dir, tmp_path_factory):
+    """One TINY pipeline from nothing, shared by the end-to-end and the rerun tests."""
+    from experiments.pipeline import run_pipeline
+
+    out = tmp_path_factory.mktemp("pipeline") / "report"
+    return out, run_pipeline(random_policy_dir, out, TINY, progress=False)
+
+
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
-def test_small_pipeline_end_to_end(random_policy_dir, tmp_path):
-    from experiments.pipeline import run_pipeline, ship
+def test_small_pipeline_end_to_end(tiny_run, tmp_path):
+    from experiments.pipeline import ship
     from lae_jax import strategies
     from lae_jax.editor_artifact import load_editor
 
-    cfg = TINY
-    out = tmp_path / "report"
-    result = run_pipeline(random_policy_dir, out, cfg, progress=False)
+    out, result = tiny_run
     saved = json.loads((out / "report.json").read_text())
     assert saved["configs"] == 6 == result["configs"]
     for block in ("base", "edited"):
@@ -99,15 +106,14 @@ def test_pipeline_rejects_horizon_shorter_than_lookahead_and_a_short_collected_h
 
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
-def test_rerun_resumes_after_the_completed_stages(random_policy_dir, tmp_path, capsys):
+def test_rerun_resumes_after_the_completed_stages(random_policy_dir, tiny_run, capsys):
     """A rerun with the same config and policy (after a kill, say) loads the collected,
     fitted and selected outputs again instead of redoing them, and gives the same report; a
     record of another config restarts, saying so."""
     from experiments.pipeline import STAGES_FILE, done_stages, run_pipeline
 
     cfg = TINY
-    out = tmp_path / "report"
-    first = run_pipeline(random_policy_dir, out, cfg, progress=False)
+    out, first = tiny_run
     assert json.loads((out / STAGES_FILE).read_text())["done"] == ["collect", "fit", "gain",
                                                                    "select"]
     capsys.readouterr()
