@@ -266,7 +266,9 @@ static float gate_tanh(float x) { return tanhf(x); }
     "vldmia r0, " BLIST "\n\t" LAE_BIAS##R "ldr r1, [sp, #120]\n\t"                           \
     "add r0, r0, r1\n\t"                                                                      \
     "str r0, [sp, #108]\n\t"
-#define LAE_DOT_KERNEL(NAME, R, BIAS, SLIST)                                                  \
+/* The kernel around an inner part INNER (the sums of one block over x): prologue, the block
+ * loop (pointers, zeroed sums, INNER, the bias, the store, the next block), epilogue. */
+#define LAE_DOT_KERNEL_AROUND(NAME, R, INNER, BIAS, SLIST)                                    \
     void NAME(const float *w, int n, const float *x, float *out, const float *b, int blocks, \
               int wstride, int bstride);                                                      \
     __attribute__((naked, noinline)) void NAME(                                               \
@@ -285,27 +287,7 @@ static float gate_tanh(float x) { return tanhf(x); }
             "mov lr, r2\n"         /* x */                                                    \
             "0:\n\t"                                                                          \
             "ldr r0, [sp]\n\t" LAE_PTRS##R "movs r1, #0\n\t" /* the sums start at +0.0 */     \
-            LAE_ROWS##R(LAE_ZROW) "mov r2, lr\n\t"                                            \
-            "ubfx r0, r12, #2, #3\n\t" /* n & 7 */                                            \
-            "lsrs r1, r12, #5\n\t"     /* n >> 3 */                                           \
-            "beq 2f\n"                                                                        \
-            "1:\n\t"                                                                          \
-            "vldmia r2!, {s16-s23}\n\t" LAE_ROWS##R(LAE_ROW8)                                 \
-            "subs r1, r1, #1\n\t"                                                             \
-            "bne 1b\n"                                                                        \
-            "2:\n\t"                                                                          \
-            "cmp r0, #0\n\t" /* n % 8 == 0: one branch past both tails */                     \
-            "beq 5f\n\t"                                                                      \
-            "cmp r0, #4\n\t"                                                                  \
-            "blt 4f\n\t"                                                                      \
-            "vldmia r2!, {s16-s19}\n\t" LAE_ROWS##R(LAE_ROW4)                                 \
-            "subs r0, r0, #4\n\t"                                                             \
-            "beq 5f\n"                                                                        \
-            "4:\n\t"                                                                          \
-            "vldmia r2!, {s16}\n\t" LAE_ROWS##R(LAE_ROW1)                                     \
-            "subs r0, r0, #1\n\t"                                                             \
-            "bne 4b\n"                                                                        \
-            "5:\n\t" BIAS                                                                     \
+            LAE_ROWS##R(LAE_ZROW) "mov r2, lr\n\t" INNER BIAS                                 \
             "vstmia r3!, " SLIST "\n\t"                                                       \
             "ldr r0, [sp]\n\t"                                                                \
             "ldr r1, [sp, #116]\n\t"                                                          \
@@ -319,61 +301,55 @@ static float gate_tanh(float x) { return tanhf(x); }
             "vpop {s16-s31}\n\t"                                                              \
             "pop {r4-r11, pc}\n\t");                                                          \
     }
-/* The same kernel for one input width N known when it is built (the policy's layers, whose
- * widths are 9 to 30): the chunk loop only where N >= 16, then the tail as straight code, so a
- * block costs one taken branch (the block loop's) plus one per extra chunk, where the kernel
- * above takes three to five for these widths. The same instructions on each weight, in the same
- * order: the same bits. */
+/* any width n: chunks of 8 in a loop, then a chunk of 4 and single steps */
+#define LAE_DOT_INNER(R)                                                                      \
+    "ubfx r0, r12, #2, #3\n\t" /* n & 7 */                                                    \
+    "lsrs r1, r12, #5\n\t"     /* n >> 3 */                                                   \
+    "beq 2f\n"                                                                                \
+    "1:\n\t"                                                                                  \
+    "vldmia r2!, {s16-s23}\n\t" LAE_ROWS##R(LAE_ROW8)                                         \
+    "subs r1, r1, #1\n\t"                                                                     \
+    "bne 1b\n"                                                                                \
+    "2:\n\t"                                                                                  \
+    "cmp r0, #0\n\t" /* n % 8 == 0: one branch past both tails */                             \
+    "beq 5f\n\t"                                                                              \
+    "cmp r0, #4\n\t"                                                                          \
+    "blt 4f\n\t"                                                                              \
+    "vldmia r2!, {s16-s19}\n\t" LAE_ROWS##R(LAE_ROW4)                                         \
+    "subs r0, r0, #4\n\t"                                                                     \
+    "beq 5f\n"                                                                                \
+    "4:\n\t"                                                                                  \
+    "vldmia r2!, {s16}\n\t" LAE_ROWS##R(LAE_ROW1)                                             \
+    "subs r0, r0, #1\n\t"                                                                     \
+    "bne 4b\n"                                                                                \
+    "5:\n\t"
+#define LAE_DOT_KERNEL(NAME, R, BIAS, SLIST)                                                  \
+    LAE_DOT_KERNEL_AROUND(NAME, R, LAE_DOT_INNER(R), BIAS, SLIST)
+/* One input width N known when it is built (the policy's layers, whose widths are 9 to 30,
+ * and the editor's): the chunk loop only where N >= 16, then the tail as straight code, so a
+ * block costs one taken branch (the block loop's) plus one per extra chunk, where the inner
+ * part above takes three to five for these widths. The same instructions on each weight, in
+ * the same order: the same bits. */
 #define LAE_STR_(x) #x
 #define LAE_STR(x) LAE_STR_(x)
+#define LAE_DOT_INNER_FIXED(R, N)                                                             \
+    ".if (" LAE_STR(N) ") >= 16\n\t"                                                          \
+    "movs r1, #((" LAE_STR(N) ") >> 3)\n"                                                     \
+    "1:\n\t"                                                                                  \
+    "vldmia r2!, {s16-s23}\n\t" LAE_ROWS##R(LAE_ROW8)                                         \
+    "subs r1, r1, #1\n\t"                                                                     \
+    "bne 1b\n\t"                                                                              \
+    ".elseif (" LAE_STR(N) ") >= 8\n\t"                                                       \
+    "vldmia r2!, {s16-s23}\n\t" LAE_ROWS##R(LAE_ROW8)                                         \
+    ".endif\n\t"                                                                              \
+    ".if ((" LAE_STR(N) ") & 7) >= 4\n\t"                                                     \
+    "vldmia r2!, {s16-s19}\n\t" LAE_ROWS##R(LAE_ROW4)                                         \
+    ".endif\n\t"                                                                              \
+    ".rept ((" LAE_STR(N) ") & 3)\n\t"                                                        \
+    "vldmia r2!, {s16}\n\t" LAE_ROWS##R(LAE_ROW1)                                             \
+    ".endr\n\t"
 #define LAE_DOT_KERNEL_FIXED(NAME, R, N, BIAS, SLIST)                                         \
-    void NAME(const float *w, int n, const float *x, float *out, const float *b, int blocks, \
-              int wstride, int bstride);                                                      \
-    __attribute__((naked, noinline)) void NAME(                                               \
-        const float *w LAE_UNUSED, int n LAE_UNUSED, const float *x LAE_UNUSED,              \
-        float *out LAE_UNUSED, const float *b LAE_UNUSED, int blocks LAE_UNUSED,             \
-        int wstride LAE_UNUSED, int bstride LAE_UNUSED)                                       \
-    {                                                                                         \
-        __asm__ volatile(                                                                     \
-            "push {r4-r11, lr}\n\t"                                                           \
-            "vpush {s16-s31}\n\t"                                                             \
-            "sub sp, sp, #8\n\t"                                                              \
-            "str r0, [sp]\n\t"                                                                \
-            "ldr r0, [sp, #112]\n\t"                                                          \
-            "str r0, [sp, #4]\n\t"                                                            \
-            "lsls r12, r1, #2\n\t" /* row stride in bytes (n is N) */                         \
-            "mov lr, r2\n"         /* x */                                                    \
-            "0:\n\t"                                                                          \
-            "ldr r0, [sp]\n\t" LAE_PTRS##R "movs r1, #0\n\t" /* the sums start at +0.0 */     \
-            LAE_ROWS##R(LAE_ZROW) "mov r2, lr\n\t"                                            \
-            ".if (" LAE_STR(N) ") >= 16\n\t"                                                  \
-            "movs r1, #((" LAE_STR(N) ") >> 3)\n"                                             \
-            "1:\n\t"                                                                          \
-            "vldmia r2!, {s16-s23}\n\t" LAE_ROWS##R(LAE_ROW8)                                 \
-            "subs r1, r1, #1\n\t"                                                             \
-            "bne 1b\n\t"                                                                      \
-            ".elseif (" LAE_STR(N) ") >= 8\n\t"                                               \
-            "vldmia r2!, {s16-s23}\n\t" LAE_ROWS##R(LAE_ROW8)                                 \
-            ".endif\n\t"                                                                      \
-            ".if ((" LAE_STR(N) ") & 7) >= 4\n\t"                                             \
-            "vldmia r2!, {s16-s19}\n\t" LAE_ROWS##R(LAE_ROW4)                                 \
-            ".endif\n\t"                                                                      \
-            ".rept ((" LAE_STR(N) ") & 3)\n\t"                                                \
-            "vldmia r2!, {s16}\n\t" LAE_ROWS##R(LAE_ROW1)                                     \
-            ".endr\n\t" BIAS                                                                  \
-            "vstmia r3!, " SLIST "\n\t"                                                       \
-            "ldr r0, [sp]\n\t"                                                                \
-            "ldr r1, [sp, #116]\n\t"                                                          \
-            "add r0, r0, r1\n\t"                                                              \
-            "str r0, [sp]\n\t"                                                                \
-            "ldr r0, [sp, #4]\n\t"                                                            \
-            "subs r0, r0, #1\n\t"                                                             \
-            "str r0, [sp, #4]\n\t"                                                            \
-            "bne 0b\n\t"                                                                      \
-            "add sp, sp, #8\n\t"                                                              \
-            "vpop {s16-s31}\n\t"                                                              \
-            "pop {r4-r11, pc}\n\t");                                                          \
-    }
+    LAE_DOT_KERNEL_AROUND(NAME, R, LAE_DOT_INNER_FIXED(R, N), BIAS, SLIST)
 /* _b: with a bias (b not NULL); _n: without (b ignored) */
 #define LAE_DOT_KERNELS(R, BLIST, SLIST)                                                      \
     LAE_DOT_KERNEL(lae_m4_dot##R##_b, R, LAE_BIAS_ADD(R, BLIST), SLIST)                       \
