@@ -58,6 +58,25 @@ def argmin_last(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     return best, idx
 
 
+def computed_once(x: jax.Array) -> jax.Array:
+    """x, bit for bit, as a value XLA:CPU computes once and every consumer reads.
+
+    XLA:CPU drops optimisation barriers before it fuses, and it copies a producer made of cheap
+    elementwise ops (these unrolled chains, the batch-invariant contractions) into every fusion
+    that consumes it. A per-drone value read by a wide consumer is then recomputed for each of
+    the consumer's elements: the classifier's logit, broadcast over a drone's 3 x 20 history
+    buffer, its edit and its latent, was computed about 80 times a drone-step. A reduction is
+    never fused into its consumers, so the value goes through one: the maximum of x and -inf,
+    which is x exactly (NaN stays NaN, -0 stays -0; a denormal flushes to zero, as in every
+    XLA:CPU operation). Booleans go through 0.0 and 1.0.
+    """
+    if x.dtype == jnp.bool_:
+        return computed_once(x.astype(jnp.float32)) > 0.5
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        raise TypeError(f"computed_once: a float or bool array, got {x.dtype}")
+    return jnp.max(jnp.stack([x, jnp.full_like(x, -jnp.inf)], axis=-1), axis=-1)
+
+
 def dot3(a: jax.Array, b: jax.Array) -> jax.Array:
     """(..., 3) . (..., 3) -> (...)."""
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]

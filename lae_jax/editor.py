@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from envs import ops
 from envs.checks import ConfigError, check, field
 from lae_jax import policy as lae_policy
 from lae_jax import sites, strategies, triggers
@@ -120,7 +121,8 @@ def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = Edi
         none = jnp.zeros(z.shape[:-1], bool)
         return state, z, none, none
     sl = cfg.edit_slice
-    flagged = triggers.flag(params, z, cfg)
+    # computed once, not inside each of the ~80 elements that read it (`envs.ops.computed_once`)
+    flagged = ops.computed_once(triggers.flag(params, z, cfg))
     part = z[..., sl]
     appended = jnp.concatenate([state.buffer[..., 1:, :], part[..., None, :]], axis=-2)
     buffer = jnp.where(flagged[..., None, None], appended, 0.0)

@@ -225,3 +225,41 @@ def test_non_finite_input_or_action_gives_the_fallback_and_empties_the_buffer():
     carry = act_fns.edited_carry(broken, params, cfg, (1, 3))
     carry, _, _ = act_fns.edited(cfg)(carry, obs[None])
     np.testing.assert_array_equal(np.asarray(carry.fallback_steps), [[1, 1, 1]])
+
+
+def test_computed_once_is_the_identity_bit_for_bit():
+    """`envs.ops.computed_once` returns its input's bits (NaN, infinities, -0) as any
+    XLA:CPU arithmetic does (a denormal flushes to zero, as in x + 0 on a traced zero) and
+    booleans as they were; an integer array is refused rather than rounded through a float."""
+    from envs import ops
+    x = jnp.asarray([0.0, -0.0, 1.5, -jnp.inf, jnp.inf, jnp.nan, 1e-45, -3.4e38], jnp.float32)
+    y = ops.computed_once(x)
+    plus_zero = jax.jit(lambda a, b: a + b)(x, jnp.zeros_like(x))
+    np.testing.assert_array_equal(np.asarray(y).view(np.uint32)[[0, 1, 2, 3, 4, 5, 7]],
+                                  np.asarray(x).view(np.uint32)[[0, 1, 2, 3, 4, 5, 7]])
+    assert np.asarray(y).view(np.uint32)[6] == np.asarray(plus_zero).view(np.uint32)[6] == 0
+    b = jnp.asarray([[True, False], [False, True]])
+    assert ops.computed_once(b).dtype == jnp.bool_
+    np.testing.assert_array_equal(ops.computed_once(b), b)
+    with pytest.raises(TypeError, match="float or bool"):
+        ops.computed_once(jnp.arange(3))
+
+
+def test_the_compiled_step_computes_the_classifier_once():
+    """XLA:CPU copies a cheap elementwise producer into every fusion that reads it; unguarded,
+    the classifier's logit was recomputed in 8 fusions (its history buffer, the edit's inputs,
+    the count, the edited latent), about 80 times a drone-step. The compiled Algorithm 1 reads
+    the logit layer's kernel in exactly one instruction."""
+    cfg = ed.EditorConfig()
+    params = _params(cfg.site)
+    state = ed.init_state((16, 8), cfg)
+    z = jnp.zeros((16, 8, 30), jnp.float32)
+    step = jax.jit(lambda p, s, z: ed.step(p, s, z, cfg))
+    text = step.lower(params, state, z).compile().as_text()
+    entry = text.split("\nENTRY", 1)[1]
+    kernel = [ln.split("=")[0].strip() for ln in entry.splitlines()
+              if "parameter(" in ln and "logit" in ln and "kernel" in ln]
+    assert len(kernel) == 1, kernel
+    readers = [ln for ln in entry.splitlines()
+               if "parameter(" not in ln and (f"{kernel[0]}," in ln or f"{kernel[0]})" in ln)]
+    assert len(readers) == 1, [r.strip()[:120] for r in readers]
