@@ -77,6 +77,30 @@ def computed_once(x: jax.Array) -> jax.Array:
     return jnp.max(jnp.stack([x, jnp.full_like(x, -jnp.inf)], axis=-1), axis=-1)
 
 
+def on_rows(mask: jax.Array, capacity: int, dense, rows):
+    """Arrays of M rows of which only those in `mask` (M,) are read, computed for those rows.
+
+    `dense()` computes the arrays (a pytree, leading axis M) for every row; `rows(idx)` computes
+    rows `idx` (capacity,) of them, each bitwise its row of `dense()` (a function of its own
+    row only). While at most `capacity` rows are in the mask, they are gathered with
+    `jnp.nonzero`, computed by `rows` and scattered into zeros (rows outside the mask read 0);
+    above that count every row is computed (`lax.cond` on the count, so one program serves
+    both). A capacity of M or more is `dense()` alone.
+    """
+    m = mask.shape[0]
+    if capacity >= m:
+        return dense()
+
+    def sparse(_):
+        (idx,) = jnp.nonzero(mask, size=capacity, fill_value=m)  # the fill is dropped below
+        out = rows(jnp.minimum(idx, m - 1))
+        return jax.tree.map(
+            lambda o: jnp.zeros((m,) + o.shape[1:], o.dtype).at[idx].set(o, mode="drop"), out)
+
+    return jax.lax.cond(jnp.sum(mask.astype(jnp.int32)) <= capacity, sparse,
+                        lambda _: dense(), None)
+
+
 def dot3(a: jax.Array, b: jax.Array) -> jax.Array:
     """(..., 3) . (..., 3) -> (...)."""
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]

@@ -27,6 +27,7 @@ from flax import struct
 from envs import env as _env
 from envs.collisions import draw_row, draws
 from envs.config import EnvConfig
+from envs.ops import on_rows
 from envs.params import EnvParams, broadcast, check_params
 from envs.state import State
 
@@ -105,23 +106,16 @@ def sparse_draws(config: EnvConfig, keys: jax.Array, needs: jax.Array):
     world's own `envs.collisions.draws`, so the result is that of every world stepped alone. When
     more drones need draws than `draw_capacity` rows, every row is drawn."""
     b, n = needs.shape
-    cap = draw_capacity(b * n)
-    flat = needs.reshape(-1)
 
-    def dense(_):
-        return jax.vmap(lambda k: draws(k, n))(keys)
+    def dense():
+        u, g = jax.vmap(lambda k: draws(k, n))(keys)
+        return u.reshape(b * n, -1), g.reshape(b * n, -1)
 
-    def sparse(_):
-        (idx,) = jnp.nonzero(flat, size=cap, fill_value=b * n)  # the fill is dropped below
-        world = jnp.minimum(idx // n, b - 1)
-        u, g = jax.vmap(draw_row)(keys[world], (idx % n).astype(jnp.uint32))
-        u_all = jnp.zeros((b * n, u.shape[-1]), u.dtype).at[idx].set(u, mode="drop")
-        g_all = jnp.zeros((b * n, g.shape[-1]), g.dtype).at[idx].set(g, mode="drop")
-        return u_all.reshape(b, n, -1), g_all.reshape(b, n, -1)
+    def rows(idx):
+        return jax.vmap(draw_row)(keys[idx // n], (idx % n).astype(jnp.uint32))
 
-    if cap >= b * n:
-        return dense(None)
-    return jax.lax.cond(jnp.sum(flat.astype(jnp.int32)) <= cap, sparse, dense, None)
+    u, g = on_rows(needs.reshape(-1), draw_capacity(b * n), dense, rows)
+    return u.reshape(b, n, -1), g.reshape(b, n, -1)
 
 
 def batched_step(config: EnvConfig, state: State, actions: jax.Array) -> State:

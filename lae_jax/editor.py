@@ -38,6 +38,7 @@ drones).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -129,7 +130,7 @@ def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = Edi
     count = jnp.where(flagged, jnp.minimum(state.count + 1, cfg.history_n), 0).astype(jnp.int32)
     edited = flagged & (count >= cfg.history_n)
     # kept if edited: the LCWM's prediction, or another strategy's rewrite (lae_jax.strategies)
-    pred = strategies.edit(params, buffer, part)
+    pred = rewrite_edited(params, buffer, part, edited)
     if cfg.gain != 1.0:
         change = pred - part
         pred = part + jnp.float32(cfg.gain) * change
@@ -138,6 +139,32 @@ def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = Edi
     # (see lae_jax.policy._split_point), so an unedited step is bitwise a base step.
     z_edited = jax.lax.optimization_barrier(z.at[..., sl].set(new_part))
     return EditorState(buffer, count), z_edited, flagged, edited
+
+
+EDIT_SHARE = 8  # the rewrite runs on 1/EDIT_SHARE of a batch's drones while no more are edited
+
+
+def edit_capacity(rows: int) -> int:
+    """How many of `rows` drone-steps the rewrite is computed for while few are edited."""
+    return max(1, rows // EDIT_SHARE) if rows >= 64 else rows
+
+
+def rewrite_edited(params: dict, buffer: jax.Array, part: jax.Array, edited: jax.Array
+                   ) -> jax.Array:
+    """The strategy's rewrite (`strategies.edit`) of the drone-steps `edited` (...): rows that
+    are not edited are not read (they hold zeros or a rewrite). The built-in strategies are
+    functions of a drone's own row, so they run only on the edited rows while these fit
+    `edit_capacity` (`envs.ops.on_rows`), each bitwise its dense result; a plug-in strategy
+    (whose parameters may hold per-drone inputs shaped like the batch) runs on every row."""
+    if strategies.name_of(params) not in strategies.NAMES or part.ndim < 2:
+        return strategies.edit(params, buffer, part)
+    m = math.prod(part.shape[:-1])
+    hist = buffer.reshape((m,) + buffer.shape[-2:])
+    flat = part.reshape(m, part.shape[-1])
+    out = ops.on_rows(edited.reshape(m), edit_capacity(m),
+                      lambda: strategies.edit(params, hist, flat),
+                      lambda idx: strategies.edit(params, hist[idx], flat[idx]))
+    return out.reshape(part.shape)
 
 
 # ---- the policy with the editor in the loop -------------------------------------------------

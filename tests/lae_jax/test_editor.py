@@ -263,3 +263,36 @@ def test_the_compiled_step_computes_the_classifier_once():
     readers = [ln for ln in entry.splitlines()
                if "parameter(" not in ln and (f"{kernel[0]}," in ln or f"{kernel[0]})" in ln)]
     assert len(readers) == 1, [r.strip()[:120] for r in readers]
+
+
+def test_the_rewrite_on_the_edited_rows_alone_is_bitwise_the_dense_one(monkeypatch):
+    """Algorithm 1 computes the strategy's rewrite only for the edited drone-steps while they
+    fit `edit_capacity` (gathered, rewritten, scattered back), and for every drone above it.
+    A run where some steps fit and others do not is bitwise the run that rewrites every row,
+    and the run that always falls back."""
+    actor = _policy()
+    worlds = make_worlds(_ENV, np.arange(16) + 500_000_000)
+    cfg = ed.EditorConfig(site="z1_partial", threshold=0.5)
+    params = _params("z1_partial", seed=3)
+    rows = 16 * _ENV.n_drones
+
+    def run():
+        jax.clear_caches()  # the capacity is read when the rollout is traced
+        return rollout(_ENV, act_fns.edited(cfg, extras=("edited", "z_edited")),
+                       act_fns.edited_carry(actor, params, cfg, (16, _ENV.n_drones)), worlds,
+                       60, record=True)
+
+    assert ed.edit_capacity(rows) < rows  # the default gathers at this batch
+    cap = 15  # this classifier edits 11 to 23 of the 64 drones a step: both paths run
+    monkeypatch.setattr(ed, "edit_capacity", lambda n: cap)
+    sparse = run()
+    per_step = np.asarray(sparse.trace["extras"]["edited"]).reshape(60, -1).sum(-1)
+    assert ((per_step > 0) & (per_step <= cap)).any() and (per_step > cap).any(), per_step
+    monkeypatch.setattr(ed, "edit_capacity", lambda n: n)
+    dense = run()
+    monkeypatch.setattr(ed, "edit_capacity", lambda n: 1)
+    fallback = run()
+    for other in (dense, fallback):
+        for a, b in zip(jax.tree.leaves(sparse.trace), jax.tree.leaves(other.trace),
+                        strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
