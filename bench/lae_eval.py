@@ -4,9 +4,10 @@
                              [--policy DIR] [--editor DIR] [--seeds FILE]
 
 Uses the shipped policy, editor and evaluation configurations when they exist (and belong
-together), otherwise a randomly initialised policy/editor on consecutive LAE_EVAL seeds: the
-cost per step does not depend on the weights (Algorithm 1 computes the classifier and the LCWM
-for every drone at every step and selects with `jnp.where`), so the timing is representative.
+together), otherwise a randomly initialised policy/editor on consecutive LAE_EVAL seeds. The
+cost of an edited step depends on how many drones are edited (the rewrite runs on the edited
+rows alone while they fit `lae_jax.editor.edit_capacity`), so random weights, which edit at
+another rate, time the LAE run only roughly.
 
 Reported: `seconds_total` (wall, with compilation), `seconds_base` / `seconds_edited` (the
 runs, compilation excluded), `edit_overhead_ratio` = seconds_edited / seconds_base (simulator

@@ -31,3 +31,23 @@ def test_profile_step_refuses_bad_sizes():
     r = subprocess.run([sys.executable, str(ROOT / "bench" / "profile_step.py"), "--steps", "0"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--steps" in r.stderr
+
+
+def test_edit_share_prints_the_shares_and_the_capacities(tmp_path: Path):
+    out = tmp_path / "e.json"
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "edit_share.py"), "--worlds", "2",
+                        "--steps", "150", "--json", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    result = json.loads(r.stdout.strip().splitlines()[-1])
+    assert result == json.loads(out.read_text())
+    assert result["rows"] == 16 and len(result["per_100_steps"]) == 2
+    assert 0.0 <= result["edited_share"] <= 1.0
+    for v in result["capacities"].values():
+        assert 0.0 <= v["steps_that_fit"] <= 1.0 and 0.0 < v["rows_computed"] <= 1.0
+
+
+def test_edit_share_refuses_bad_sizes():
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "edit_share.py"), "--worlds", "0"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--worlds" in r.stderr
