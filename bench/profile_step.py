@@ -242,8 +242,10 @@ def stages(cfg: EnvConfig, actor, eparams, ecfg, rec, carry):
 
     def counts(s, o, fl, ed, fs, es_, t_, f0, f1):
         c = act_fns.EditedCarry(None, None, s, fs, es_, fs, t_, f0, f1)
-        return act_fns.counted(c, s, o, {"flagged": fl, "edited": ed, "bad_input": fl & ed,
-                                         "bad_output": fl & ~ed})[2:]
+        c = act_fns.counted(c, s, o, {"flagged": fl, "edited": ed, "bad_input": fl & ed,
+                                      "bad_output": fl & ~ed})
+        return (c.flagged_steps, c.edited_steps, c.fallback_steps, c.t, c.first_edit_step,
+                c.first_edit_obs)
 
     s0 = jax.tree.map(lambda x: x[0], st)
     return {

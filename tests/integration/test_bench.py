@@ -13,18 +13,21 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
-def test_profile_step_prints_a_stage_and_the_roofline(tmp_path: Path):
+def test_profile_step_prints_every_stage_and_the_roofline(tmp_path: Path):
     out = tmp_path / "p.json"
     r = subprocess.run([sys.executable, str(ROOT / "bench" / "profile_step.py"), "--worlds", "2",
-                        "--warmup", "2", "--steps", "2", "--repeats", "1", "--only", "reward",
-                        "--json", str(out)], capture_output=True, text=True, timeout=600)
+                        "--warmup", "2", "--steps", "2", "--repeats", "1",
+                        "--json", str(out)], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(r.stdout.strip().splitlines()[-1])
     assert result == json.loads(out.read_text())
     assert result["peak_flops"] > 1e8 and result["bandwidth_bytes_s"] > 1e8
-    (name, row), = result["stages"].items()
-    assert "reward" in name and row["ns_per_drone_step"] > 0 and row["bound_ns"] > 0
-    assert row["xla_flops"] > 0 and row["io_bytes"] > 0
+    names = list(result["stages"])
+    for prefix in ("sim/", "filter/", "policy/", "lae/", "eval/", "step/"):
+        assert any(n.startswith(prefix) for n in names), (prefix, names)
+    for name, row in result["stages"].items():
+        assert row["ns_per_drone_step"] > 0 and row["io_bytes"] > 0, (name, row)
+    assert result["stages"]["sim/reward (with detection)"]["xla_flops"] > 0
 
 
 def test_profile_step_refuses_bad_sizes():
