@@ -63,11 +63,13 @@ class PolicyConfig:
 
 
 def _split_point(z: jax.Array) -> jax.Array:
-    """Materialise a latent behind an optimisation barrier. XLA:CPU fuses elementwise chains
-    and may contract a multiply and an add into one FMA inside a fusion; where the fusion
-    boundaries fall depends on what else consumes the latent. The barrier fixes them at the
-    split points, so the plain policy, the policy with the editor switched off and an edited
-    run whose classifier never fires compute bitwise the same actions."""
+    """A latent behind an optimisation barrier. XLA fuses elementwise chains and, where it may,
+    contracts a multiply and an add into one FMA inside a fusion; where the fusion boundaries
+    fall depends on what else consumes the latent. The barrier fixes them at the split points
+    on a backend that keeps barriers. XLA:CPU removes them before it fuses (the compiled
+    programs hold none); there the portable numerics (`envs.numerics`: no FMA) are what make the
+    plain policy, the policy with the editor switched off and an edited run whose classifier
+    never fires compute bitwise the same actions (`tests/lae_jax/test_editor.py`)."""
     return jax.lax.optimization_barrier(z)
 
 
