@@ -142,11 +142,14 @@ def step(params: dict, state: EditorState, z: jax.Array, cfg: EditorConfig = Edi
 
 
 EDIT_SHARE = 8  # the rewrite runs on 1/EDIT_SHARE of a batch's drones while no more are edited
+GATHER_FROM = 1024  # rows: a smaller batch (a test, a few worlds) rewrites every row
 
 
 def edit_capacity(rows: int) -> int:
-    """How many of `rows` drone-steps the rewrite is computed for while few are edited."""
-    return max(1, rows // EDIT_SHARE) if rows >= 64 else rows
+    """How many of `rows` drone-steps the rewrite is computed for while few are edited. Below
+    `GATHER_FROM` rows it is all of them: the gathered program is a second copy of the rewrite
+    to compile (~2 s), which pays only at evaluation batches (512 worlds x 8 drones)."""
+    return max(1, rows // EDIT_SHARE) if rows >= GATHER_FROM else rows
 
 
 def rewrite_edited(params: dict, buffer: jax.Array, part: jax.Array, edited: jax.Array

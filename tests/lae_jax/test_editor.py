@@ -282,7 +282,7 @@ def test_the_rewrite_on_the_edited_rows_alone_is_bitwise_the_dense_one(monkeypat
                        act_fns.edited_carry(actor, params, cfg, (16, _ENV.n_drones)), worlds,
                        60, record=True)
 
-    assert ed.edit_capacity(rows) < rows  # the default gathers at this batch
+    assert ed.edit_capacity(rows) == rows and ed.edit_capacity(4096) == 512  # a test batch: dense
     cap = 15  # this classifier edits 11 to 23 of the 64 drones a step: both paths run
     monkeypatch.setattr(ed, "edit_capacity", lambda n: cap)
     sparse = run()
