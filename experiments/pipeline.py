@@ -51,6 +51,7 @@ from lae_jax.files import check_fields, read_json, write_atomic
 from lae_jax.gain_editor import GainConfig
 from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.loading import load, load_editor_for
+from lae_jax.policy_artifact import load_policy_network, policy_fingerprint
 from lae_jax.seeds import LAE_EVAL, LATENT_COLLECT
 from lae_jax.strategies import StrategySettings
 from loops import colliding_configs
@@ -338,17 +339,20 @@ def run_pipeline(policy_dir, out_dir, cfg: PipelineConfig = PipelineConfig(),
     return result
 
 
-def ship(out_dir, assets=None) -> Path:
+def ship(out_dir, assets=None, regime: str = "default") -> Path:
     """Copy a finished report's editor (the one it evaluated: the gain editor, or the LCWM
     editor of a run without the gain stage; its artifact only, not the outcomes it was
-    fitted on) and evaluation configurations into the package (`lae_jax/assets/editor/`,
-    `lae_jax/assets/eval_configs.json`): the defaults of `lae evaluate` and `lae demo`.
-    Returns the assets directory."""
+    fitted on) and evaluation configurations into the package beside the policy they belong
+    to: `lae_jax/assets/` of `regime` (`lae_jax.assets`), the defaults of `lae evaluate` and
+    `lae demo`, or the folder `assets`. The policy there must be the report's (`lae
+    ship-policy` first), so that the three shipped files always belong together. Returns the
+    assets directory."""
     out = Path(out_dir)
     for need in ("eval_configs.json", "report.json"):
         if not (out / need).exists():
             raise FileNotFoundError(f"{out}: no {need}; run the whole pipeline first")
-    editor = out / json.loads((out / "report.json").read_text()).get("editor_dir", "editor")
+    rep = json.loads((out / "report.json").read_text())
+    editor = out / rep.get("editor_dir", "editor")
     if not (editor / "manifest.json").exists():
         raise FileNotFoundError(f"{out}: no {editor.name}/manifest.json; run the whole "
                                 "pipeline first")
@@ -356,7 +360,16 @@ def ship(out_dir, assets=None) -> Path:
     if spec is not None and (spec.network or {}).get("name") != "attention":
         raise ConfigError(f"{editor}: edits a {(spec.network or {}).get('name')} policy; "
                           "only an editor of the shipped (attention) policy ships")
-    assets = Path(assets) if assets is not None else assets_dir()
+    assets = Path(assets) if assets is not None else assets_dir(regime)
+    there = None
+    if (assets / "policy" / "manifest.json").exists():
+        there = policy_fingerprint(load_policy_network(assets / "policy")[0])
+    if there != rep.get("policy_fingerprint"):
+        raise ConfigError(f"{out}: its editor was fitted on policy {rep.get('policy_fingerprint')}"
+                          f", and {assets / 'policy'} holds "
+                          f"{'no policy' if there is None else 'policy ' + there}; ship that "
+                          "policy there first (lae ship-policy --run RUN --regime "
+                          f"{regime})")
     if (assets / "editor").exists():
         shutil.rmtree(assets / "editor")
     shutil.copytree(editor, assets / "editor", ignore=shutil.ignore_patterns("outcomes_*"))

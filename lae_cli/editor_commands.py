@@ -20,6 +20,7 @@ from experiments import gain, pipeline
 from experiments.gain import DEFAULT_FIT as GAIN_FIT
 from experiments.pipeline import PipelineConfig
 from lae_cli.cli import Command
+from lae_jax.assets import Regime
 from lae_jax.files import check_output_dir
 from lae_jax.gain_editor import GainConfig
 from lae_jax.seeds import LATENT_COLLECT
@@ -34,19 +35,24 @@ class PipelineOptions(Checked):
     out: Path  # the report directory to write
     policy: Path | None = None  # policy run directory (default: the shipped policy)
     # afterwards, install the editor and the evaluation configurations as the package
-    # defaults (lae_jax/assets/)
+    # defaults (lae_jax/assets/), beside the policy `lae ship-policy` installed there
     ship: bool = False
+    # the shipped regime --ship installs into: the default, or the paper's regime
+    # (lae_jax/assets/paper/)
+    regime: Regime = "default"
     json: bool = False  # print the report as one JSON object
     progress: bool = True  # progress bars on stderr
 
 
 def run_pipeline(o: PipelineOptions, cfg: PipelineConfig) -> int:
     # The latent dataset dominates: 2,000 configurations made 237 MB (the shipped editor's run).
+    if o.regime != "default" and not o.ship:
+        raise ConfigError("lae pipeline: --regime names where --ship installs; give --ship too")
     check_output_dir(o.out, need_bytes=cfg.collect_configs * 150_000 + 50_000_000)
     result = pipeline.run_pipeline(o.policy, o.out, cfg, progress=o.progress)
     if o.ship:
         print(f"lae pipeline: shipped the editor and configurations to "
-              f"{pipeline.ship(o.out)}", file=sys.stderr)
+              f"{pipeline.ship(o.out, regime=o.regime)}", file=sys.stderr)
     if o.json:
         print(json.dumps({k: v for k, v in result.items() if k != "per_config"}))
     else:

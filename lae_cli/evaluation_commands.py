@@ -24,6 +24,7 @@ from experiments.probes import Probe
 from lae_cli.cli import Command
 from lae_cli.policy_commands import world_differences
 from lae_jax import behaviours, networks, sites
+from lae_jax.assets import Regime
 from lae_jax.behaviours import BehaviourSettings
 from lae_jax.editor import EditorConfig
 from lae_jax.eval_configs import write_configs
@@ -50,6 +51,9 @@ class DemoOptions(Checked):
     out: Path = Path("out")  # figures and demo_report.json
     # the paper's LCWM editor: the shipped editor's LCWM without its outcome-trained gain head
     paper_editor: bool = False
+    # which shipped policy, editor and configurations: the default policy, or the paper's
+    # regime (a policy as weak as the paper's base policy, lae_jax/assets/paper/)
+    regime: Regime = "default"
     json: bool = False  # print one JSON object
     progress: bool = True  # progress bars on stderr
 
@@ -59,15 +63,16 @@ def run_demo(o: DemoOptions) -> int:
     if writer:
         check_output_dir(o.out)
     result = demo.run_demo(o.limit, o.out, progress=o.progress, write=writer,
-                           paper_editor=o.paper_editor)
+                           paper_editor=o.paper_editor, regime=o.regime)
     if result.get("selection_warning"):
         print(f"lae demo: {result['selection_warning']}", file=sys.stderr)
     if o.json:
         print(json.dumps(result))
         return 0
     editor = result["editor"]
-    print(f"lae demo: {result['configs']} evaluation configurations (8 drones, 20% density, "
-          f"deterministic), editor {editor['strategy']} at {editor['site']}, n = "
+    regime = "" if o.regime == "default" else "the paper's regime, "
+    print(f"lae demo: {regime}{result['configs']} evaluation configurations (8 drones, 20% "
+          f"density, deterministic), editor {editor['strategy']} at {editor['site']}, n = "
           f"{editor['history_n']}")
     print(report.results_markdown(result))
     if writer:
@@ -265,7 +270,8 @@ def _write_outputs(o: EvaluateOptions, rep, run, editor: dict, other: dict | Non
 
 COMMANDS = (
     Command("demo", "base policy vs LAE on the shipped evaluation configurations, with the "
-            "shipped policy and editor: the results table and the figures", run_demo,
+            "shipped policy and editor (--regime paper: the paper's regime's): the results "
+            "table and the figures", run_demo,
             DemoOptions, writes=lambda o: o.out),
     Command("select-configs", "the first N configurations of a seed range in which the base "
             "policy collides (LAE_EVAL, or LAE_VALIDATION for the editor's choices)",

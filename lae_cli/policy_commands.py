@@ -20,6 +20,7 @@ from pathlib import Path
 from envs import ConfigError, EnvConfig
 from envs.checks import Checked, field
 from lae_cli.cli import Command
+from lae_jax.assets import Regime
 from lae_jax.errors import ArtifactError
 from lae_jax.files import check_fields, check_output_dir, check_output_file, read_json
 from lae_jax.loading import load
@@ -187,7 +188,11 @@ class ShipOptions(Checked):
     run: Path  # a finished policy run (e.g. RUN/selected)
     eval_json: Path | None = None  # the output of lae eval-policy --json, kept in the manifest
     extra_json: Path | None = None  # more manifest fields, as a JSON object
-    dest: Path | None = None  # install here instead (default: lae_jax/assets/policy)
+    # the shipped regime it becomes the policy of (lae_jax/assets/policy, or
+    # lae_jax/assets/paper/policy for the paper's regime); refit its editor with lae pipeline
+    # --ship --regime the same
+    regime: Regime = "default"
+    dest: Path | None = None  # install here instead (default: the regime's policy folder)
 
 
 def run_ship_policy(o: ShipOptions) -> int:
@@ -197,7 +202,9 @@ def run_ship_policy(o: ShipOptions) -> int:
     def read(path):
         return None if path is None else check_fields(read_json(path, "a JSON object"), path, {})
 
-    dest = o.dest or shipped("policy")
+    if o.dest is not None and o.regime != "default":
+        raise ConfigError("lae ship-policy: --dest and --regime name two destinations; give one")
+    dest = o.dest or shipped("policy", o.regime)
     m = ship_policy(o.run, dest, read(o.eval_json), read(o.extra_json))
     print(f"lae ship-policy: {o.run} -> {dest} (fingerprint {m.get('params_fingerprint')})")
     return 0
@@ -251,7 +258,8 @@ COMMANDS = (
             "the reserved validation configurations and writes the best as a finished run",
             run_pick_checkpoint, PickOptions, writes=lambda o: o.out or o.run / "selected"),
     Command("ship-policy", "install a finished policy run as the package default "
-            "(lae_jax/assets/policy); refit the editor on it with lae pipeline --ship",
+            "(lae_jax/assets/policy, or --regime paper's); refit the editor on it with lae "
+            "pipeline --ship",
             run_ship_policy, ShipOptions, writes=lambda o: o.dest),
     Command("distill-policy", "a second policy of another network: a plain MLP imitating the "
             "shipped one (DAgger), for LAE by site name (docs/library.md)", run_distill_policy,

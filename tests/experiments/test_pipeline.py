@@ -38,7 +38,7 @@ def tiny_run(random_policy_dir, tmp_path_factory):
 
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
-def test_small_pipeline_end_to_end(tiny_run, tmp_path):
+def test_small_pipeline_end_to_end(tiny_run, random_policy_dir, tmp_path):
     from experiments.pipeline import ship
     from lae_jax import strategies
     from lae_jax.editor_artifact import load_editor
@@ -73,6 +73,20 @@ def test_small_pipeline_end_to_end(tiny_run, tmp_path):
     md = (out / "report.md").read_text()
     assert f"{saved['base']['total_collisions']:,}" in md
     # --ship installs the evaluated editor's artifact (not the outcomes it was fitted on)
+    # beside its own policy only: into a folder without it, or with another, it refuses
+    from envs import ConfigError
+    from loops.ship import ship_policy
+
+    with pytest.raises(ConfigError, match="holds no policy; ship that policy there first"):
+        ship(out, tmp_path / "assets")
+    other = tmp_path / "other"
+    save_params(other, init_policy(jax.random.PRNGKey(4)))
+    write_manifest(other, "policy", {"policy": PolicyConfig().to_dict()}, {})
+    ship_policy(other, tmp_path / "assets" / "policy")
+    with pytest.raises(ConfigError, match="holds policy [0-9a-f]+; ship that policy"):
+        ship(out, tmp_path / "assets")
+    assert not (tmp_path / "assets" / "editor").exists()
+    ship_policy(random_policy_dir, tmp_path / "assets" / "policy")
     assets = ship(out, tmp_path / "assets")
     assert (params_fingerprint(load_editor(assets / "editor")[0])
             == params_fingerprint(gain))

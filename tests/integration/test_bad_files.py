@@ -387,9 +387,11 @@ def test_a_refused_command_creates_and_locks_nothing(name, tmp_path, capsys, mon
     _bad_policy(tmp_path)
     (tmp_path / "empty.json").write_text("{}")
     if name == "demo":
-        import lae_jax.eval_configs
+        import experiments.demo
 
-        monkeypatch.setattr(lae_jax.eval_configs, "shipped", lambda _: tmp_path / "empty.json")
+        real = experiments.demo.shipped
+        monkeypatch.setattr(experiments.demo, "shipped", lambda asset, regime: (
+            tmp_path / "empty.json" if asset == "eval_configs" else real(asset, regime)))
     before = _tree(tmp_path)
     rc, err = _run(capsys, [a.replace("{t}", str(tmp_path)) for a in REFUSED[name]])
     _one_line(err, f"lae {name}: ")

@@ -49,6 +49,54 @@ def test_the_shipped_editor_is_the_gain_editor_and_the_papers_is_one_flag_away()
     assert outcomes == {"configs": 500, "seed_start": 100_000_000, "rounds": 1}
 
 
+def test_the_papers_regime_ships_its_own_policy_editor_and_configurations():
+    """`lae_jax/assets/paper/`: a second policy (weaker, the paper's kind), the editor `lae
+    pipeline` fitted on it and 2,600 colliding configurations of the evaluation range selected
+    for it, bound to it as the default regime's are, and the paper's editor one flag away."""
+    from lae_jax.assets import shipped
+    from lae_jax.loading import load
+    from lae_jax.run_artifact import params_fingerprint
+    from lae_jax.seeds import LAE_EVAL
+
+    paths = [shipped(name, "paper") for name in ("policy", "editor", "eval_configs")]
+    assert [p.relative_to(shipped("policy").parent).as_posix() for p in paths] == [
+        "paper/policy", "paper/editor", "paper/eval_configs.json"]
+    run = load(*paths)  # each checked against the paper's-regime policy
+    default = load(with_editor=False, with_configs=False)
+    assert run.fingerprint != default.fingerprint
+    sel = run.configs
+    assert sel["count"] == len(sel["seeds"]) == 2600 and min(sel["base_collisions"]) >= 1
+    assert LAE_EVAL[0] <= min(sel["seeds"]) and max(sel["seeds"]) < LAE_EVAL[1]
+    assert run.edit_spec.strategy == "gain" and run.policy_manifest["regime"] == "paper"
+    # weak the way the paper's is, held out: success about 0.6, few collisions per config
+    held_out = run.policy_manifest["eval"]
+    assert held_out["worlds"] == 1000 and held_out["success_rate"] < 0.7
+    paper = load(*paths, paper_editor=True)
+    assert (params_fingerprint(paper.editor_params["lcwm"])
+            == params_fingerprint(run.editor_params["gain"]["lcwm"]))
+    with pytest.raises(KeyError, match="no shipped regime 'weak'"):
+        shipped("policy", "weak")
+
+
+def test_lae_demo_runs_the_papers_regime(tmp_path, capsys):
+    rc = main(["demo", "--regime", "paper", "--paper_editor", "--limit", "2", "--out",
+               str(tmp_path), "--json", "--no_progress"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["regime"] == "paper" and out["editor"]["strategy"] == "lcwm"
+    assert out["stats"]["base_matches_selection"] is True  # its own configurations, replayed
+    assert main(["demo", "--regime", "weak", "--limit", "2", "--out", str(tmp_path)]) == 2
+    assert "--regime" in capsys.readouterr().err
+
+
+def test_shipping_into_a_regime_names_one_destination(tmp_path, capsys):
+    assert main(["ship-policy", "--run", str(tmp_path), "--regime", "paper", "--dest",
+                 str(tmp_path / "d")]) == 2
+    assert "--dest and --regime" in capsys.readouterr().err
+    assert main(["pipeline", "--out", str(tmp_path / "p"), "--regime", "paper"]) == 2
+    assert "give --ship too" in capsys.readouterr().err
+
+
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_evaluate_pairs_the_shipped_editor_against_the_papers(tmp_path, capsys):
     """`lae evaluate --against` (the README's comparison column): the paper's editor's run,
