@@ -16,6 +16,9 @@ too), so a drone never edited is bitwise the plain evaluation's unless a neighbo
 
 - `edit`: the LCWM's edit at gains `EDIT_GAINS` (1: the shipped edit, 0: no edit, 2, 4), each
   held for the lookahead: what any edit along the LCWM's direction at this site and trigger finds.
+- `rich`: a finer bound of the same kind: the gains `RICH_GAINS` on the whole site, and the
+  edit of one token alone (`TOKEN_GAINS`: the neighbour token Z1[10:20] or the obstacle token
+  Z1[20:30] at gain 4, the other token left as the policy made it); z1_partial only.
 - `action`: the shipped step, or the policy told to go elsewhere (`ESCAPES`: brake, climb, sidestep
   left or right; its goal moved, so the frozen policy flies the escape itself), held for the
   lookahead by the drones edited at the search step: what an intervention at that moment finds.
@@ -36,9 +39,13 @@ from lae_jax import act_fns, gain_editor
 from lae_jax import editor as lae_editor
 from loops.outcomes import clearance, flown_ahead, with_gain
 
-__all__ = ["ESCAPES", "EDIT_GAINS", "candidates", "clearance", "escape_obs", "search_act_fn"]
+__all__ = ["ESCAPES", "EDIT_GAINS", "RICH_GAINS", "TOKEN_GAINS", "candidates", "clearance",
+           "escape_obs", "search_act_fn"]
 
 EDIT_GAINS = gain_editor.GAINS  # the gains the outcome-trained editor chooses among
+RICH_GAINS = (1.0, 0.0, 0.5, 2.0, 3.0, 4.0, 6.0)  # `rich`: on the whole edited slice
+TOKEN_GAINS = (4.0,)  # `rich`: on one token of z1_partial alone, each token
+TOKEN = 10  # z1_partial's tokens: Z1[10:20] the neighbours', Z1[20:30] the obstacles'
 ESCAPES = ("lae", "brake", "climb", "left", "right")
 _GOAL = OBS_LAYOUT["rel_goal"]
 
@@ -73,15 +80,22 @@ def escape_obs(obs: jax.Array, escape) -> jax.Array:
 
 
 def candidates(kind: str) -> tuple[jax.Array, jax.Array]:
-    """The candidates of a search: (gains (K,) float32, escapes (K,) int32), the first the
-    shipped step."""
+    """The candidates of a search: (gains (K, W) float32, escapes (K,) int32), the first the
+    shipped step; a candidate's gain multiplies the edit of each latent of the edited slice (W
+    = 1: the same for all; `rich`: W = 2 TOKEN, per token)."""
     if kind == "edit":
-        return (jnp.asarray(EDIT_GAINS, jnp.float32),
+        return (jnp.asarray(EDIT_GAINS, jnp.float32)[:, None],
                 jnp.zeros(len(EDIT_GAINS), jnp.int32))
     if kind == "action":
-        return (jnp.ones(len(ESCAPES), jnp.float32),
+        return (jnp.ones((len(ESCAPES), 1), jnp.float32),
                 jnp.arange(len(ESCAPES), dtype=jnp.int32))
-    raise ValueError(f"search: expected 'edit' or 'action', got {kind!r}")
+    if kind == "rich":
+        whole = [[g] * (2 * TOKEN) for g in RICH_GAINS]
+        alone = [[g] * TOKEN + [0.0] * TOKEN for g in TOKEN_GAINS]   # the neighbour token
+        alone += [[0.0] * TOKEN + [g] * TOKEN for g in TOKEN_GAINS]  # the obstacle token
+        gains = jnp.asarray(whole + alone, jnp.float32)
+        return gains, jnp.zeros(len(gains), jnp.int32)
+    raise ValueError(f"search: expected 'edit', 'rich' or 'action', got {kind!r}")
 
 
 def search_act_fn(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, kind: str,
@@ -90,12 +104,14 @@ def search_act_fn(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, kind:
     world (`sees_world`). `inner_act`: the probe's unsearched act_fn (carry, obs) -> (carry,
     actions, extras) with the extras ("edited",)."""
     gains, escapes = candidates(kind)
+    if kind == "rich" and editor_cfg.site != "z1_partial":
+        raise ValueError(f"search 'rich': edits z1_partial's two tokens, not {editor_cfg.site!r}")
 
     def step(carry, obs, gain, escape, mask):
-        """One LAE step with the drones in `mask` told escape `escape` and every edit at `gain`
-        (both per drone, (B, N))."""
+        """One LAE step with the drones in `mask` told escape `escape` (per drone, (B, N)) and
+        every edit at `gain` (per drone and latent, (B, N, W))."""
         (inner, rest) = carry
-        inner = inner.replace(editor=with_gain(inner.editor, gain[..., None]))
+        inner = inner.replace(editor=with_gain(inner.editor, gain))
         seen = jnp.where(mask[..., None], escape_obs(obs, escape), obs)
         (inner, rest), actions, x = inner_act((inner, rest), seen)
         return (inner.replace(editor=carry[0].editor), rest), actions, x
@@ -109,7 +125,8 @@ def search_act_fn(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, kind:
         shape = mask.shape
 
         def score(gain, escape):  # one candidate flown ahead: each drone's smallest clearance
-            cand = (jnp.full(shape, gain), jnp.full(shape, escape), mask)
+            cand = (jnp.broadcast_to(gain, (*shape, gain.shape[-1])), jnp.full(shape, escape),
+                    mask)
             return flown_ahead(env_cfg, step, carry, world, cand, steps)
 
         best = jnp.argmax(jax.vmap(score)(gains, escapes), axis=0)  # (B, N): ties to the first

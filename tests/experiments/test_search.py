@@ -87,8 +87,23 @@ def test_a_search_with_nothing_to_edit_is_the_plain_run():
     assert searched.probe["search"] == kind
 
 
+def test_the_rich_candidates_scale_each_token_of_the_edit_on_its_own():
+    gains, escapes = search.candidates("rich")
+    k = len(search.RICH_GAINS)
+    assert gains.shape == (k + 2 * len(search.TOKEN_GAINS), 20) and not np.any(escapes)
+    np.testing.assert_array_equal(gains[0], 1.0)  # the first: the shipped step
+    np.testing.assert_array_equal(gains[:k, 0], search.RICH_GAINS)
+    neighbour, obstacle = gains[k], gains[-1]
+    np.testing.assert_array_equal(neighbour, [4.0] * 10 + [0.0] * 10)
+    np.testing.assert_array_equal(obstacle, [0.0] * 10 + [4.0] * 10)
+    np.testing.assert_array_equal(search.candidates("edit")[0][:, 0], search.EDIT_GAINS)
+    with pytest.raises(ValueError, match="z1_partial's two tokens, not 'z1_all'"):
+        Probe(search="rich").act_fn(EditorConfig(site="z1_all"), ("edited",), ENV)
+
+
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
-def test_the_search_keeps_each_drones_safest_candidate():
+@pytest.mark.parametrize("kind", ["edit", "rich"])
+def test_the_search_keeps_each_drones_safest_candidate(kind):
     """One searched step against the same step by hand: every candidate flown ahead with the
     plain LAE act_fn, the per-drone argmax of the smallest clearance taken, its action kept."""
     always = _editor(50.0)
@@ -100,7 +115,7 @@ def test_the_search_keeps_each_drones_safest_candidate():
     warm = rollout(ENV, plain, carry, worlds, 4)
     carry, world = warm.carry, warm.state
     steps = 6
-    act = Probe(search="edit", search_steps=steps).act_fn(ECFG, ("edited",), ENV)
+    act = Probe(search=kind, search_steps=steps).act_fn(ECFG, ("edited",), ENV)
     _, actions, x = jax.jit(act)(carry, world)
     assert bool(jnp.all(x["edited"]))
 
@@ -114,7 +129,7 @@ def test_the_search_keeps_each_drones_safest_candidate():
         clear = outcomes.clearances(ENV, ahead.trace["pos"], world.pipeline_state.obstacles)
         return jnp.min(clear, axis=0), plain(c, world.obs)[1]
 
-    scores, acts = zip(*[by_hand(carry, world, jnp.float32(g)) for g in search.EDIT_GAINS],
+    scores, acts = zip(*[by_hand(carry, world, g) for g in search.candidates(kind)[0]],
                        strict=True)
     best = np.argmax(np.stack(scores), axis=0)
     assert not np.allclose(acts[0], acts[2])  # the candidates do differ on edited drones
