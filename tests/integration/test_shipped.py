@@ -79,11 +79,13 @@ def test_the_papers_regime_ships_its_own_policy_editor_and_configurations():
 
 
 def test_lae_demo_runs_the_papers_regime(tmp_path, capsys):
-    rc = main(["demo", "--regime", "paper", "--paper_editor", "--limit", "2", "--out",
-               str(tmp_path), "--json", "--no_progress"])
+    # (the default demo's test flies 3 configurations with the same kind of editor: the same
+    # programs, compiled once)
+    rc = main(["demo", "--regime", "paper", "--limit", "3", "--out", str(tmp_path), "--json",
+               "--no_progress"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out["regime"] == "paper" and out["editor"]["strategy"] == "lcwm"
+    assert out["regime"] == "paper" and out["editor"]["strategy"] == "gain"
     assert out["stats"]["base_matches_selection"] is True  # its own configurations, replayed
     assert main(["demo", "--regime", "weak", "--limit", "2", "--out", str(tmp_path)]) == 2
     assert "--regime" in capsys.readouterr().err
