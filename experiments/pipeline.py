@@ -65,7 +65,9 @@ from loops.fit_strategies import fit_strategy
 class PipelineConfig:
     """The pipeline's settings: the world, the collection, the editor and its fits."""
 
-    env: EnvConfig = EnvConfig()  # the world of the collection, the selection and the evaluation
+    # the world of the collection (with the reference's noise under --env.stochastic true), and
+    # of the gain head's outcomes, the selection and the evaluation (always noise-free)
+    env: EnvConfig = EnvConfig()
     # what the editor steers away from (lae_jax.behaviours): collision (the paper's label) or
     # near_speeding (faster than a speed limit near another drone), or a registered plug-in;
     # the label, the selection and the report follow it

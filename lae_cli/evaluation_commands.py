@@ -113,7 +113,10 @@ def run_select(o: SelectOptions) -> int:
                           f"{list(LAE_EVAL)} and the validation range LAE_VALIDATION "
                           f"{list(LAE_VALIDATION)} (it would overlap "
                           f"{range_of(o.seed_start) or 'no named range'})")
-    env_cfg = dataclasses.replace(o.env, stochastic=False)
+    if o.env.stochastic:
+        raise ConfigError("--env.stochastic true: configurations are selected on the noise-free "
+                          "world (--stochastic_runs K of evaluate flies them with the noise)")
+    env_cfg = o.env
     if o.behaviour not in behaviours.names():
         raise ConfigError(f"--behaviour: must be one of {behaviours.names()}, got "
                           f"{o.behaviour!r}")

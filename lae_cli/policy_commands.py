@@ -133,8 +133,12 @@ def run_eval_policy(o: EvalPolicyOptions) -> int:
         print(f"lae eval-policy: warning: --seed_start {o.seed_start} lies in "
               f"{range_of(o.seed_start)}, the configurations LAE is chosen and reported on; the "
               f"policy's own held-out range starts at {POLICY_EVAL[0]}", file=sys.stderr)
+    if o.env.stochastic:
+        raise ConfigError("--env.stochastic true: the policy is scored in the noise-free world "
+                          "(its training episodes carry the noise; --stochastic_runs K of "
+                          "evaluate flies LAE's configurations with it)")
     run = load(o.policy, with_editor=False, with_configs=False)
-    env_cfg = dataclasses.replace(o.env, stochastic=False)  # deterministic evaluation
+    env_cfg = o.env
     own = world_differences(run.policy_manifest["config"].get("env"), env_cfg)
     if own:
         print(f"lae eval-policy: note: the policy was trained in another world "
