@@ -79,8 +79,9 @@ class Probe:
     # edit / action: at every step fly candidate edits (the LCWM's at several gains) or escapes
     # (brake, climb, sidestep) search_steps ahead and keep each drone's safest
     # (`experiments.search`)
-    # rich: finer gains and each token of z1_partial alone (`experiments.search`)
-    search: Literal["off", "edit", "rich", "action"] = "off"
+    # rich: finer gains and each token of z1_partial alone; gains: rich's gains without the
+    # tokens (`experiments.search`)
+    search: Literal["off", "edit", "gains", "rich", "action"] = "off"
     search_steps: int = field(30, ge=1)  # the searches' lookahead, policy steps
 
     def __post_init__(self) -> None:

@@ -19,6 +19,8 @@ too), so a drone never edited is bitwise the plain evaluation's unless a neighbo
 - `rich`: a finer bound of the same kind: the gains `RICH_GAINS` on the whole site, and the
   edit of one token alone (`TOKEN_GAINS`: the neighbour token Z1[10:20] or the obstacle token
   Z1[20:30] at gain 4, the other token left as the policy made it); z1_partial only.
+- `gains`: rich's gains on the whole site alone, without the token candidates: what the finer
+  gains buy, apart from the tokens.
 - `action`: the shipped step, or the policy told to go elsewhere (`ESCAPES`: brake, climb, sidestep
   left or right; its goal moved, so the frozen policy flies the escape itself), held for the
   lookahead by the drones edited at the search step: what an intervention at that moment finds.
@@ -89,13 +91,16 @@ def candidates(kind: str) -> tuple[jax.Array, jax.Array]:
     if kind == "action":
         return (jnp.ones((len(ESCAPES), 1), jnp.float32),
                 jnp.arange(len(ESCAPES), dtype=jnp.int32))
+    if kind == "gains":
+        return (jnp.asarray(RICH_GAINS, jnp.float32)[:, None],
+                jnp.zeros(len(RICH_GAINS), jnp.int32))
     if kind == "rich":
         whole = [[g] * (2 * TOKEN) for g in RICH_GAINS]
         alone = [[g] * TOKEN + [0.0] * TOKEN for g in TOKEN_GAINS]   # the neighbour token
         alone += [[0.0] * TOKEN + [g] * TOKEN for g in TOKEN_GAINS]  # the obstacle token
         gains = jnp.asarray(whole + alone, jnp.float32)
         return gains, jnp.zeros(len(gains), jnp.int32)
-    raise ValueError(f"search: expected 'edit', 'rich' or 'action', got {kind!r}")
+    raise ValueError(f"search: expected 'edit', 'gains', 'rich' or 'action', got {kind!r}")
 
 
 def search_act_fn(env_cfg: EnvConfig, editor_cfg: lae_editor.EditorConfig, kind: str,

@@ -97,6 +97,9 @@ def test_the_rich_candidates_scale_each_token_of_the_edit_on_its_own():
     np.testing.assert_array_equal(neighbour, [4.0] * 10 + [0.0] * 10)
     np.testing.assert_array_equal(obstacle, [0.0] * 10 + [4.0] * 10)
     np.testing.assert_array_equal(search.candidates("edit")[0][:, 0], search.EDIT_GAINS)
+    whole, _ = search.candidates("gains")  # rich without its token candidates
+    assert whole.shape == (k, 1)
+    np.testing.assert_array_equal(whole[:, 0], search.RICH_GAINS)
     with pytest.raises(ValueError, match="z1_partial's two tokens, not 'z1_all'"):
         Probe(search="rich").act_fn(EditorConfig(site="z1_all"), ("edited",), ENV)
 
