@@ -85,15 +85,13 @@ def candidates(kind: str) -> tuple[jax.Array, jax.Array]:
     """The candidates of a search: (gains (K, W) float32, escapes (K,) int32), the first the
     shipped step; a candidate's gain multiplies the edit of each latent of the edited slice (W
     = 1: the same for all; `rich`: W = 2 TOKEN, per token)."""
-    if kind == "edit":
-        return (jnp.asarray(EDIT_GAINS, jnp.float32)[:, None],
-                jnp.zeros(len(EDIT_GAINS), jnp.int32))
+    whole_slice = {"edit": EDIT_GAINS, "gains": RICH_GAINS}.get(kind)
+    if whole_slice is not None:
+        return (jnp.asarray(whole_slice, jnp.float32)[:, None],
+                jnp.zeros(len(whole_slice), jnp.int32))
     if kind == "action":
         return (jnp.ones((len(ESCAPES), 1), jnp.float32),
                 jnp.arange(len(ESCAPES), dtype=jnp.int32))
-    if kind == "gains":
-        return (jnp.asarray(RICH_GAINS, jnp.float32)[:, None],
-                jnp.zeros(len(RICH_GAINS), jnp.int32))
     if kind == "rich":
         whole = [[g] * (2 * TOKEN) for g in RICH_GAINS]
         alone = [[g] * TOKEN + [0.0] * TOKEN for g in TOKEN_GAINS]   # the neighbour token

@@ -22,7 +22,7 @@ from envs.safety import CBFConfig
 from experiments import demo, report
 from experiments.probes import Probe
 from lae_cli.cli import Command
-from lae_cli.policy_commands import world_differences
+from lae_cli.policy_commands import noise_free, world_differences
 from lae_jax import behaviours, networks, sites
 from lae_jax.assets import Regime
 from lae_jax.behaviours import BehaviourSettings
@@ -113,10 +113,7 @@ def run_select(o: SelectOptions) -> int:
                           f"{list(LAE_EVAL)} and the validation range LAE_VALIDATION "
                           f"{list(LAE_VALIDATION)} (it would overlap "
                           f"{range_of(o.seed_start) or 'no named range'})")
-    if o.env.stochastic:
-        raise ConfigError("--env.stochastic true: configurations are selected on the noise-free "
-                          "world (--stochastic_runs K of evaluate flies them with the noise)")
-    env_cfg = o.env
+    env_cfg = noise_free(o.env, "configurations are selected on the noise-free world")
     if o.behaviour not in behaviours.names():
         raise ConfigError(f"--behaviour: must be one of {behaviours.names()}, got "
                           f"{o.behaviour!r}")

@@ -133,12 +133,9 @@ def run_eval_policy(o: EvalPolicyOptions) -> int:
         print(f"lae eval-policy: warning: --seed_start {o.seed_start} lies in "
               f"{range_of(o.seed_start)}, the configurations LAE is chosen and reported on; the "
               f"policy's own held-out range starts at {POLICY_EVAL[0]}", file=sys.stderr)
-    if o.env.stochastic:
-        raise ConfigError("--env.stochastic true: the policy is scored in the noise-free world "
-                          "(its training episodes carry the noise; --stochastic_runs K of "
-                          "evaluate flies LAE's configurations with it)")
+    env_cfg = noise_free(o.env, "the policy is scored in the noise-free world (its training "
+                         "episodes carry the noise)")
     run = load(o.policy, with_editor=False, with_configs=False)
-    env_cfg = o.env
     own = world_differences(run.policy_manifest["config"].get("env"), env_cfg)
     if own:
         print(f"lae eval-policy: note: the policy was trained in another world "
@@ -172,6 +169,15 @@ _REWARD_OR_NOISE = {"collision_penalty", "proximity_penalty", "reward_clip", "pr
                     "obstacle_proximity_penalty", "obstacle_proximity_zone", "room_penalty",
                     "stochastic", "thrust_noise_theta", "thrust_noise_sigma", "pos_noise",
                     "vel_noise", "gyro_noise"}
+
+
+def noise_free(env_cfg: EnvConfig, why: str) -> EnvConfig:
+    """`env_cfg` of a command that runs the noise-free world only; `--env.stochastic true`
+    there is a ConfigError saying `why` and where the noise is flown instead."""
+    if env_cfg.stochastic:
+        raise ConfigError(f"--env.stochastic true: {why}; --stochastic_runs K of evaluate "
+                          "flies LAE's configurations with the noise")
+    return env_cfg
 
 
 def world_differences(trained: dict | None, env_cfg: EnvConfig) -> list[str]:
