@@ -148,6 +148,13 @@ def format_report(r: dict) -> str:
         lines.append(f"  stochastic, {st['runs']} noise seeds (mean [95% CI]):")
         for m in ("total_collisions", "zero_collision_trajectories", "success_rate"):
             lines.append(f"    {m:28s} base {_ci(st['base'][m])}   LAE {_ci(st['edited'][m])}")
+        w = st.get("where_base_collides", {})
+        if "collision_reduction_pct" in w:
+            pct = w["collision_reduction_pct"]
+            ci = "" if pct["ci95"] is None else f" [{pct['ci95'][0]:.1f}, {pct['ci95'][1]:.1f}]"
+            lines.append(f"    where the run's own base collides ({w['configs']['mean']:,.1f} "
+                         f"configurations): collisions {pct['mean']:.1f}%{ci} fewer; LAE's "
+                         f"collisions in the others {w['edited_elsewhere']['mean']:,.1f}")
     if r.get("against"):
         lines.append(against_line(r["against"]))
     if r.get("files"):

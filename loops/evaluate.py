@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from envs import EnvConfig, Randomised, numerics
 from envs.safety import CBFConfig
 from lae_jax import behaviours, stats, strategies
@@ -147,6 +149,20 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
         safety_filter=filtered)
 
 
+def where_base_collides(base: np.ndarray, edited: np.ndarray) -> dict:
+    """A run's collisions per configuration (B,) x (B,), restricted to the configurations its
+    own base run collides in: the deterministic protocol's selection, made in that run's
+    world. Configurations chosen as colliding without noise need not collide with it, and
+    the editor's collisions in those that do not (`edited_elsewhere`) count in the whole
+    set's total against no base collision."""
+    base, edited = np.asarray(base), np.asarray(edited)
+    s = base >= 1
+    b, e = int(base[s].sum()), int(edited[s].sum())
+    return {"configs": int(s.sum()), "base_collisions": b, "edited_collisions": e,
+            "collision_reduction_pct": 100.0 * (1.0 - e / b) if b else None,
+            "edited_elsewhere": int(edited[~s].sum())}
+
+
 def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_editor.EditorConfig,
                         env_cfg: EnvConfig, seeds, *, runs: int, noise_seed_start: int = 0,
                         steps: int | None = None, batch: int = DEFAULT_BATCH, mesh=None,
@@ -155,7 +171,9 @@ def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_edito
     """The paper's Fig. 4: the same configurations with motor and sensor noise on, for noise
     seeds noise_seed_start .. + runs - 1 (only the noise changes, not the worlds). Returns
     {'runs': K, 'noise_seeds', 'base': {metric: `stats.mean_ci`}, 'edited': {...},
-    'mean_reduction': mean_ci, 'edit_rate': mean_ci, 'per_run': [K blocks]}."""
+    'mean_reduction': mean_ci, 'edit_rate': mean_ci, 'where_base_collides': {metric: mean_ci},
+    'per_run': [K blocks]}; each block has the run's collisions per configuration
+    (`per_config`, in the order of `seeds`) and `where_base_collides` of them."""
     if runs < 1:
         raise ValueError(f"stochastic runs: must be >= 1, got {runs}")
     seeds = check_eval_seeds(seeds)
@@ -172,15 +190,22 @@ def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_edito
                              desc=f"base, noise {ns}", base_site=editor_cfg, **kw)
         edited, _ = run_worlds(actor_params, editor_params, editor_cfg, noisy, seeds,
                                noise_seed=ns, desc=f"LAE, noise {ns}", **kw)
-        test = stats.paired_collision_test(stats.config_collisions(base["collisions"]),
-                                           stats.config_collisions(edited["collisions"]))
+        b, e = (stats.config_collisions(x["collisions"]) for x in (base, edited))
+        test = stats.paired_collision_test(b, e)
         per_run.append({"noise_seed": ns, "base": run_block(base),
                         "edited": {**run_block(edited), **edit_block(edited, steps)},
-                        "mean_reduction": test["mean_reduction"], "p_text": test["p_text"]})
+                        "mean_reduction": test["mean_reduction"], "p_text": test["p_text"],
+                        "where_base_collides": where_base_collides(b, e),
+                        "per_config": {"base_collisions": [int(c) for c in b],
+                                       "edited_collisions": [int(c) for c in e]}})
     pick = lambda mode, m: [r[mode][m] for r in per_run]
     return {"runs": runs, "noise_seeds": [r["noise_seed"] for r in per_run],
             "base": {m: stats.mean_ci(pick("base", m)) for m in METRICS},
             "edited": {m: stats.mean_ci(pick("edited", m)) for m in METRICS},
             "mean_reduction": stats.mean_ci([r["mean_reduction"] for r in per_run]),
             "edit_rate": stats.mean_ci(pick("edited", "edit_rate")),
+            "where_base_collides": {
+                m: stats.mean_ci([r["where_base_collides"][m] for r in per_run])
+                for m in ("configs", "collision_reduction_pct", "edited_elsewhere")
+                if all(r["where_base_collides"][m] is not None for r in per_run)},
             "per_run": per_run}

@@ -25,7 +25,8 @@ METRICS = ("total_collisions", "zero_collision_trajectories", "success_rate")
 @dataclasses.dataclass
 class EvaluationReport:
     """What `evaluate_lae` returns. `to_json()` is what `lae evaluate --json` prints (every
-    field but the arrays; `arrays=True` adds `per_config` as lists)."""
+    field but the arrays; `arrays=True` adds `per_config` as lists, and each stochastic run's
+    own `per_config`)."""
 
     configs: int  # B
     steps: int
@@ -76,8 +77,10 @@ class EvaluationReport:
         out = {k: getattr(self, k) for k in ("configs", "steps", "n_drones", "devices", "base",
                                               "edited", "stats", "by_scenario", "first_edits",
                                               "numerics", "timing")}
-        if self.stochastic is not None:
-            out["stochastic"] = self.stochastic
+        if self.stochastic is not None:  # each run's per-configuration counts are arrays
+            out["stochastic"] = self.stochastic if arrays else {
+                **self.stochastic, "per_run": [{k: v for k, v in r.items() if k != "per_config"}
+                                               for r in self.stochastic["per_run"]]}
         if self.probe is not None:
             out["probe"] = self.probe
         if self.behaviour is not None:
