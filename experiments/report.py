@@ -152,9 +152,11 @@ def format_report(r: dict) -> str:
         if "collision_reduction_pct" in w:
             pct = w["collision_reduction_pct"]
             ci = "" if pct["ci95"] is None else f" [{pct['ci95'][0]:.1f}, {pct['ci95'][1]:.1f}]"
+            det = w.get("deterministic_collision_reduction_pct")
+            same = "" if det is None else f" (without noise, the same: {det['mean']:.1f}%)"
             lines.append(f"    where the run's own base collides ({w['configs']['mean']:,.1f} "
-                         f"configurations): collisions {pct['mean']:.1f}%{ci} fewer; LAE's "
-                         f"collisions in the others {w['edited_elsewhere']['mean']:,.1f}")
+                         f"configurations): collisions {pct['mean']:.1f}%{ci} fewer{same}; "
+                         f"LAE's collisions in the others {w['edited_elsewhere']['mean']:,.1f}")
     if r.get("against"):
         lines.append(against_line(r["against"]))
     if r.get("files"):

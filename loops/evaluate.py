@@ -132,7 +132,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
     if stochastic_runs:
         stochastic = evaluate_stochastic(
             actor_params, editor_params, editor_cfg, env_cfg, seeds, runs=stochastic_runs,
-            noise_seed_start=noise_seed_start, **kw)
+            noise_seed_start=noise_seed_start,
+            deterministic=(per_config["base_collisions"], per_config["edited_collisions"]), **kw)
     return EvaluationReport(
         configs=int(seeds.size), steps=steps, n_drones=det.n_drones, devices=tb["devices"],
         base=run_block(base), edited={**run_block(edited), **edit_block(edited, steps)},
@@ -149,31 +150,41 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
         safety_filter=filtered)
 
 
-def where_base_collides(base: np.ndarray, edited: np.ndarray) -> dict:
+def _subset(base: np.ndarray, edited: np.ndarray, s: np.ndarray) -> dict:
+    b, e = int(base[s].sum()), int(edited[s].sum())
+    return {"base_collisions": b, "edited_collisions": e,
+            "collision_reduction_pct": 100.0 * (1.0 - e / b) if b else None}
+
+
+def where_base_collides(base: np.ndarray, edited: np.ndarray, deterministic=None) -> dict:
     """A run's collisions per configuration (B,) x (B,), restricted to the configurations its
     own base run collides in: the deterministic protocol's selection, made in that run's
     world. Configurations chosen as colliding without noise need not collide with it, and
     the editor's collisions in those that do not (`edited_elsewhere`) count in the whole
-    set's total against no base collision."""
+    set's total against no base collision. `deterministic`: the deterministic run's (base,
+    edited) per configuration, given on the same configurations beside."""
     base, edited = np.asarray(base), np.asarray(edited)
     s = base >= 1
-    b, e = int(base[s].sum()), int(edited[s].sum())
-    return {"configs": int(s.sum()), "base_collisions": b, "edited_collisions": e,
-            "collision_reduction_pct": 100.0 * (1.0 - e / b) if b else None,
-            "edited_elsewhere": int(edited[~s].sum())}
+    out = {"configs": int(s.sum()), **_subset(base, edited, s),
+           "edited_elsewhere": int(edited[~s].sum())}
+    if deterministic is not None:
+        out["deterministic"] = _subset(*(np.asarray(x) for x in deterministic), s)
+    return out
 
 
 def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_editor.EditorConfig,
                         env_cfg: EnvConfig, seeds, *, runs: int, noise_seed_start: int = 0,
                         steps: int | None = None, batch: int = DEFAULT_BATCH, mesh=None,
                         progress: bool = True, net=None, behaviour=None,
-                        randomised: Randomised | None = None) -> dict:
+                        randomised: Randomised | None = None, deterministic=None) -> dict:
     """The paper's Fig. 4: the same configurations with motor and sensor noise on, for noise
     seeds noise_seed_start .. + runs - 1 (only the noise changes, not the worlds). Returns
     {'runs': K, 'noise_seeds', 'base': {metric: `stats.mean_ci`}, 'edited': {...},
     'mean_reduction': mean_ci, 'edit_rate': mean_ci, 'where_base_collides': {metric: mean_ci},
     'per_run': [K blocks]}; each block has the run's collisions per configuration
-    (`per_config`, in the order of `seeds`) and `where_base_collides` of them."""
+    (`per_config`, in the order of `seeds`) and `where_base_collides` of them (with
+    `deterministic`, the deterministic run's (base, edited) per configuration, beside the same
+    figures without noise on the same configurations)."""
     if runs < 1:
         raise ValueError(f"stochastic runs: must be >= 1, got {runs}")
     seeds = check_eval_seeds(seeds)
@@ -195,7 +206,7 @@ def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_edito
         per_run.append({"noise_seed": ns, "base": run_block(base),
                         "edited": {**run_block(edited), **edit_block(edited, steps)},
                         "mean_reduction": test["mean_reduction"], "p_text": test["p_text"],
-                        "where_base_collides": where_base_collides(b, e),
+                        "where_base_collides": where_base_collides(b, e, deterministic),
                         "per_config": {"base_collisions": [int(c) for c in b],
                                        "edited_collisions": [int(c) for c in e]}})
     pick = lambda mode, m: [r[mode][m] for r in per_run]
@@ -207,5 +218,10 @@ def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_edito
             "where_base_collides": {
                 m: stats.mean_ci([r["where_base_collides"][m] for r in per_run])
                 for m in ("configs", "collision_reduction_pct", "edited_elsewhere")
-                if all(r["where_base_collides"][m] is not None for r in per_run)},
+                if all(r["where_base_collides"][m] is not None for r in per_run)}
+            | ({"deterministic_collision_reduction_pct": stats.mean_ci(
+                [r["where_base_collides"]["deterministic"]["collision_reduction_pct"]
+                 for r in per_run])} if deterministic is not None and all(
+                r["where_base_collides"]["deterministic"]["collision_reduction_pct"]
+                is not None for r in per_run) else {}),
             "per_run": per_run}

@@ -2,7 +2,6 @@
 
 Every test uses the same EnvConfig and chunk size, so the compiled programs are shared."""
 
-import dataclasses
 import json
 import re
 
@@ -161,32 +160,38 @@ def test_figures(often, tmp_path):
 
 @pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_stochastic_runs_change_only_the_noise():
-    r = ev.evaluate_stochastic(ACTOR, editor(1.3), ECFG, ENV, SEEDS[:4], runs=2, batch=BATCH,
-                               progress=False)
+    det = evaluate(1.3, SEEDS[:4], stochastic_runs=2)
+    r = det.stochastic
     assert r["runs"] == 2 and r["noise_seeds"] == [0, 1]
     for mode in ("base", "edited"):
         m = r[mode]["total_collisions"]
         assert len(m["values"]) == 2 and m["ci95"][0] <= m["mean"] <= m["ci95"][1]
+    pc = det.per_config
     for run in r["per_run"]:  # each run's collisions per configuration add up to its total
         for mode in ("base", "edited"):
             per = run["per_config"][f"{mode}_collisions"]
             assert len(per) == 4 and sum(per) == run[mode]["total_collisions"]
-        w = run["where_base_collides"]
+        w = run["where_base_collides"]  # beside the deterministic run on the same configurations
         assert w == ev.where_base_collides(run["per_config"]["base_collisions"],
-                                           run["per_config"]["edited_collisions"])
+                                           run["per_config"]["edited_collisions"],
+                                           (pc["base_collisions"], pc["edited_collisions"]))
         assert w["base_collisions"] == run["base"]["total_collisions"]
         assert w["edited_collisions"] + w["edited_elsewhere"] == \
             run["edited"]["total_collisions"]
-    det = evaluate(1.3, SEEDS[:4])
+    # evaluate_stochastic alone: the same runs, without the deterministic figures
+    alone = ev.evaluate_stochastic(ACTOR, editor(1.3), ECFG, ENV, SEEDS[:4], runs=2,
+                                   batch=BATCH, progress=False)
+    for a, b in zip(alone["per_run"], r["per_run"], strict=True):
+        assert a["per_config"] == b["per_config"] and "deterministic" not in \
+            a["where_base_collides"]
     # evaluation.json keeps them (arrays=True); the printed report (`--json`) leaves them out.
-    rep = dataclasses.replace(det, stochastic=r)
-    assert rep.to_json(arrays=True)["stochastic"]["per_run"][1]["per_config"] == \
+    assert det.to_json(arrays=True)["stochastic"]["per_run"][1]["per_config"] == \
         r["per_run"][1]["per_config"]
-    assert all("per_config" not in run for run in rep.to_json()["stochastic"]["per_run"])
+    assert all("per_config" not in run for run in det.to_json()["stochastic"]["per_run"])
     assert all("per_config" in run for run in r["per_run"])  # the report's own, untouched
     from experiments.report import format_report
 
-    shown = "where the run's own base collides" in format_report(rep.to_json())
+    shown = "where the run's own base collides" in format_report(det.to_json())
     assert shown == ("collision_reduction_pct" in r["where_base_collides"])
     # The noise is on, and differs between noise seeds (mean final distances to the goals).
     dist = [p["base"]["mean_final_distance"] for p in r["per_run"]]
@@ -198,6 +203,10 @@ def test_where_base_collides_is_the_selection_made_in_the_run():
     assert w == {"configs": 3, "base_collisions": 6, "edited_collisions": 3,
                  "collision_reduction_pct": 50.0, "edited_elsewhere": 3}
     assert ev.where_base_collides(np.zeros(2), np.ones(2))["collision_reduction_pct"] is None
+    det = ev.where_base_collides(np.array([0, 3, 1, 0, 2]), np.array([1, 1, 0, 2, 2]),
+                                 (np.array([1, 4, 4, 1, 2]), np.array([0, 2, 0, 0, 0])))
+    assert det["deterministic"] == {"base_collisions": 10, "edited_collisions": 2,
+                                    "collision_reduction_pct": 80.0}
 
 
 def test_selection_keeps_the_first_colliding_configurations():
