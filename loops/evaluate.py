@@ -151,9 +151,8 @@ def evaluate_lae(actor_params, editor_params: dict, editor_cfg: lae_editor.Edito
 
 
 def _subset(base: np.ndarray, edited: np.ndarray, s: np.ndarray) -> dict:
-    b, e = int(base[s].sum()), int(edited[s].sum())
-    return {"base_collisions": b, "edited_collisions": e,
-            "collision_reduction_pct": 100.0 * (1.0 - e / b) if b else None}
+    return {"base_collisions": int(base[s].sum()), "edited_collisions": int(edited[s].sum()),
+            "collision_reduction_pct": stats.reduction(base[s], edited[s])}
 
 
 def where_base_collides(base: np.ndarray, edited: np.ndarray, deterministic=None) -> dict:
@@ -215,13 +214,21 @@ def evaluate_stochastic(actor_params, editor_params: dict, editor_cfg: lae_edito
             "edited": {m: stats.mean_ci(pick("edited", m)) for m in METRICS},
             "mean_reduction": stats.mean_ci([r["mean_reduction"] for r in per_run]),
             "edit_rate": stats.mean_ci(pick("edited", "edit_rate")),
-            "where_base_collides": {
-                m: stats.mean_ci([r["where_base_collides"][m] for r in per_run])
-                for m in ("configs", "collision_reduction_pct", "edited_elsewhere")
-                if all(r["where_base_collides"][m] is not None for r in per_run)}
-            | ({"deterministic_collision_reduction_pct": stats.mean_ci(
-                [r["where_base_collides"]["deterministic"]["collision_reduction_pct"]
-                 for r in per_run])} if deterministic is not None and all(
-                r["where_base_collides"]["deterministic"]["collision_reduction_pct"]
-                is not None for r in per_run) else {}),
+            "where_base_collides": _mean_over_runs(
+                [_run_figures(r["where_base_collides"]) for r in per_run]),
             "per_run": per_run}
+
+
+def _run_figures(w: dict) -> dict:
+    """A run's `where_base_collides` as the scalars averaged over the runs."""
+    out = {m: w[m] for m in ("configs", "collision_reduction_pct", "edited_elsewhere")}
+    if "deterministic" in w:
+        out["deterministic_collision_reduction_pct"] = w["deterministic"][
+            "collision_reduction_pct"]
+    return out
+
+
+def _mean_over_runs(runs: list[dict]) -> dict:
+    """{figure: `stats.mean_ci` over the runs}, for the figures every run has (not None)."""
+    return {m: stats.mean_ci([r[m] for r in runs]) for m in runs[0]
+            if all(r[m] is not None for r in runs)}
