@@ -36,6 +36,7 @@ def test_profile_step_refuses_bad_sizes():
     assert r.returncode == 2 and "--steps" in r.stderr
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_edit_share_prints_the_shares_and_the_capacities(tmp_path: Path):
     out = tmp_path / "e.json"
     r = subprocess.run([sys.executable, str(ROOT / "bench" / "edit_share.py"), "--worlds", "2",

@@ -363,6 +363,7 @@ def test_evaluate_command_flies_a_randomised_vehicle(run_dirs, tmp_path, capsys)
     assert j["base"] != nominal["base"]
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_evaluate_command_with_the_safety_filter(run_dirs, tmp_path, capsys):
     d, _ = run_dirs
     argv = ["evaluate", "--policy", str(d / "policy"), "--editor", str(d / "editor"),

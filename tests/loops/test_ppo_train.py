@@ -78,6 +78,7 @@ def test_resume_refuses_a_checkpoint_of_another_config_naming_the_field(tmp_path
         train(TINY, tmp_path, resume=True, progress=False, stop_after=2)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_replay_buffer_fills_and_replays_in_the_loop():
     ts = ppo.init_train_state(TINY)
     replayed = 0.0
