@@ -15,6 +15,7 @@ the editor flagged a drone in the segment that followed. Each update rolls a bat
 out with the frozen policy, the frozen trigger and the residual in the loop, and descends
 
     mean over drone-steps of  v_app softplus(-k d) + relu(margin - d)^2          (clearance)
+        (`clearance_on="edited"`: over the steps of the drones edited in the window only)
     + progress_weight * mean (|p_T - g| - |p_0 - g|)                              (lost progress)
     + size_penalty * mean over edited drone-steps of |r|^2                        (edit size)
 
@@ -36,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -51,7 +53,8 @@ from lae_jax import act_fns, gain_editor, lcwm, strategies
 from lae_jax.editor import EditorConfig, EditorState
 from lae_jax.seeds import LATENT_COLLECT
 
-RESIDUAL = "residual"
+RESIDUAL = "residual"  # r (d values) added to the shipped editor's edit
+SCALE = "gain_scale"  # s (one value): the chosen gain times e^s
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,14 +75,23 @@ class GradEditConfig(Checked):
     margin: float = field(0.3, ge=0.0)  # m: clearance below which relu(margin - d)^2 costs
     progress_weight: float = field(0.1, ge=0.0)  # per metre of progress lost in a window
     size_penalty: float = field(1e-3, ge=0.0)  # per |r|^2 on an edited drone-step
+    # whose clearance costs: "all" drone-steps of a window, or only the drones the editor
+    # edited in it ("edited": the cost averaged over their steps, so that the drones far from
+    # any surface do not dilute it)
+    clearance_on: Literal["all", "edited"] = "all"
+    # what the network outputs: "residual" (the d values added to the edit) or "scale" (one
+    # value s; the edit at the head's gain times e^s: only its size is trained)
+    kind: Literal["residual", "scale"] = "residual"
     seed: int = 0
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
 
-# ---- the strategy --------------------------------------------------------------------------
+# ---- the strategies ------------------------------------------------------------------------
 def residual_of(p: dict, history: jax.Array, z: jax.Array, target: jax.Array) -> jax.Array:
+    """The network's output on the gain head's standardised features: r (..., d) of a
+    residual, s (..., 1) of a scale."""
     g = p["gain"]
     x = (gain_editor.features(history, z, target) - g["mean"]) / g["std"]
     return strategies.dense(p["net"]["h1"], jnp.tanh(strategies.dense(p["net"]["h0"], x)))
@@ -91,26 +103,44 @@ def edit(p: dict, history: jax.Array, z: jax.Array) -> jax.Array:
     return gain_editor.clip(p["gain"], out + residual_of(p, history, z, target), target)
 
 
+def edit_scale(p: dict, history: jax.Array, z: jax.Array) -> jax.Array:
+    """The scale's rewrite: the edit at gain g e^s, g the head's choice. Where g e^s is 1 the
+    forward is the shipped editor's (the target itself) and the gradient the linear edit's,
+    (target - z) per unit of gain (otherwise a gain of exactly 1 would pass none)."""
+    target = lcwm.predict(p["gain"]["lcwm"], history)
+    g = gain_editor.choose(p["gain"], history, z, target) * jnp.exp(
+        residual_of(p, history, z, target))
+    lin = z + g * (target - z)
+    out = jnp.where(g == 1.0, target + (lin - jax.lax.stop_gradient(lin)), lin)
+    return gain_editor.clip(p["gain"], out, target)
+
+
+_KINDS = {"residual": RESIDUAL, "scale": SCALE}
+
+
 def register() -> None:
-    """Make "residual" an edit strategy (idempotent)."""
-    strategies.register(RESIDUAL, edit, lambda p: gain_editor.dim_of(p["gain"]))
+    """Make "residual" and "gain_scale" edit strategies (idempotent)."""
+    dim = lambda p: gain_editor.dim_of(p["gain"])
+    strategies.register(RESIDUAL, edit, dim)
+    strategies.register(SCALE, edit_scale, dim)
 
 
-def init_residual(key: jax.Array, editor_params: dict, hidden: int = 32) -> dict:
+def init_residual(key: jax.Array, editor_params: dict, hidden: int = 32,
+                  kind: str = "residual") -> dict:
     """The shipped editor's params (a trigger and 'gain') with the gain editor wrapped in an
-    untrained residual: the same editor, bit for bit, until trained."""
+    untrained residual (or scale): the same editor, bit for bit, until trained."""
     if strategies.name_of(editor_params) != "gain":
         raise ValueError("grad_edit: the residual wraps an outcome-trained ('gain') editor, "
                          f"this one is {strategies.name_of(editor_params)!r}")
     g = editor_params["gain"]
-    d = gain_editor.dim_of(g)
+    d = gain_editor.dim_of(g) if kind == "residual" else 1
     f = int(g["mean"].shape[0])
     w0 = jax.random.normal(key, (f, hidden), jnp.float32) * jnp.sqrt(1.0 / f)
     net = {"h0": {"kernel": w0, "bias": jnp.zeros((hidden,), jnp.float32)},
            "h1": {"kernel": jnp.zeros((hidden, d), jnp.float32),
                   "bias": jnp.zeros((d,), jnp.float32)}}
     out = {k: v for k, v in editor_params.items() if k != "gain"}
-    return {**out, RESIDUAL: {"gain": g, "net": net}}
+    return {**out, _KINDS[kind]: {"gain": g, "net": net}}
 
 
 def _take(tree, idx):
@@ -185,7 +215,8 @@ def _decay(x, a):
 def window_loss(net: dict, editor_params: dict, actor, editor_cfg: EditorConfig,
                 env_cfg: EnvConfig, cfg: GradEditConfig, worlds, estate: EditorState):
     """The loss of one batch of windows, and its terms."""
-    params = {**editor_params, RESIDUAL: {**editor_params[RESIDUAL], "net": net}}
+    name = _KINDS[cfg.kind]
+    params = {**editor_params, name: {**editor_params[name], "net": net}}
     b = worlds.obs.shape[0]
     carry = act_fns.edited_carry(actor, params, editor_cfg, (b, env_cfg.n_drones))
     carry = carry.replace(state=estate)
@@ -202,8 +233,8 @@ def window_loss(net: dict, editor_params: dict, actor, editor_cfg: EditorConfig,
         cost = v * jax.nn.softplus(-cfg.sharpness * d) + jax.nn.relu(cfg.margin - d) ** 2
         # the residual where it acted: its value on the buffer the edit read (z last in it)
         buf = carry.state.buffer
-        r = residual_of(params[RESIDUAL], buf, buf[..., -1, :],
-                        lcwm.predict(params[RESIDUAL]["gain"]["lcwm"], buf))
+        r = residual_of(params[name], buf, buf[..., -1, :],
+                        lcwm.predict(params[name]["gain"]["lcwm"], buf))
         size = jnp.where(x["edited"], jnp.sum(r * r, -1), 0.0)
         return (carry, nxt), (cost, size, x["edited"])
 
@@ -212,24 +243,58 @@ def window_loss(net: dict, editor_params: dict, actor, editor_cfg: EditorConfig,
     wT = final.pipeline_state
     lost = jnp.mean(norm3(wT.pos - wT.goal) - norm3(w0.pos - w0.goal))
     r_size = jnp.sum(size) / jnp.maximum(jnp.sum(edited), 1)
-    clear = jnp.mean(cost)
+    if cfg.clearance_on == "edited":  # (T, B, N): the drones edited at any step of the window
+        mask = jnp.any(edited, axis=0)[None]
+        clear = jnp.sum(jnp.where(mask, cost, 0.0)) / jnp.maximum(
+            jnp.sum(mask) * cfg.horizon, 1)
+    else:
+        clear = jnp.mean(cost)
     loss = clear + cfg.progress_weight * lost + cfg.size_penalty * r_size
     return loss, {"loss": loss, "clearance": clear, "lost_progress": lost,
                   "residual_size": r_size, "edit_rate": jnp.mean(edited)}
 
 
+def held_out_terms(editor_params: dict, trained: dict, actor, editor_cfg: EditorConfig,
+                   env_cfg: EnvConfig, cfg: GradEditConfig, start_seed: int,
+                   start_configs: int, progress: bool = True) -> dict:
+    """Did training lower the cost it descends on windows it never drew? The loss terms,
+    averaged over every window started from `start_configs` collection configurations from
+    `start_seed` (LATENT_COLLECT; flown with the shipped `editor_params`), of the untrained
+    editor (the shipped one) and of `trained` (what `train_residual` returned for `cfg`).
+    Returns {"windows": W, "untrained": terms, "trained": terms}."""
+    register()
+    env_cfg = dataclasses.replace(env_cfg, stochastic=False)
+    name = _KINDS[cfg.kind]
+    at = dataclasses.replace(cfg, start_seed=start_seed, start_configs=start_configs)
+    worlds, estate = start_states(actor, editor_params, editor_cfg, env_cfg, at, progress)
+    n = int(worlds.obs.shape[0])
+    if n < cfg.batch:
+        raise ValueError(f"grad_edit: {n} held-out windows, fewer than a batch ({cfg.batch})")
+    untrained = init_residual(jax.random.PRNGKey(cfg.seed), editor_params, cfg.hidden, cfg.kind)
+    terms = jax.jit(lambda net, p, w, s: window_loss(net, p, actor, editor_cfg, env_cfg, cfg,
+                                                     w, s)[1])
+    out: dict = {"windows": (n // cfg.batch) * cfg.batch}
+    for label, p in (("untrained", untrained), ("trained", trained)):
+        rows = [terms(p[name]["net"], p, _take(worlds, np.arange(lo, lo + cfg.batch)),
+                      _take(estate, np.arange(lo, lo + cfg.batch)))
+                for lo in range(0, n - cfg.batch + 1, cfg.batch)]  # whole batches: one program
+        out[label] = {k: float(np.mean([float(r[k]) for r in rows])) for k in rows[0]}
+    return out
+
+
 def train_residual(actor, editor_params: dict, editor_cfg: EditorConfig, env_cfg: EnvConfig,
                    cfg: GradEditConfig = GradEditConfig(), progress: bool = True):
-    """The residual editor trained through the simulator from the shipped (gain) editor
-    `editor_params`. Returns (editor params with the trained residual, history: one row per
+    """The residual (or scale) editor trained through the simulator from the shipped (gain)
+    editor `editor_params`. Returns (editor params with the trained residual, history: one row per
     update with the loss terms and the gradient norm before clipping)."""
     register()
     env_cfg = dataclasses.replace(env_cfg, stochastic=False)
-    params = init_residual(jax.random.PRNGKey(cfg.seed), editor_params, cfg.hidden)
+    name = _KINDS[cfg.kind]
+    params = init_residual(jax.random.PRNGKey(cfg.seed), editor_params, cfg.hidden, cfg.kind)
     worlds, estate = start_states(actor, editor_params, editor_cfg, env_cfg, cfg, progress)
     n_start = int(worlds.obs.shape[0])
     opt = optax.chain(optax.clip_by_global_norm(cfg.clip), optax.adam(cfg.lr))
-    net = params[RESIDUAL]["net"]
+    net = params[name]["net"]
     opt_state = opt.init(net)
     grad_fn = jax.value_and_grad(
         lambda n, w, s: window_loss(n, params, actor, editor_cfg, env_cfg, cfg, w, s),
@@ -251,5 +316,49 @@ def train_residual(actor, editor_params: dict, editor_cfg: EditorConfig, env_cfg
         net, opt_state, terms = update(net, opt_state, idx)
         history.append({"update": i, **{k: float(v) for k, v in terms.items()},
                         "wall_s": round(time.perf_counter() - t0, 2)})
-    out = {**params, RESIDUAL: {**params[RESIDUAL], "net": net}}
+    out = {**params, name: {**params[name], "net": net}}
     return out, {"start_states": n_start, "config": cfg.to_dict(), "updates": history}
+
+
+# ---- the figure ----------------------------------------------------------------------------
+_PANELS = (("clearance", "clearance cost (what is descended)", "linear"),
+           ("residual_size", "|r|^2 (or s^2) on edited steps", "log"),
+           ("grad_norm", "gradient norm (before the clip)", "log"),
+           ("edit_rate", "drone-steps edited in the windows", "linear"))
+
+
+def training_figure(histories: dict, path, smooth: int = 10):
+    """One line per run (`histories`: label -> `train_residual`'s history) on four panels:
+    the clearance cost, the size of what is trained, the gradient norm before clipping, and the
+    edit rate, each update faint and its `smooth`-update mean drawn over it. The title says
+    what the backward pass truncates (each window's start, and the decay per second)."""
+    from matplotlib.figure import Figure
+
+    from lae_jax.figures_io import save_figure
+
+    if not histories:
+        raise ValueError("grad_edit.training_figure: no runs to draw")
+    fig = Figure(figsize=(13, 3.6), layout="constrained")
+    axes = fig.subplots(1, len(_PANELS))
+    for j, (label, hist) in enumerate(histories.items()):
+        colour = f"C{j}"
+        rows = hist["updates"]
+        x = np.array([r["update"] for r in rows])
+        for ax, (key, title, scale) in zip(axes, _PANELS, strict=True):
+            y = np.array([r[key] for r in rows], np.float64)
+            ax.plot(x, y, color=colour, alpha=0.25, lw=0.8)
+            if len(y) >= smooth:
+                m = np.convolve(y, np.ones(smooth) / smooth, mode="valid")
+                ax.plot(x[smooth - 1:], m, color=colour, lw=1.6, label=label)
+            ax.set_title(title, fontsize=9)
+            ax.set_yscale(scale)
+            ax.set_xlabel("update", fontsize=8)
+    axes[0].legend(fontsize=7)
+    cfgs = [h["config"] for h in histories.values()]
+    horizons = sorted({c["horizon"] for c in cfgs})
+    decays = sorted({c["decay_per_s"] for c in cfgs})
+    fig.suptitle(f"Trained through the simulator: {'/'.join(map(str, horizons))}-step windows, "
+                 "the gradient stopped at each window's start and scaled by "
+                 f"{'/'.join(map(str, decays))} per simulated second; {smooth}-update means",
+                 fontsize=9)
+    return save_figure(fig, path, dpi=110)
