@@ -282,6 +282,57 @@ def held_out_terms(editor_params: dict, trained: dict, actor, editor_cfg: Editor
     return out
 
 
+def gain_gradient_check(editor_params: dict, actor, editor_cfg: EditorConfig,
+                        env_cfg: EnvConfig, cfg: GradEditConfig, start_seed: int,
+                        start_configs: int, eps: tuple[float, ...] = (0.05, 0.2),
+                        batches: int = 4, progress: bool = True) -> dict:
+    """Does the gradient say what a change does? On held-out windows (as `held_out_terms`),
+    the clearance cost's derivative with respect to one shift of log gain on every edited
+    drone-step (the scale's output bias, at the shipped editor), by backpropagation with the
+    world's gradient kept whole (decay 1) and decayed as `cfg` trains, beside central finite
+    differences of the same cost at +-eps (the forward, which the decay does not touch).
+    Returns {"windows", "analytic": {decay: d}, "finite_difference": {eps: d},
+    "cost_at_shift": {eps: [cost(-eps), cost(0), cost(+eps)]}}, each a mean over batches."""
+    register()
+    env_cfg = dataclasses.replace(env_cfg, stochastic=False)
+    scale_cfg = dataclasses.replace(cfg, kind="scale", start_seed=start_seed,
+                                    start_configs=start_configs)
+    worlds, estate = start_states(actor, editor_params, editor_cfg, env_cfg, scale_cfg, progress)
+    n = min(int(worlds.obs.shape[0]) // cfg.batch, batches)
+    if n < 1:
+        raise ValueError(f"grad_edit: fewer held-out windows than a batch ({cfg.batch})")
+    p = init_residual(jax.random.PRNGKey(cfg.seed), editor_params, cfg.hidden, "scale")
+    net = p[SCALE]["net"]
+
+    def cost(shift, decay, w, s):
+        c = dataclasses.replace(scale_cfg, decay_per_s=decay)
+        shifted = {**net, "h1": {**net["h1"], "bias": net["h1"]["bias"] + shift}}
+        return window_loss(shifted, p, actor, editor_cfg, env_cfg, c, w, s)[1]["clearance"]
+
+    grad = jax.jit(jax.grad(cost), static_argnums=1)
+    value = jax.jit(cost, static_argnums=1)
+    decays = sorted({1.0, cfg.decay_per_s})
+    an = {d: [] for d in decays}
+    at = {e: [] for e in eps}
+    for k in range(n):
+        idx = np.arange(k * cfg.batch, (k + 1) * cfg.batch)
+        w, st = _take(worlds, idx), _take(estate, idx)
+        for d in decays:
+            an[d].append(float(grad(jnp.float32(0.0), d, w, st)))
+        mid = float(value(jnp.float32(0.0), 1.0, w, st))
+        for e in eps:
+            at[e].append([float(value(jnp.float32(-e), 1.0, w, st)), mid,
+                          float(value(jnp.float32(e), 1.0, w, st))])
+    mean_at = {e: np.mean(np.array(v), axis=0).tolist() for e, v in at.items()}
+    return {"windows": n * cfg.batch,
+            "analytic": {str(d): float(np.mean(v)) for d, v in an.items()},
+            "analytic_per_batch": {str(d): v for d, v in an.items()},
+            "finite_difference": {str(e): (v[2] - v[0]) / (2 * e) for e, v in mean_at.items()},
+            "finite_difference_per_batch": {
+                str(e): [(r[2] - r[0]) / (2 * e) for r in v] for e, v in at.items()},
+            "cost_at_shift": {str(e): v for e, v in mean_at.items()}}
+
+
 def train_residual(actor, editor_params: dict, editor_cfg: EditorConfig, env_cfg: EnvConfig,
                    cfg: GradEditConfig = GradEditConfig(), progress: bool = True):
     """The residual (or scale) editor trained through the simulator from the shipped (gain)

@@ -93,6 +93,16 @@ def test_untrained_is_the_shipped_editor_and_training_moves_it():
     assert ho["windows"] >= 2 and ho["windows"] % cfg.batch == 0
     assert set(ho["untrained"]) == set(ho["trained"]) >= {"loss", "clearance"}
     assert ho["untrained"]["residual_size"] == 0.0 < ho["trained"]["residual_size"]
+    # the gradient check runs (in a one-step window an edit's action has not yet reached the
+    # clearance, so both derivatives are 0 here; their agreement on 50-step windows is the
+    # study's figure, docs/lae-diagnosis.md section 9)
+    chk = ge.gain_gradient_check(run.editor_params, run.actor, run.editor_cfg, env, cfg,
+                                 start_seed=cfg.start_seed, start_configs=4, eps=(1e-2,),
+                                 batches=1, progress=False)
+    assert chk["windows"] == cfg.batch and set(chk["analytic"]) == {"0.4", "1.0"}
+    assert set(chk["finite_difference"]) == {"0.01"} and len(chk["cost_at_shift"]["0.01"]) == 3
+    assert all(np.isfinite(v) for v in (*chk["analytic"].values(),
+                                        *chk["finite_difference"].values()))
 
 
 def test_the_training_figure_draws_each_run_and_refuses_none(tmp_path):
