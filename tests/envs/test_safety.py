@@ -123,6 +123,7 @@ def test_barriers_see_columns_floor_and_walls():
     assert np.isclose(float(b[1, 2]), -(2 * 3.0 * -1.0 + 9.0 * 0.4), atol=1e-4)
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_filtered_runs_are_deterministic_and_independent_of_the_batch():
     env = EnvConfig(n_drones=4, episode_steps=120)
     seeds = np.arange(900_000_000, 900_000_006)

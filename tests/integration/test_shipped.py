@@ -23,6 +23,7 @@ def test_shipped_artifacts_are_bound_to_the_shipped_policy():
     assert manifest["kind"] == "policy"
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_lae_demo_on_the_first_shipped_configurations(tmp_path, capsys):
     rc = main(["demo", "--limit", "3", "--out", str(tmp_path), "--json", "--no_progress"])
     assert rc == 0

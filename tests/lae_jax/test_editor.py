@@ -265,6 +265,7 @@ def test_the_compiled_step_computes_the_classifier_once():
     assert len(readers) == 1, [r.strip()[:120] for r in readers]
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_the_rewrite_on_the_edited_rows_alone_is_bitwise_the_dense_one(monkeypatch):
     """Algorithm 1 computes the strategy's rewrite only for the edited drone-steps while they
     fit `edit_capacity` (gathered, rewritten, scattered back), and for every drone above it.
