@@ -8,6 +8,13 @@ its own (the n flagged latents and the LCWM's step, standardised as its head see
 r a Dense-tanh-Dense whose output layer starts at zero, so that the untrained residual editor
 is the shipped editor (`tests/experiments/test_grad_edit.py` holds it to the bit). It runs as
 the plug-in strategy "residual" (`lae_jax.strategies.register`) behind the same Algorithm 1.
+`kind="scale"` trains only the edit's size instead (the plug-in "gain_scale"):
+
+    z' = clip(z + g e^s(features) (target - z), ...),   g the head's chosen gain
+
+`held_out_terms` compares the loss of the trained and the untrained editor on windows no update
+drew; `gain_gradient_check` compares the backpropagated derivative of the cost with respect to
+the log gain with finite differences; `training_figure` draws the histories.
 
 Training (`train_residual`): windows of `horizon` policy steps start from world states of
 collection runs (LATENT_COLLECT seeds) flown with the shipped editor in the loop, kept where
@@ -129,6 +136,8 @@ def init_residual(key: jax.Array, editor_params: dict, hidden: int = 32,
                   kind: str = "residual") -> dict:
     """The shipped editor's params (a trigger and 'gain') with the gain editor wrapped in an
     untrained residual (or scale): the same editor, bit for bit, until trained."""
+    if kind not in _KINDS:
+        raise ValueError(f"grad_edit: kind must be one of {tuple(_KINDS)}, got {kind!r}")
     if strategies.name_of(editor_params) != "gain":
         raise ValueError("grad_edit: the residual wraps an outcome-trained ('gain') editor, "
                          f"this one is {strategies.name_of(editor_params)!r}")

@@ -34,6 +34,8 @@ def test_clearance_is_the_nearest_surface_and_its_approach_speed():
 def test_the_residual_wraps_only_an_outcome_trained_editor():
     with pytest.raises(ValueError, match="outcome-trained"):
         ge.init_residual(jax.random.PRNGKey(0), {"classifier": {}, "lcwm": {}})
+    with pytest.raises(ValueError, match="kind"):
+        ge.init_residual(jax.random.PRNGKey(0), {"classifier": {}, "gain": {}}, kind="offset")
 
 
 def test_the_untrained_scale_is_the_gain_edit_and_passes_a_gradient_at_gain_one():
