@@ -263,6 +263,23 @@ def window_loss(net: dict, editor_params: dict, actor, editor_cfg: EditorConfig,
                   "residual_size": r_size, "edit_rate": jnp.mean(edited)}
 
 
+def _held_out_batches(editor_params: dict, actor, editor_cfg: EditorConfig, env_cfg: EnvConfig,
+                      cfg: GradEditConfig, start_seed: int, start_configs: int,
+                      progress: bool, most: int | None = None) -> list:
+    """Whole batches of `cfg.batch` windows (at most `most`) started from `start_configs`
+    collection configurations from `start_seed`, flown with the shipped `editor_params`:
+    [(worlds, editor state), ...]. Too few windows for one batch: ValueError."""
+    at = dataclasses.replace(cfg, start_seed=start_seed, start_configs=start_configs)
+    worlds, estate = start_states(actor, editor_params, editor_cfg, env_cfg, at, progress)
+    n = int(worlds.obs.shape[0]) // cfg.batch
+    n = n if most is None else min(n, most)
+    if n < 1:
+        raise ValueError(f"grad_edit: no whole batch of {cfg.batch} held-out windows "
+                         f"({int(worlds.obs.shape[0])} windows, at most {most} batches)")
+    idx = [np.arange(k * cfg.batch, (k + 1) * cfg.batch) for k in range(n)]
+    return [(_take(worlds, i), _take(estate, i)) for i in idx]  # whole batches: one program
+
+
 def held_out_terms(editor_params: dict, trained: dict, actor, editor_cfg: EditorConfig,
                    env_cfg: EnvConfig, cfg: GradEditConfig, start_seed: int,
                    start_configs: int, progress: bool = True) -> dict:
@@ -274,19 +291,14 @@ def held_out_terms(editor_params: dict, trained: dict, actor, editor_cfg: Editor
     register()
     env_cfg = dataclasses.replace(env_cfg, stochastic=False)
     name = _KINDS[cfg.kind]
-    at = dataclasses.replace(cfg, start_seed=start_seed, start_configs=start_configs)
-    worlds, estate = start_states(actor, editor_params, editor_cfg, env_cfg, at, progress)
-    n = int(worlds.obs.shape[0])
-    if n < cfg.batch:
-        raise ValueError(f"grad_edit: {n} held-out windows, fewer than a batch ({cfg.batch})")
+    batches = _held_out_batches(editor_params, actor, editor_cfg, env_cfg, cfg, start_seed,
+                                start_configs, progress)
     untrained = init_residual(jax.random.PRNGKey(cfg.seed), editor_params, cfg.hidden, cfg.kind)
     terms = jax.jit(lambda net, p, w, s: window_loss(net, p, actor, editor_cfg, env_cfg, cfg,
                                                      w, s)[1])
-    out: dict = {"windows": (n // cfg.batch) * cfg.batch}
+    out: dict = {"windows": len(batches) * cfg.batch}
     for label, p in (("untrained", untrained), ("trained", trained)):
-        rows = [terms(p[name]["net"], p, _take(worlds, np.arange(lo, lo + cfg.batch)),
-                      _take(estate, np.arange(lo, lo + cfg.batch)))
-                for lo in range(0, n - cfg.batch + 1, cfg.batch)]  # whole batches: one program
+        rows = [terms(p[name]["net"], p, w, st) for w, st in batches]
         out[label] = {k: float(np.mean([float(r[k]) for r in rows])) for k in rows[0]}
     return out
 
@@ -304,12 +316,9 @@ def gain_gradient_check(editor_params: dict, actor, editor_cfg: EditorConfig,
     "cost_at_shift": {eps: [cost(-eps), cost(0), cost(+eps)]}}, each a mean over batches."""
     register()
     env_cfg = dataclasses.replace(env_cfg, stochastic=False)
-    scale_cfg = dataclasses.replace(cfg, kind="scale", start_seed=start_seed,
-                                    start_configs=start_configs)
-    worlds, estate = start_states(actor, editor_params, editor_cfg, env_cfg, scale_cfg, progress)
-    n = min(int(worlds.obs.shape[0]) // cfg.batch, batches)
-    if n < 1:
-        raise ValueError(f"grad_edit: fewer held-out windows than a batch ({cfg.batch})")
+    scale_cfg = dataclasses.replace(cfg, kind="scale")
+    held = _held_out_batches(editor_params, actor, editor_cfg, env_cfg, scale_cfg, start_seed,
+                             start_configs, progress, most=batches)
     p = init_residual(jax.random.PRNGKey(cfg.seed), editor_params, cfg.hidden, "scale")
     net = p[SCALE]["net"]
 
@@ -323,9 +332,7 @@ def gain_gradient_check(editor_params: dict, actor, editor_cfg: EditorConfig,
     decays = sorted({1.0, cfg.decay_per_s})
     an = {d: [] for d in decays}
     at = {e: [] for e in eps}
-    for k in range(n):
-        idx = np.arange(k * cfg.batch, (k + 1) * cfg.batch)
-        w, st = _take(worlds, idx), _take(estate, idx)
+    for w, st in held:
         for d in decays:
             an[d].append(float(grad(jnp.float32(0.0), d, w, st)))
         mid = float(value(jnp.float32(0.0), 1.0, w, st))
@@ -333,7 +340,7 @@ def gain_gradient_check(editor_params: dict, actor, editor_cfg: EditorConfig,
             at[e].append([float(value(jnp.float32(-e), 1.0, w, st)), mid,
                           float(value(jnp.float32(e), 1.0, w, st))])
     mean_at = {e: np.mean(np.array(v), axis=0).tolist() for e, v in at.items()}
-    return {"windows": n * cfg.batch,
+    return {"windows": len(held) * cfg.batch,
             "analytic": {str(d): float(np.mean(v)) for d, v in an.items()},
             "analytic_per_batch": {str(d): v for d, v in an.items()},
             "finite_difference": {str(e): (v[2] - v[0]) / (2 * e) for e, v in mean_at.items()},
