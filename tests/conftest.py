@@ -8,7 +8,8 @@ compiled once is read back instead of compiled again. A cached executable is the
 so results are the same bits (the golden and the determinism tests run under it too). A cache
 already named in the environment is used as it is. (JAX writes an entry in place, unlocked
 without its optional `filelock`: a process that reads one mid-write gets a decompression
-warning and compiles the program itself, never a wrong executable.)"""
+warning and compiles the program itself, never a wrong executable.) Every program is kept, as
+the `lae` command keeps them (lae_cli/compile_cache.py), not only those over JAX's 1 s."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import jax
 import pytest
 
 from envs import numerics
@@ -28,6 +30,15 @@ _OWN_CACHE = None
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the first process: pytest, or its controller
     _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(
         prefix="lae-tests-jax-cache-")
+# Every program, however fast it compiles (JAX's default keeps only those over 1 s): the tests
+# run at tiny sizes, where most programs compile in under a second and many recur across tests,
+# workers and the two steps of CI (tests/experiments/test_search.py alone: 170 -> 140 s).
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+# JAX read its variables when `envs` imported it: this process is told too (the workers and the
+# processes the tests start inherit the variables).
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
 def pytest_unconfigure(config) -> None:
