@@ -17,10 +17,12 @@ Shapes: B worlds, N drones, T rollout steps, O = 40 observation values, A = 4 ac
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -31,7 +33,9 @@ from lae_jax import policy as _policy
 from loops import replay as replay_buffer
 from loops.config import TrainConfig
 
-LOG_2PI = float(jnp.log(2.0 * jnp.pi))
+# log(2 pi) rounded to float32, the value jnp.log gives; computed here in Python, not by JAX:
+# a JAX computation at import would start the backend before the caller's numerics.pin().
+LOG_2PI = float(np.float32(math.log(2.0 * math.pi)))
 
 
 @struct.dataclass

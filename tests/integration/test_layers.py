@@ -166,3 +166,21 @@ def test_the_checks_see_a_violation_and_a_circle():
                                                                            "loops.evaluate"]
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_importing_any_module_computes_nothing_on_jax():
+    """`envs.numerics.pin()` must run before JAX's backend starts (XLA reads its flags then), so
+    a script may import anything of ours first and pin after: no module may compute with JAX at
+    import (a module constant such as `float(jnp.log(...))` would start the backend with the
+    machine's own numerics)."""
+    import subprocess
+    import sys
+
+    names = sorted({_module_name(path) for package, path, _ in _modules()
+                    if package != "bench" and not path.name.startswith("__main__")})
+    code = ("import importlib, sys\nimport jax._src.xla_bridge as xb\n"
+            f"for name in {names!r}:\n    importlib.import_module(name)\n"
+            "    if xb._backends:\n        sys.exit('started by ' + name)\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
