@@ -279,6 +279,17 @@ def _insert_collisions(cfg: TrainConfig, ts: TrainState, nxt: State, replay_on) 
     return jax.lax.cond(jnp.any(mask), do, lambda ts: ts, ts)
 
 
+def _step_key(key: jax.Array):
+    """A rollout step's split of the state's key: (the next state key, the action's, the
+    boundary's)."""
+    return jax.random.split(key, 3)
+
+
+def key_after_rollout(cfg: TrainConfig, key: jax.Array) -> jax.Array:
+    """The state's key at the end of `rollout(cfg, ts)` when `ts.key` is `key`."""
+    return jax.lax.fori_loop(0, cfg.rollout_len, lambda _, k: _step_key(k)[0], key)
+
+
 def rollout(cfg: TrainConfig, ts: TrainState):
     """One rollout of `rollout_len` steps. Returns (state, `Batch` of (T, B, N, ...) arrays,
     episode statistics summed over the rollout)."""
@@ -289,7 +300,7 @@ def rollout(cfg: TrainConfig, ts: TrainState):
     every = cfg.replay.snapshot_every
 
     def body(ts: TrainState, _):
-        key, k_act, k_b = jax.random.split(ts.key, 3)
+        key, k_act, k_b = _step_key(ts.key)
         obs = ts.env.obs  # (B, N, O)
         mean = action_mean(cfg, params["actor"], obs)
         log_std = params["actor"]["log_std"]
@@ -338,8 +349,37 @@ def _loss_fn(params, mb, cfg: TrainConfig):
     return ppo_loss(new_logp, mb["logp"], mb["adv"], new_v, mb["value"], mb["ret"], entropy, cfg)
 
 
-def update(cfg: TrainConfig, params, opt_state, batch, key):
-    """`epochs` x `minibatches` Adam steps on the flattened batch. Returns (params, opt_state,
+def permutation(key: jax.Array, n: int) -> jax.Array:
+    """`jax.random.permutation(key, n)` bit for bit, five times faster on the CPU.
+
+    JAX's algorithm: rounds of a stable sort of the current order by fresh random 32-bit keys
+    (as many rounds as make ties negligible). A stable sort by k is a sort by the pair
+    (k, position), which here is one unsigned 64-bit number, k * 2^32 + position: XLA:CPU sorts
+    one array of plain numbers by its fast path (measured at n = 131,072: 11 against 55 ms),
+    where a key-value sort calls a compiled comparator for every comparison."""
+    x = jnp.arange(n, dtype=jnp.int32)
+    rounds = int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))
+    for _ in range(rounds):
+        key, sub = jax.random.split(key)
+        bits = jax.random.bits(sub, (n,), jnp.uint32)
+        with jax.enable_x64(True):  # 64-bit integers for these few operations only
+            pair = (bits.astype(jnp.uint64) << 32) | jnp.arange(n, dtype=jnp.uint64)
+            order = (jax.lax.sort(pair, is_stable=False) & jnp.uint64(0xFFFFFFFF))
+            order = order.astype(jnp.int32)
+        x = x[order]
+    return x
+
+
+def shuffles(cfg: TrainConfig, key: jax.Array) -> jax.Array:
+    """(epochs, n) the order in which each epoch of `update(..., key)` visits the n samples of
+    a rollout."""
+    n = cfg.rollout_len * cfg.n_worlds * cfg.env.n_drones
+    return jnp.stack([permutation(k, n) for k in jax.random.split(key, cfg.epochs)])
+
+
+def update(cfg: TrainConfig, params, opt_state, batch, key, perms=None):
+    """`epochs` x `minibatches` Adam steps on the flattened batch, each epoch in the order
+    `shuffles(cfg, key)` (or `perms`, those orders computed before). Returns (params, opt_state,
     mean of the loss diagnostics)."""
     tr = batch.transition
     columns = {"obs": tr.obs, "action": tr.action, "logp": tr.logp, "adv": batch.adv,
@@ -349,9 +389,11 @@ def update(cfg: TrainConfig, params, opt_state, batch, key):
     mb_size = n // cfg.minibatches
     opt = make_optimizer(cfg)
     grad_fn = jax.grad(_loss_fn, has_aux=True)
+    perms = shuffles(cfg, key) if perms is None else perms
+    if perms.shape != (cfg.epochs, n):
+        raise ValueError(f"perms: expected shape {(cfg.epochs, n)}, got {perms.shape}")
 
-    def epoch(carry, k):
-        perm = jax.random.permutation(k, n)
+    def epoch(carry, perm):
         shuffled = {kk: v[perm].reshape((cfg.minibatches, mb_size) + v.shape[1:])
                     for kk, v in flat.items()}
 
@@ -364,16 +406,19 @@ def update(cfg: TrainConfig, params, opt_state, batch, key):
 
         return jax.lax.scan(step, carry, shuffled)
 
-    (params, opt_state), aux = jax.lax.scan(epoch, (params, opt_state),
-                                            jax.random.split(key, cfg.epochs))
+    (params, opt_state), aux = jax.lax.scan(epoch, (params, opt_state), perms)
     return params, opt_state, jax.tree_util.tree_map(jnp.mean, aux)
 
 
 def iteration(cfg: TrainConfig, ts: TrainState, _=None):
     """One PPO iteration: rollout, advantages, update. Returns (state, per-iteration stats)."""
+    # The update's shuffles (sorts, a quarter of a chunk on the CPU) need only the key the
+    # rollout ends with, which depends on nothing but the key it starts with: computed from
+    # that, they need not wait for the rollout (XLA may run them beside it), the same bits.
+    key, k_upd = jax.random.split(key_after_rollout(cfg, ts.key))
+    perms = shuffles(cfg, k_upd)
     ts, batch, stats = rollout(cfg, ts)
-    key, k_upd = jax.random.split(ts.key)
-    params, opt_state, aux = update(cfg, ts.params, ts.opt_state, batch, k_upd)
+    params, opt_state, aux = update(cfg, ts.params, ts.opt_state, batch, k_upd, perms)
     stats.update(aux)
     stats["std"] = jnp.mean(jnp.exp(params["actor"]["log_std"]))
     return ts.replace(params=params, opt_state=opt_state, key=key,

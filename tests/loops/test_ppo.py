@@ -66,3 +66,35 @@ def test_ppo_loss_matches_numpy():
     np.testing.assert_allclose(aux["value_loss"], vf, rtol=1e-5)
     np.testing.assert_allclose(loss, pg + 0.5 * vf - 0.01 * ent, rtol=1e-5)
     np.testing.assert_allclose(aux["clip_fraction"], np.mean(np.abs(ratio - 1) > 0.1))
+
+
+def test_the_shuffle_is_jaxs_permutation_bit_for_bit():
+    import jax
+
+    from loops.ppo import permutation
+
+    for n, seed in ((1, 0), (2, 1), (7, 2), (1000, 3), (5 * 4096 + 3, 4), (1 << 17, 5)):
+        key = jax.random.PRNGKey(seed)
+        ours = np.asarray(jax.jit(permutation, static_argnums=1)(key, n))
+        assert ours.dtype == np.int32
+        np.testing.assert_array_equal(ours, np.asarray(jax.random.permutation(key, n)))
+    assert sorted(ours) == list(range(1 << 17))
+
+
+def test_the_shuffles_are_drawn_from_the_key_the_rollout_ends_with():
+    import dataclasses
+
+    import jax
+    import pytest
+
+    from loops import ppo
+
+    cfg = dataclasses.replace(TrainConfig(), n_worlds=2, rollout_len=3, iters_per_chunk=1,
+                              epochs=2)
+    ts = ppo.init_train_state(cfg)
+    after, batch, _ = jax.jit(lambda t: ppo.rollout(cfg, t))(ts)
+    np.testing.assert_array_equal(after.key, ppo.key_after_rollout(cfg, ts.key))
+    perms = ppo.shuffles(cfg, ts.key)
+    assert perms.shape == (2, 3 * 2 * cfg.env.n_drones)
+    with pytest.raises(ValueError, match="perms: expected shape"):
+        ppo.update(cfg, ts.params, ts.opt_state, batch, ts.key, perms[:1])
