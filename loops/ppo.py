@@ -364,23 +364,22 @@ def permutation(key: jax.Array, n: int) -> jax.Array:
         bits = jax.random.bits(sub, (n,), jnp.uint32)
         with jax.enable_x64(True):  # 64-bit integers for these few operations only
             pair = (bits.astype(jnp.uint64) << 32) | jnp.arange(n, dtype=jnp.uint64)
-            order = (jax.lax.sort(pair, is_stable=False) & jnp.uint64(0xFFFFFFFF))
-            order = order.astype(jnp.int32)
+            order = (jax.lax.sort(pair, is_stable=False) & jnp.uint64(0xFFFFFFFF)).astype(
+                jnp.int32)
         x = x[order]
     return x
 
 
-def shuffles(cfg: TrainConfig, key: jax.Array) -> jax.Array:
+def shuffles(key: jax.Array, epochs: int, n: int) -> jax.Array:
     """(epochs, n) the order in which each epoch of `update(..., key)` visits the n samples of
-    a rollout."""
-    n = cfg.rollout_len * cfg.n_worlds * cfg.env.n_drones
-    return jnp.stack([permutation(k, n) for k in jax.random.split(key, cfg.epochs)])
+    its batch."""
+    return jnp.stack([permutation(k, n) for k in jax.random.split(key, epochs)])
 
 
 def update(cfg: TrainConfig, params, opt_state, batch, key, perms=None):
-    """`epochs` x `minibatches` Adam steps on the flattened batch, each epoch in the order
-    `shuffles(cfg, key)` (or `perms`, those orders computed before). Returns (params, opt_state,
-    mean of the loss diagnostics)."""
+    """`epochs` x `minibatches` Adam steps on the flattened batch of n samples, each epoch in
+    the order `shuffles(key, epochs, n)` (or `perms`, those orders computed before). Returns
+    (params, opt_state, mean of the loss diagnostics)."""
     tr = batch.transition
     columns = {"obs": tr.obs, "action": tr.action, "logp": tr.logp, "adv": batch.adv,
                "value": batch.value, "ret": batch.ret}
@@ -389,7 +388,7 @@ def update(cfg: TrainConfig, params, opt_state, batch, key, perms=None):
     mb_size = n // cfg.minibatches
     opt = make_optimizer(cfg)
     grad_fn = jax.grad(_loss_fn, has_aux=True)
-    perms = shuffles(cfg, key) if perms is None else perms
+    perms = shuffles(key, cfg.epochs, n) if perms is None else perms
     if perms.shape != (cfg.epochs, n):
         raise ValueError(f"perms: expected shape {(cfg.epochs, n)}, got {perms.shape}")
 
@@ -416,7 +415,7 @@ def iteration(cfg: TrainConfig, ts: TrainState, _=None):
     # rollout ends with, which depends on nothing but the key it starts with: computed from
     # that, they need not wait for the rollout (XLA may run them beside it), the same bits.
     key, k_upd = jax.random.split(key_after_rollout(cfg, ts.key))
-    perms = shuffles(cfg, k_upd)
+    perms = shuffles(k_upd, cfg.epochs, cfg.steps_per_iter)
     ts, batch, stats = rollout(cfg, ts)
     params, opt_state, aux = update(cfg, ts.params, ts.opt_state, batch, k_upd, perms)
     stats.update(aux)

@@ -94,7 +94,7 @@ def test_the_shuffles_are_drawn_from_the_key_the_rollout_ends_with():
     ts = ppo.init_train_state(cfg)
     after, batch, _ = jax.jit(lambda t: ppo.rollout(cfg, t))(ts)
     np.testing.assert_array_equal(after.key, ppo.key_after_rollout(cfg, ts.key))
-    perms = ppo.shuffles(cfg, ts.key)
+    perms = ppo.shuffles(ts.key, cfg.epochs, cfg.steps_per_iter)
     assert perms.shape == (2, 3 * 2 * cfg.env.n_drones)
     with pytest.raises(ValueError, match="perms: expected shape"):
         ppo.update(cfg, ts.params, ts.opt_state, batch, ts.key, perms[:1])
