@@ -18,6 +18,7 @@ def test_lae_simulate_prints_json_and_writes_figure(tmp_path, capsys):
     assert fig.exists() and fig.stat().st_size > 10_000
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_lae_export_through_the_lae_command(tmp_path):
     rc = main(["export", "--random_seed", "0", "--out", str(tmp_path), "--golden_n", "4",
                "--golden_t", "8"])

@@ -79,6 +79,7 @@ def test_the_papers_regime_ships_its_own_policy_editor_and_configurations():
         shipped("policy", "weak")
 
 
+@pytest.mark.slow  # a long proof: `python -m pytest -m slow`, CI's second step
 def test_lae_demo_runs_the_papers_regime(tmp_path, capsys):
     # (the default demo's test flies 3 configurations with the same kind of editor: the same
     # programs, compiled once)

@@ -1,6 +1,7 @@
 """GAE and the clipped PPO loss against small numpy references (loops/ppo.py)."""
 
 import numpy as np
+import pytest
 
 from loops.config import TrainConfig
 from loops.ppo import gae, gaussian_logp, ppo_loss
@@ -81,11 +82,11 @@ def test_the_shuffle_is_jaxs_permutation_bit_for_bit():
     assert sorted(ours) == list(range(1 << 17))
 
 
+@pytest.mark.slow  # a long proof (a rollout compiles): `python -m pytest -m slow`
 def test_the_shuffles_are_drawn_from_the_key_the_rollout_ends_with():
     import dataclasses
 
     import jax
-    import pytest
 
     from loops import ppo
 
