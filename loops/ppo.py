@@ -376,10 +376,10 @@ def shuffles(key: jax.Array, epochs: int, n: int) -> jax.Array:
     return jnp.stack([permutation(k, n) for k in jax.random.split(key, epochs)])
 
 
-def update(cfg: TrainConfig, params, opt_state, batch, key, perms=None):
-    """`epochs` x `minibatches` Adam steps on the flattened batch of n samples, each epoch in
-    the order `shuffles(key, epochs, n)` (or `perms`, those orders computed before). Returns
-    (params, opt_state, mean of the loss diagnostics)."""
+def update(cfg: TrainConfig, params, opt_state, batch, perms):
+    """`epochs` x `minibatches` Adam steps on the flattened batch of n samples, epoch e in the
+    order perms[e] (`shuffles(key, epochs, n)`). Returns (params, opt_state, mean of the loss
+    diagnostics)."""
     tr = batch.transition
     columns = {"obs": tr.obs, "action": tr.action, "logp": tr.logp, "adv": batch.adv,
                "value": batch.value, "ret": batch.ret}
@@ -388,7 +388,6 @@ def update(cfg: TrainConfig, params, opt_state, batch, key, perms=None):
     mb_size = n // cfg.minibatches
     opt = make_optimizer(cfg)
     grad_fn = jax.grad(_loss_fn, has_aux=True)
-    perms = shuffles(key, cfg.epochs, n) if perms is None else perms
     if perms.shape != (cfg.epochs, n):
         raise ValueError(f"perms: expected shape {(cfg.epochs, n)}, got {perms.shape}")
 
@@ -417,7 +416,7 @@ def iteration(cfg: TrainConfig, ts: TrainState, _=None):
     key, k_upd = jax.random.split(key_after_rollout(cfg, ts.key))
     perms = shuffles(k_upd, cfg.epochs, cfg.steps_per_iter)
     ts, batch, stats = rollout(cfg, ts)
-    params, opt_state, aux = update(cfg, ts.params, ts.opt_state, batch, k_upd, perms)
+    params, opt_state, aux = update(cfg, ts.params, ts.opt_state, batch, perms)
     stats.update(aux)
     stats["std"] = jnp.mean(jnp.exp(params["actor"]["log_std"]))
     return ts.replace(params=params, opt_state=opt_state, key=key,

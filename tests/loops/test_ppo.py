@@ -98,4 +98,4 @@ def test_the_shuffles_are_drawn_from_the_key_the_rollout_ends_with():
     perms = ppo.shuffles(ts.key, cfg.epochs, cfg.steps_per_iter)
     assert perms.shape == (2, 3 * 2 * cfg.env.n_drones)
     with pytest.raises(ValueError, match="perms: expected shape"):
-        ppo.update(cfg, ts.params, ts.opt_state, batch, ts.key, perms[:1])
+        ppo.update(cfg, ts.params, ts.opt_state, batch, perms[:1])
