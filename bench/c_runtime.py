@@ -158,6 +158,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="stand-in seed")
     ap.add_argument("--steps", type=int, default=20000, help="host timing steps")
     args = ap.parse_args(argv)
+    if args.gen and not (args.gen / "lae_config.h").is_file():
+        ap.error(f"--gen {args.gen}: no lae_config.h there; write the headers first with "
+                 f"`lae export --policy POLICY --classifier EDITOR --out {args.gen}`")
     work = Path(tempfile.mkdtemp(prefix="lae_bench_"))
     gen = args.gen.resolve() if args.gen else work / "gen"
     if not args.gen:

@@ -30,6 +30,8 @@ def main(argv=None) -> int:
     p.add_argument("--configs", type=int, default=20)
     p.add_argument("--steps", type=int, default=1500)
     a = p.parse_args(argv)
+    if a.configs < 1 or a.steps < 1:
+        p.error("--configs and --steps must be >= 1")
     if compiler() is None:
         raise SystemExit("bench/closed_loop.py: no C compiler (cc, gcc or clang) on PATH")
     seeds = np.asarray(load(with_editor=False, limit=a.configs).seeds)

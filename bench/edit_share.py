@@ -23,6 +23,7 @@ from envs import EnvConfig
 from envs.runner import make_worlds, rollout
 from lae_jax import act_fns
 from lae_jax import editor as lae_editor
+from lae_jax.errors import ArtifactError
 from lae_jax.loading import load
 
 SHARES = (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2)
@@ -39,7 +40,10 @@ def main(argv=None) -> int:
         ap.error("--worlds and --steps must be >= 1")
     cfg = EnvConfig()
     steps = args.steps or cfg.episode_steps
-    run = load(configs=args.configs, limit=args.worlds)
+    try:
+        run = load(configs=args.configs, limit=args.worlds)
+    except ArtifactError as e:  # a missing or damaged file: one line, exit 2
+        ap.error(str(e))
     seeds = list(run.seeds)
     worlds = make_worlds(cfg, seeds)
     carry = act_fns.edited_carry(run.actor, run.editor_params, run.editor_cfg,

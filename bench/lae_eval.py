@@ -104,8 +104,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=Path, default=None, help="evaluation-configuration file")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
+    if min(args.configs, args.steps, args.drones, args.batch) < 1:
+        ap.error("--configs, --steps, --drones and --batch must be >= 1")
     t_all = time.perf_counter()
-    actor, eparams, ecfg, seeds, src = _artifacts(args)
+    try:
+        actor, eparams, ecfg, seeds, src = _artifacts(args)
+    except ArtifactError as e:  # a missing or damaged run directory or file: one line
+        ap.error(str(e))
     if seeds is None or len(seeds) < args.configs:
         seeds = list(range(LAE_EVAL[0], LAE_EVAL[0] + args.configs))
         src["seeds"] = "consecutive LAE_EVAL seeds"

@@ -17,6 +17,7 @@ import time
 
 import jax
 
+from envs.checks import ConfigError
 from loops import ppo
 from loops.config import TrainConfig
 
@@ -32,10 +33,15 @@ def main() -> None:
                    default=TrainConfig().env.stochastic,
                    help="the reference's motor and sensor noise, as training runs (default on)")
     a = p.parse_args()
+    if a.reps < 1:
+        p.error("--reps must be >= 1")
     cfg = TrainConfig()
-    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, stochastic=a.noise),
-                              n_worlds=a.worlds, rollout_len=a.rollout, iters_per_chunk=1,
-                              epochs=a.epochs, minibatches=a.minibatches)
+    try:
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, stochastic=a.noise),
+                                  n_worlds=a.worlds, rollout_len=a.rollout, iters_per_chunk=1,
+                                  epochs=a.epochs, minibatches=a.minibatches)
+    except ConfigError as e:  # TrainConfig's own checks name the field: one line
+        p.error(f"--worlds / --rollout / --epochs / --minibatches: {e}")
     ts = ppo.init_train_state(cfg)
     rollout = jax.jit(functools.partial(ppo.rollout, cfg))
     it = jax.jit(functools.partial(ppo.iteration, cfg))

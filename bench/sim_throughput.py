@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import EnvConfig, controller_act_fn, make_worlds, rollout
+from envs.checks import ConfigError
 
 
 def _hover_act_fn(config):
@@ -69,8 +70,12 @@ def main() -> None:
     ap.add_argument("--drones", type=int, default=8)
     ap.add_argument("--density", type=float, default=0.2)
     args = ap.parse_args()
-
-    config = EnvConfig(n_drones=args.drones, obstacle_density=args.density)
+    if min(args.worlds) < 1 or args.steps < 1 or args.repeats < 1:
+        ap.error("--worlds, --steps and --repeats must be >= 1")
+    try:
+        config = EnvConfig(n_drones=args.drones, obstacle_density=args.density)
+    except ConfigError as e:  # a world it cannot build (--drones, --density): one line
+        ap.error(f"--drones / --density: {e}")
     rows = []
     print(f"{'worlds':>7} {'jit s':>7} {'run s':>8} {'drone-steps/s':>14}  (controller in loop)")
     for n in args.worlds:

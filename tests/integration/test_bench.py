@@ -55,3 +55,34 @@ def test_edit_share_refuses_bad_sizes():
     r = subprocess.run([sys.executable, str(ROOT / "bench" / "edit_share.py"), "--worlds", "0"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--worlds" in r.stderr
+
+
+def test_c_runtime_refuses_a_directory_without_headers(tmp_path: Path):
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "c_runtime.py"), "--gen",
+                        str(tmp_path / "none")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "lae_config.h" in r.stderr and "lae export" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_edit_share_refuses_a_missing_configuration_file(tmp_path: Path):
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "edit_share.py"), "--configs",
+                        str(tmp_path / "none.json")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "none.json" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_closed_loop_refuses_bad_sizes():
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "closed_loop.py"), "--steps", "0"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--steps" in r.stderr
+
+
+@pytest.mark.parametrize("script, args, named", [
+    ("sim_throughput.py", ["--worlds", "0"], "--worlds"),
+    ("sim_throughput.py", ["--drones", "0"], "--drones"),
+    ("ppo_throughput.py", ["--worlds", "0"], "--worlds"),
+    ("lae_eval.py", ["--configs", "0"], "--configs"),
+    ("lae_eval.py", ["--policy", "no_such_run"], "no_such_run")])
+def test_benchmarks_refuse_bad_input_in_one_line(script, args, named):
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / script), *args],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and named in r.stderr and "Traceback" not in r.stderr, r.stderr
