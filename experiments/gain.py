@@ -27,12 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.checks import ConfigError
 from lae_jax import strategies
 from lae_jax.assets import shipped
 from lae_jax.classifier import ClassifierConfig
 from lae_jax.editor_artifact import save_editor
 from lae_jax.files import check_fields, read_json, save_arrays, write_atomic
 from lae_jax.gain_editor import GainConfig
+from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.loading import load
 from lae_jax.run_artifact import params_fingerprint
 from lae_jax.seeds import LATENT_COLLECT
@@ -92,7 +94,14 @@ def run_fit_gain(out, policy=None, editor=None, configs: int = 500,
     try:  # the gains scale an LCWM's edit: an LCWM editor's, or a gain editor's own LCWM
         lcwm_editor = strategies.paper_editor(run.editor_params)
     except ValueError as e:
-        raise ValueError(f"lae fit-gain: --editor: {e}") from None
+        raise ConfigError(f"--editor: {e}") from None
+    # the head's artifact records the shapes of the LCWM it scales: the LCWM's own size
+    hidden = lcwm_config_of(lcwm_editor["lcwm"]).hidden
+    if cfg.lcwm_hidden not in (hidden, GainConfig().lcwm_hidden):
+        raise ConfigError(f"--gain.lcwm_hidden {cfg.lcwm_hidden}: the LCWM of "
+                         f"--editor has {hidden} hidden units; leave the flag out (the head "
+                         "takes its LCWM's size)")
+    cfg = dataclasses.replace(cfg, lcwm_hidden=hidden)
     flying, flown, per_round = lcwm_editor, [], []
     for r in range(1, rounds + 1):
         start = seed_start + (r - 1) * configs

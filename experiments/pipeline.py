@@ -79,6 +79,8 @@ class PipelineConfig:
     # `lae_jax.strategies.NAMES`, with its hyper-parameters in `strategies`.
     strategy: Literal["lcwm", "kdtree", "sae", "umap", "barlow", "ae"] = "lcwm"
     lcwm_kind: Literal["gru", "transformer"] = "gru"
+    # the LCWM's hidden size (GRU) or width (Transformer); the GRU's sets the C edit step's cost
+    lcwm_hidden: int = field(32, ge=1)
     # collection configurations (the shipped editor's 2,000)
     collect_configs: int = field(2000, ge=2)
     eval_configs: int = field(2600, ge=1)  # colliding evaluation configurations selected
@@ -172,7 +174,8 @@ def fit_editor(data: dict, cfg: PipelineConfig, fingerprint: str, out_dir,
     lcwm_cfg = strategy_cfg = None
     if cfg.strategy == "lcwm":
         edit_params, edit_rep = fit_lcwm(data, ecfg.site, cfg.lcwm_kind, cfg.lcwm_fit,
-                                         history_n=ecfg.history_n, progress=progress)
+                                         history_n=ecfg.history_n, progress=progress,
+                                         hidden=cfg.lcwm_hidden)
         lcwm_cfg = lcwm_config_of(edit_params)
     else:
         edit_params, strategy_cfg, edit_rep = fit_strategy(

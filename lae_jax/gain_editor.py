@@ -52,7 +52,8 @@ class GainConfig(Checked):
     # policy steps each gain is flown ahead: 1 s (validation: 0.3 s removes far less, 2 s the same)
     lookahead: int = field(100, ge=1)
     every: int = field(30, ge=1)  # policy steps between the rollouts' sampled steps
-    lcwm_hidden: int = field(32, ge=1)  # the frozen GRU LCWM's hidden size (its shapes)
+    # the frozen GRU LCWM's hidden size (its shapes): `lae fit-gain` records its LCWM's
+    lcwm_hidden: int = field(32, ge=1)
 
 
 def features_dim(history_n: int, d: int) -> int:

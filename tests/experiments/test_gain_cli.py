@@ -42,3 +42,14 @@ def test_fit_gain_writes_an_editor_that_evaluates_and_exports(tmp_path, capsys):
     config_h = (tmp_path / "c" / "lae_config.h").read_text()
     assert "#define LAE_GAIN_HEAD 1" in config_h
     assert "LAE_GAIN_W0" in (tmp_path / "c" / "lae_params.h").read_text()
+
+
+def test_fit_gain_refuses_a_head_sized_for_another_lcwm(tmp_path, capsys):
+    # the head's artifact records its LCWM's size: a flag that disagrees is refused before any
+    # outcome is flown (the shipped LCWM has 32 hidden units; the default is taken from it)
+    out = tmp_path / "gain"
+    assert main(["fit-gain", "--out", str(out), "--configs", "2", "--gain.lcwm_hidden", "24",
+                 "--no_progress"]) == 2
+    err = capsys.readouterr().err
+    assert "--gain.lcwm_hidden 24" in err and "32 hidden units" in err
+    assert not list(out.glob("outcomes_*.npz"))

@@ -14,7 +14,10 @@ from lae_jax.run_artifact import params_fingerprint, save_params, write_manifest
 from loops.collect import CollectConfig
 from loops.fit import FitConfig
 
+# an LCWM of 8 hidden units (not the default 32): --lcwm_hidden reaches the fit, the gain head
+# takes its shapes from it, and both editors load back and evaluate
 TINY = PipelineConfig(env=EnvConfig(episode_steps=300), collect_configs=24, eval_configs=6,
+                      lcwm_hidden=8,
                       collect=CollectConfig(horizon_h=60, lookahead_m=10, safe_fraction=0.05),
                       gain_configs=6, gain=GainConfig(lookahead=20, every=60),
                       gain_fit=FitConfig(max_epochs=3, patience=3), batch=8)
@@ -42,6 +45,7 @@ def test_small_pipeline_end_to_end(tiny_run, random_policy_dir, tmp_path):
     from experiments.pipeline import ship
     from lae_jax import strategies
     from lae_jax.editor_artifact import load_editor
+    from lae_jax.lcwm import config_of as lcwm_config_of
 
     out, result = tiny_run
     saved = json.loads((out / "report.json").read_text())
@@ -66,6 +70,8 @@ def test_small_pipeline_end_to_end(tiny_run, random_policy_dir, tmp_path):
     gain, gcfg, gmanifest = load_editor(out / "gain",
                                         policy_fingerprint=saved["policy_fingerprint"])
     assert saved["editor_dir"] == "gain" and gcfg == ecfg
+    assert lcwm_config_of(params["lcwm"]).hidden == 8 == lcwm_config_of(gain["gain"]["lcwm"]).hidden
+    assert gmanifest["config"]["strategy"]["config"]["lcwm_hidden"] == 8
     assert gmanifest["config"]["strategy"]["name"] == "gain"
     assert saved["fit"]["gain"]["configs"] == 6
     assert (params_fingerprint(strategies.paper_editor(gain))
