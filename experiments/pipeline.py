@@ -49,6 +49,7 @@ from lae_jax.errors import ArtifactError
 from lae_jax.eval_configs import read_configs, write_configs
 from lae_jax.files import check_fields, read_json, write_atomic
 from lae_jax.gain_editor import GainConfig
+from lae_jax.lcwm import LCWMConfig
 from lae_jax.lcwm import config_of as lcwm_config_of
 from lae_jax.loading import load, load_editor_for
 from lae_jax.policy_artifact import load_policy_network, policy_fingerprint
@@ -80,7 +81,7 @@ class PipelineConfig:
     strategy: Literal["lcwm", "kdtree", "sae", "umap", "barlow", "ae"] = "lcwm"
     lcwm_kind: Literal["gru", "transformer"] = "gru"
     # the LCWM's hidden size (GRU) or width (Transformer); the GRU's sets the C edit step's cost
-    lcwm_hidden: int = field(32, ge=1)
+    lcwm_hidden: int = field(LCWMConfig().hidden, ge=1)
     # collection configurations (the shipped editor's 2,000)
     collect_configs: int = field(2000, ge=2)
     eval_configs: int = field(2600, ge=1)  # colliding evaluation configurations selected

@@ -53,7 +53,7 @@ class GainConfig(Checked):
     lookahead: int = field(100, ge=1)
     every: int = field(30, ge=1)  # policy steps between the rollouts' sampled steps
     # the frozen GRU LCWM's hidden size (its shapes): `lae fit-gain` records its LCWM's
-    lcwm_hidden: int = field(32, ge=1)
+    lcwm_hidden: int = field(lcwm.LCWMConfig().hidden, ge=1)
 
 
 def features_dim(history_n: int, d: int) -> int:
